@@ -1,0 +1,139 @@
+"""Converted-measurement Kalman filter (eqs. 7-13, 18; SPEC section 5).
+
+A filter is a pair of pure functions behind the :data:`FILTERS` registry:
+``predict(mean, cov, params) -> (mean, cov)`` and
+``update(mean, cov, measurement, uav_pos, params) -> (mean, cov)``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from igtrack_jax.dynamics import process_noise, transition_matrix
+from igtrack_jax.params import Params
+
+Array = jnp.ndarray
+
+#: Directions closer than this to overhead [m] fall back to a fixed bearing in
+#: the *predicted* measurement covariance, so its gradient stays finite at d = 0
+#: (the bearing of an exactly overhead target is undefined).
+DIRECTION_GUARD_M = 1e-6
+
+H_POS = jnp.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # eq. (8)
+
+
+def symmetrize(P: Array) -> Array:
+    """``(P + P^T) / 2``."""
+    return 0.5 * (P + jnp.swapaxes(P, -1, -2))
+
+
+def ground_range(r_m: Array, params: Params) -> Array:
+    """``rho_m = sqrt(max(r_m^2 - h^2, eps^2))`` [m] (SPEC section 5)."""
+    return jnp.sqrt(jnp.maximum(r_m**2 - params.altitude**2, params.eps**2))
+
+
+def conversion_jacobian(r_m: Array, rho_m: Array, c: Array, s: Array) -> Array:
+    """``J = d z / d (r_m, b_m)`` of ``z = rho_m (cos b, sin b)``, ``rho = sqrt(r^2 - h^2)``.
+
+    ``J = [[(r/rho) cos b, -rho sin b], [(r/rho) sin b, rho cos b]]``, evaluated
+    with the floored ``rho_m`` (SPEC section 5; the paper's eq. 11 has ``h/r``).
+    """
+    k = r_m / rho_m
+    return jnp.array([[k * c, -rho_m * s], [k * s, rho_m * c]])
+
+
+def converted_cov(r_m: Array, c: Array, s: Array, params: Params) -> Array:
+    """``R = J C_m J^T`` (eq. 13), ``C_m = diag(r_m^4 sigma_r^2, sigma_phi^2)``, (2, 2)."""
+    rho_m = ground_range(r_m, params)
+    J = conversion_jacobian(r_m, rho_m, c, s)
+    C_diag = jnp.stack([r_m**4 * params.sigma_r**2, params.sigma_phi**2])
+    return symmetrize((J * C_diag) @ J.T)
+
+
+def convert(measurement: Array, uav_pos: Array, params: Params) -> tuple[Array, Array]:
+    """Convert ``(r_m, b_m)`` to an absolute ground position and its covariance.
+
+    Returns:
+      ``z = uav_pos + rho_m (cos b_m, sin b_m)`` [m], shape (2,), and
+      ``R = J C_m J^T`` [m^2], shape (2, 2) (eqs. 9-13).
+    """
+    r_m, b_m = measurement[0], measurement[1]
+    c, s = jnp.cos(b_m), jnp.sin(b_m)
+    rho_m = ground_range(r_m, params)
+    z = uav_pos + rho_m * jnp.stack([c, s])
+    return z, converted_cov(r_m, c, s, params)
+
+
+def predicted_cov(d: Array, params: Params) -> Array:
+    """``R(d)`` at the noise-free measurement of ground offset ``d`` (SPEC section 7).
+
+    Same as :func:`converted_cov` with ``r_m = sqrt(|d|^2 + h^2)`` and the
+    bearing ``atan2(d_y, d_x)``, whose cosine and sine are taken as ``d/|d|``
+    (with a fixed direction within :data:`DIRECTION_GUARD_M` of overhead) so
+    that gradients are finite everywhere.
+    """
+    n2 = d[0] ** 2 + d[1] ** 2
+    far = n2 > DIRECTION_GUARD_M**2
+    n = jnp.sqrt(jnp.where(far, n2, 1.0))
+    c = jnp.where(far, d[0] / n, 1.0)
+    s = jnp.where(far, d[1] / n, 0.0)
+    r = jnp.sqrt(n2 + params.altitude**2)
+    return converted_cov(r, c, s, params)
+
+
+def predict(mean: Array, cov: Array, params: Params) -> tuple[Array, Array]:
+    """KF prediction with ``A`` and ``Q(q_filter)`` (eqs. 2-3)."""
+    A = transition_matrix(params.dt)
+    Q = process_noise(params.q_filter, params.dt)
+    return A @ mean, symmetrize(A @ cov @ A.T + Q)
+
+
+def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, Array]:
+    """KF update with ``H = [I 0]`` in Joseph form (eq. 18), via a Cholesky solve.
+
+    Args:
+      mean: prior mean (4,); cov: prior covariance (4, 4);
+      z: position measurement (2,); R: its covariance (2, 2).
+    Returns:
+      Posterior mean (4,) and symmetric covariance (4, 4).
+    """
+    S = cov[:2, :2] + R  # H P H^T + R
+    PHt = cov[:, :2]  # P H^T
+    cho = jsl.cho_factor(S, lower=True)
+    K = jsl.cho_solve(cho, PHt.T).T  # P H^T S^-1
+    mean_new = mean + K @ (z - mean[:2])
+    IKH = jnp.eye(4, dtype=cov.dtype) - K @ H_POS
+    # Joseph form: stays symmetric positive definite under rounding.
+    cov_new = IKH @ cov @ IKH.T + K @ R @ K.T
+    return mean_new, symmetrize(cov_new)
+
+
+def cmkf_update(
+    mean: Array, cov: Array, measurement: Array, uav_pos: Array, params: Params
+) -> tuple[Array, Array]:
+    """Converted-measurement update: :func:`convert`, then :func:`linear_update`."""
+    z, R = convert(measurement, uav_pos, params)
+    return linear_update(mean, cov, z, R)
+
+
+class Filter(NamedTuple):
+    """A filter as two pure functions (see the module docstring)."""
+
+    predict: Callable
+    update: Callable
+
+
+#: Registry of filters: name -> :class:`Filter`. Add one by writing two functions.
+FILTERS: dict[str, Filter] = {"cmkf": Filter(predict, cmkf_update)}
+
+
+def get_filter(name: str) -> Filter:
+    try:
+        return FILTERS[name]
+    except KeyError:
+        raise ValueError(
+            f"filter: unknown filter {name!r}; expected one of {sorted(FILTERS)}"
+        ) from None

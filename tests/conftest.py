@@ -1,0 +1,6 @@
+"""Test settings: float64 and strict dtype promotion (set here, never on import)."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
