@@ -87,12 +87,16 @@ def _solve_from(x0, loss_x, optimizer, iterations):
         best_x = jnp.where(better, x, best_x)
         best_loss = jnp.where(better, loss, best_loss)
         best_J = jnp.where(better, J, best_J)
-        updates, opt_state = optimizer.update(g, opt_state, x)
+        # optax mixes its int32 step count with floats; allow that even when the
+        # caller (the test-suite) runs with strict promotion.
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = optimizer.update(g, opt_state, x)
         x = optax.projections.projection_box(optax.apply_updates(x, updates), -1.0, 1.0)
         return (x, opt_state, best_x, best_loss, best_J), None
 
     loss0, J0 = loss_x(x0)
-    init = (x0, optimizer.init(x0), x0, loss0, J0)
+    with jax.numpy_dtype_promotion("standard"):
+        init = (x0, optimizer.init(x0), x0, loss0, J0)
     (x, _, best_x, best_loss, best_J), _ = jax.lax.scan(step, init, None, length=iterations)
     loss_last, J_last = loss_x(x)
     better = loss_last < best_loss

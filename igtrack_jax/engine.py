@@ -1,0 +1,87 @@
+"""Thin convenience layer: compile a configuration once (AOT), run it, time it.
+
+Compile time is measured apart from run time by lowering and compiling the jitted
+closed loop explicitly (``jax.jit(...).lower(...).compile()``); the compiled
+executable is cached per (shapes, config), so repeated runs do not recompile.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from igtrack_jax.params import Config, Params, Scenario
+from igtrack_jax.simulate import Trajectory, run_batch, run_grid, trial_keys
+
+_COMPILED: dict = {}
+
+
+class RunOutput(NamedTuple):
+    """A finished batch: NumPy arrays plus timings [s].
+
+    ``decision_time_s`` is the closed loop's wall time divided by the number of
+    decisions (it includes the filter and simulation, a few percent of the work).
+    """
+
+    trajectory: Trajectory
+    compile_time_s: float
+    run_time_s: float
+    decisions: int
+
+    @property
+    def decision_time_s(self) -> float:
+        return self.run_time_s / max(self.decisions, 1)
+
+
+def _signature(fn, args, config):
+    leaves = jax.tree.leaves(args)
+    return (fn.__name__, config, tuple((x.shape, str(x.dtype)) for x in leaves),
+            jax.tree.structure(args))
+
+
+def compiled(fn, args, config: Config):
+    """AOT-compile ``fn(*args, config=config)``; returns ``(executable, compile_s)``.
+
+    A second call with the same shapes and config returns the cached
+    executable and a compile time of 0.
+    """
+    key = _signature(fn, args, config)
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    exe = fn.lower(*args, config=config).compile()
+    dt = time.perf_counter() - t0
+    _COMPILED[key] = exe
+    return exe, dt
+
+
+def _run(fn, args, config, decisions) -> RunOutput:
+    exe, compile_s = compiled(fn, args, config)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(exe(*args))
+    run_s = time.perf_counter() - t0
+    return RunOutput(jax.tree.map(np.asarray, out), compile_s, run_s, decisions)
+
+
+def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
+        horizon: int | None = None) -> RunOutput:
+    """All ``config.trials`` trials of one configuration, arrays ``(N, K, ...)``."""
+    h = config.max_horizon if horizon is None else horizon
+    keys = trial_keys(seed, config.trials)
+    args = (keys, scenario, params, jnp.asarray(h))
+    return _run(run_batch, args, config, config.trials * config.steps)
+
+
+def run_many(scenarios: Scenario, params: Params, horizons, config: Config, *,
+             seed: int = 0) -> RunOutput:
+    """A grid of configurations in one compiled call (leading axis ``G`` on
+    ``scenarios``, ``params`` and ``horizons``), arrays ``(G, N, K, ...)``.
+    Every configuration uses the same trial keys (common random numbers)."""
+    keys = trial_keys(seed, config.trials)
+    horizons = jnp.asarray(horizons)
+    args = (keys, scenarios, params, horizons)
+    return _run(run_grid, args, config, int(horizons.shape[0]) * config.trials * config.steps)
