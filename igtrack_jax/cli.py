@@ -1,0 +1,369 @@
+"""The ``igtrack`` command line (SPEC section 9).
+
+Subcommands::
+
+    igtrack plan FILE|-            JSON planning problems in, JSON plans out (stdout)
+    igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz
+    igtrack table2 [...] --out DIR the paper's Table 2 (delegates to igtrack_jax.experiments)
+    igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
+    igtrack bench [--quick] --out DIR                  the performance comparison
+
+Every subcommand exits 0 on success and 2, with one line
+``igtrack: error: <field>: <message>`` on standard error, on invalid input (bad
+flags included). All input is validated (:mod:`igtrack_jax.config`) before any
+computation or file write; files are written atomically (:mod:`igtrack_jax.io`).
+The entry point enables float64 (``jax_enable_x64``) before computing anything;
+library modules never change global JAX settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from igtrack_jax import config as cfgmod
+from igtrack_jax import io
+from igtrack_jax.config import ConfigError
+
+PROG = "igtrack"
+
+#: Defaults of the delegating subcommands (the paper's sizes, SPEC section 1).
+STUDY_DEFAULTS = dict(trials=200, steps=100, seed=0, horizon=6)
+SWEEP_DEFAULT_GROUPS = "I,III"  # the paper's horizon study: linear and circular target
+
+
+class _UsageError(Exception):
+    """Raised by :meth:`_Parser.error` instead of printing usage and exiting."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors become one line and exit status 2 (via main)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        raise _UsageError(" ".join(message.split()))
+
+
+def _fail(message: str) -> None:
+    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (values stay strings; :mod:`igtrack_jax.config` checks them,
+    so that every error names its field the same way)."""
+    parser = _Parser(prog=PROG, description="Information-geometry UAV target tracking "
+                     "(JAX Monte Carlo engine).")
+    from igtrack_jax import __version__
+
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                parser_class=_Parser)
+
+    p = sub.add_parser("plan", help="solve planning problems (JSON in, JSON out)")
+    p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads stdin")
+    p.set_defaults(handler=cmd_plan)
+
+    p = sub.add_parser("run", help="one Monte Carlo batch of the closed loop")
+    p.add_argument("--config", metavar="FILE.toml", help="run config (TOML)")
+    p.add_argument("--group", metavar="I|II|III|IV")
+    p.add_argument("--objective", metavar="ig|kf")
+    p.add_argument("--horizon", metavar="H")
+    p.add_argument("--trials", metavar="N")
+    p.add_argument("--steps", metavar="K")
+    p.add_argument("--seed", metavar="S")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--out", metavar="DIR", required=True)
+    p.set_defaults(handler=cmd_run)
+
+    p = sub.add_parser("table2", help="the paper's Table 2: four groups, both objectives")
+    _study_flags(p, horizon=True)
+    p.set_defaults(handler=cmd_table2)
+
+    p = sub.add_parser("sweep", help="the horizon study (paper Figs. 7-8)")
+    p.add_argument("--horizons", metavar="1,2,...", required=True)
+    _study_flags(p, horizon=False)
+    p.add_argument("--groups", metavar="I,III", default=SWEEP_DEFAULT_GROUPS)
+    p.add_argument("--objective", metavar="ig|kf", default="ig")
+    p.set_defaults(handler=cmd_sweep)
+
+    p = sub.add_parser("bench", help="the performance comparison")
+    p.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", metavar="DIR", required=True)
+    p.set_defaults(handler=cmd_bench)
+    return parser
+
+
+def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
+    p.add_argument("--trials", metavar="N")
+    p.add_argument("--steps", metavar="K")
+    p.add_argument("--seed", metavar="S")
+    if horizon:
+        p.add_argument("--horizon", metavar="H")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", metavar="DIR", required=True)
+
+
+def _int_flag(text: str | None, field: str, default: int | None = None, **bounds) -> int | None:
+    if text is None:
+        return default
+    return cfgmod.parse_int_text(text, field, **bounds)
+
+
+def _count_flags(args, defaults=None) -> dict[str, int | None]:
+    """trials/steps/seed(/horizon) flags as validated ints (``defaults`` fill the gaps)."""
+    d = defaults or {}
+    out = dict(
+        trials=_int_flag(args.trials, "trials", d.get("trials"), minimum=1),
+        steps=_int_flag(args.steps, "steps", d.get("steps"), minimum=1),
+        seed=_int_flag(args.seed, "seed", d.get("seed"), minimum=0, maximum=cfgmod.MAX_SEED),
+    )
+    if hasattr(args, "horizon"):
+        out["horizon"] = _int_flag(args.horizon, "horizon", d.get("horizon"),
+                                   minimum=1, maximum=cfgmod.MAX_HORIZON)
+    return out
+
+
+def prepare_out_dir(path: str, field: str = "out") -> Path:
+    """Create the output directory (and parents) if missing; ConfigError if impossible."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(field, f"{path!r} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(field, f"cannot create directory {path!r}: {e.strerror or e}") from None
+    return out
+
+
+# --------------------------------------------------------------------------- plan
+
+_PLAN_CACHE: dict = {}
+
+
+def _plan_batch(mean, cov, uav_state, warm, horizon, params, config):
+    """``vmap`` of :func:`igtrack_jax.planner.plan_impl` over problems (leading axis B):
+    mean (B,4), cov (B,4,4), uav_state (B,4), warm (B,H,2), params leaves (B,); one
+    shared horizon (a scalar) and one static config."""
+    from igtrack_jax.planner import plan_impl
+
+    return jax.vmap(lambda m, P, s, w, prm: plan_impl(m, P, s, w, horizon, prm, config))(
+        mean, cov, uav_state, warm, params
+    )
+
+
+_plan_batch_jit = jax.jit(_plan_batch, static_argnames=("config",))
+
+
+def _compiled_plan(args: tuple, config) -> tuple[Any, float]:
+    """AOT-compile the batched planner for these shapes; ``(executable, seconds)``.
+    A repeated shape (in one process) reuses the executable, at 0 s."""
+    key = (config, tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(args)))
+    if key in _PLAN_CACHE:
+        return _PLAN_CACHE[key], 0.0
+    t0 = time.perf_counter()
+    exe = _plan_batch_jit.lower(*args, config=config).compile()
+    seconds = time.perf_counter() - t0
+    _PLAN_CACHE[key] = exe
+    return exe, seconds
+
+
+def solve_problems(problems: Sequence[cfgmod.PlanProblem]) -> dict[str, Any]:
+    """Solve validated problems, one batched compiled call per (objective, horizon).
+
+    Returns the SPEC section 9 output object: ``results`` in input order, each
+    with ``H`` action rows ``[a, phi]`` and the SPEC value ``J``; ``time_s`` the
+    summed solve times and ``compile_time_s`` the summed compile times [s].
+    """
+    from igtrack_jax.params import Config
+    from igtrack_jax.scenarios import stack
+
+    batches: dict[tuple[str, int], list[int]] = {}
+    for i, p in enumerate(problems):
+        batches.setdefault((p.objective, p.horizon), []).append(i)
+    results: list[dict | None] = [None] * len(problems)
+    solve_s = compile_s = 0.0
+    for (objective, H), idx in batches.items():
+        batch = [problems[i] for i in idx]
+        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else p.warm_start
+                         for p in batch])
+        args = (
+            jnp.asarray(np.stack([p.target_mean for p in batch]), dtype=jnp.float64),
+            jnp.asarray(np.stack([p.target_cov for p in batch]), dtype=jnp.float64),
+            jnp.asarray(np.stack([p.uav_state for p in batch]), dtype=jnp.float64),
+            jnp.asarray(warm, dtype=jnp.float64),
+            jnp.asarray(H),
+            stack([p.params for p in batch]),
+        )
+        config = Config(objective=objective, max_horizon=H)
+        exe, seconds = _compiled_plan(args, config)
+        compile_s += seconds
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(exe(*args))
+        solve_s += time.perf_counter() - t0
+        actions = np.asarray(out.actions)
+        values = np.asarray(out.value)
+        for j, i in enumerate(idx):
+            results[i] = dict(objective=objective, horizon=H,
+                              actions=actions[j, :H].tolist(), value=float(values[j]))
+    return dict(results=results, time_s=solve_s, compile_time_s=compile_s)
+
+
+def cmd_plan(args, t_start: float) -> int:
+    """``igtrack plan FILE|-``: JSON problems in, JSON results on stdout."""
+    name = "<stdin>" if args.file == "-" else args.file
+    problems = cfgmod.parse_plan_input(cfgmod.read_text(args.file, name), args.file)
+    output = solve_problems(problems)
+    try:
+        text = io.json_dumps(output, indent=None)
+    except ValueError:
+        bad = [i for i, r in enumerate(output["results"]) if not np.isfinite(r["value"])
+               or not np.all(np.isfinite(r["actions"]))]
+        _fail(f"plan: non-finite result for problem(s) {bad}")
+        return 1
+    sys.stdout.write(text)
+    sys.stdout.flush()
+    return 0
+
+
+# --------------------------------------------------------------------------- run
+
+RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
+
+
+def cmd_run(args, t_start: float) -> int:
+    """``igtrack run``: resolve the config, run the batch, write summary.json and results.npz."""
+    from igtrack_jax import __version__, engine, metrics
+    from igtrack_jax.scenarios import group_scenario
+
+    file_values = cfgmod.load_run_toml(args.config) if args.config is not None else {}
+    flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
+    settings = cfgmod.resolve_run(file_values, flags)
+    out_dir = prepare_out_dir(args.out)
+
+    result = engine.run(group_scenario(settings.group), settings.model_params(),
+                        settings.config(), seed=settings.seed)
+    traj = result.trajectory
+    error = np.asarray(traj.error)
+    # Serialise everything in memory before the first byte hits the disk.
+    arrays = {name: np.asarray(getattr(traj, name)) for name in RESULT_ARRAYS}
+    npz = io.npz_bytes(**arrays)
+    avg = float(metrics.avg_tracking_error(error))
+    summary = dict(
+        config=settings.to_dict(),
+        avg_tracking_error_m=avg,
+        rmse_per_step_m=[float(x) for x in metrics.rmse_per_step(error)],
+        decision_time_s=float(result.decision_time_s),
+        compile_time_s=float(result.compile_time_s),
+        wall_time_s=time.perf_counter() - t_start,
+        version=__version__,
+    )
+    text = io.json_dumps(summary)
+    summary_path, npz_path = out_dir / "summary.json", out_dir / "results.npz"
+    io.write_files({summary_path: text, npz_path: npz})
+    if not args.quiet:
+        dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
+        print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
+              f"H = {settings.horizon}, {settings.trials} trials x {settings.steps} steps, "
+              f"seed {settings.seed}")
+        print(f"  wrote {summary_path} and {npz_path}")
+        print(f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
+              f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
+              f"wall {summary['wall_time_s']:.1f} s")
+    return 0
+
+
+# --------------------------------------------------------------------------- delegating
+
+
+def _lazy(module: str, command: str):
+    """Import ``igtrack_jax.<module>`` for a subcommand; ``None`` (after one error line)
+    when that module is not part of this installation."""
+    import importlib
+
+    name = f"igtrack_jax.{module}"
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name != name:
+            raise
+        _fail(f"{command}: {name} is not available in this installation")
+        return None
+
+
+def cmd_table2(args, t_start: float) -> int:
+    """``igtrack table2``: validate, then ``igtrack_jax.experiments.table2``."""
+    counts = _count_flags(args, STUDY_DEFAULTS)
+    experiments = _lazy("experiments", "table2")
+    if experiments is None:
+        return 1
+    out_dir = prepare_out_dir(args.out)
+    experiments.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
+                       seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet)
+    return 0
+
+
+def cmd_sweep(args, t_start: float) -> int:
+    """``igtrack sweep``: validate, then ``igtrack_jax.experiments.sweep``."""
+    horizons = cfgmod.parse_horizon_list(args.horizons, "horizons")
+    counts = _count_flags(args, STUDY_DEFAULTS)
+    groups = cfgmod.parse_group_list(args.groups, "groups")
+    objective = cfgmod.check_objective(args.objective, "objective")
+    experiments = _lazy("experiments", "sweep")
+    if experiments is None:
+        return 1
+    out_dir = prepare_out_dir(args.out)
+    experiments.sweep(out_dir, horizons=horizons, trials=counts["trials"],
+                      steps=counts["steps"], seed=counts["seed"], groups=groups,
+                      objective=objective, quiet=args.quiet)
+    return 0
+
+
+def cmd_bench(args, t_start: float) -> int:
+    """``igtrack bench``: validate, then ``igtrack_jax.bench.run_bench``."""
+    bench = _lazy("bench", "bench")
+    if bench is None:
+        return 1
+    out_dir = prepare_out_dir(args.out)
+    bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
+    return 0
+
+
+# --------------------------------------------------------------------------- entry
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``igtrack`` console script; returns the exit status.
+
+    0 on success; 2 with one line ``igtrack: error: <field>: <message>`` on
+    invalid input (argument errors included); 1 when a delegated module is missing
+    or a plan has a non-finite result.
+    """
+    t_start = time.perf_counter()
+    jax.config.update("jax_enable_x64", True)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    except _UsageError as e:
+        _fail(str(e))
+        return 2
+    except SystemExit as e:  # --help, --version
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
+    try:
+        return args.handler(args, t_start)
+    except ConfigError as e:
+        _fail(str(e))
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

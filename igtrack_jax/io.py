@@ -1,0 +1,186 @@
+"""Atomic file writers for the command line and the studies (SPEC section 9).
+
+Every writer serialises its content in memory first, then writes it to a temporary
+file in the destination's directory, ``fsync``\\ s it and renames it over the
+destination with :func:`os.replace` (atomic on POSIX when source and destination
+share a file system, hence the same directory). A reader therefore sees either the
+old file or the complete new one, never a truncated one, and a failure at any point
+(serialisation, a full disk, an interrupt) leaves no partial file behind: the
+temporary file is removed.
+
+:func:`write_files` extends this to a set of files (a run's ``summary.json`` and
+``results.npz``): all contents are serialised and all temporary files written and
+synced before the first rename, so a failure before the renames leaves none of the
+set; a failure during the renames (practically only a vanishing directory) removes
+the files of the set already renamed that did not exist before.
+
+The library's numerical modules never write files; ``cli.py`` and ``studies/`` do.
+"""
+
+from __future__ import annotations
+
+import io as _io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = [
+    "json_dumps",
+    "npz_bytes",
+    "figure_bytes",
+    "write_bytes",
+    "write_files",
+    "write_json",
+    "write_text",
+    "write_npz",
+    "write_figure",
+]
+
+
+def _json_default(obj: Any) -> Any:
+    """JSON encoding of NumPy/JAX scalars and arrays (``tolist``) and paths."""
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "tolist") and hasattr(obj, "dtype"):  # numpy / jax arrays, scalars
+        return np.asarray(obj).tolist()
+    raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
+
+
+def json_dumps(obj: Any, *, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj`` (NaN/inf rejected: they are not JSON), newline-terminated.
+
+    NumPy and JAX arrays and scalars are converted with ``tolist``.
+
+    Raises:
+      ValueError: if ``obj`` holds a non-finite float.
+      TypeError: if ``obj`` holds an object JSON cannot represent.
+    """
+    return json.dumps(obj, indent=indent, allow_nan=False, default=_json_default) + "\n"
+
+
+def npz_bytes(**arrays: Any) -> bytes:
+    """The bytes of an uncompressed ``.npz`` archive of ``arrays`` (``np.savez`` format)."""
+    buf = _io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buf.getvalue()
+
+
+def figure_bytes(fig: Any, fmt: str, **savefig_kwargs: Any) -> bytes:
+    """The bytes of a matplotlib figure saved in format ``fmt`` (``"png"``, ``"pdf"``, ...)."""
+    buf = _io.BytesIO()
+    fig.savefig(buf, format=fmt, **savefig_kwargs)
+    return buf.getvalue()
+
+
+def _file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give (``0o666`` less the umask);
+    ``mkstemp`` creates its files ``0o600``."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename durable (best effort: not every platform can open a directory)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_temp(path: Path, data: bytes) -> Path:
+    """Write ``data`` to a synced temporary file beside ``path``; returns its path."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp_path = Path(tmp)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp_path, _file_mode())
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    return tmp_path
+
+
+def write_files(contents: Mapping[str | os.PathLike, bytes | str]) -> list[Path]:
+    """Write several files atomically as a set (see the module docstring).
+
+    Args:
+      contents: destination path -> bytes (``str`` is UTF-8 encoded). Parent
+        directories must exist.
+
+    Returns:
+      The destination paths, in the order given.
+    """
+    items = [
+        (Path(p), c.encode("utf-8") if isinstance(c, str) else bytes(c))
+        for p, c in contents.items()
+    ]
+    temps: list[tuple[Path, Path, bool]] = []
+    try:
+        for path, data in items:
+            temps.append((_write_temp(path, data), path, path.exists()))
+    except BaseException:
+        for tmp, _, _ in temps:
+            tmp.unlink(missing_ok=True)
+        raise
+    done: list[tuple[Path, bool]] = []
+    try:
+        for tmp, path, existed in temps:
+            os.replace(tmp, path)
+            done.append((path, existed))
+    except BaseException:
+        for tmp, _, _ in temps:
+            tmp.unlink(missing_ok=True)
+        for path, existed in done:
+            if not existed:
+                path.unlink(missing_ok=True)
+        raise
+    for directory in {path.parent for path, _ in items}:
+        _fsync_dir(directory)
+    return [path for path, _ in items]
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Atomically write ``data`` to ``path`` (temporary file, ``fsync``, ``os.replace``)."""
+    return write_files({path: data})[0]
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Atomically write ``text`` (UTF-8) to ``path``."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = 2) -> Path:
+    """Atomically write ``obj`` as strict JSON (see :func:`json_dumps`) to ``path``.
+
+    The text is built before anything touches the disk, so an object that cannot be
+    encoded leaves no file.
+    """
+    return write_text(path, json_dumps(obj, indent=indent))
+
+
+def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
+    """Atomically write ``arrays`` as an ``.npz`` archive to exactly ``path``
+    (no ``.npz`` suffix is appended, unlike ``np.savez`` on a file name)."""
+    return write_bytes(path, npz_bytes(**arrays))
+
+
+def write_figure(path: str | os.PathLike, fig: Any, **savefig_kwargs: Any) -> Path:
+    """Atomically save a matplotlib figure to ``path``; the format comes from the suffix
+    (``.png``, ``.pdf``, ``.svg``), unless ``format=`` is given in ``savefig_kwargs``."""
+    path = Path(path)
+    fmt = savefig_kwargs.pop("format", None) or (path.suffix.lstrip(".").lower() or "png")
+    return write_bytes(path, figure_bytes(fig, fmt, **savefig_kwargs))
