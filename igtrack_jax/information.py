@@ -9,6 +9,21 @@ from igtrack_jax.params import Params
 Array = jnp.ndarray
 
 
+def fisher_entries(dx: Array, dy: Array, params: Params) -> tuple[Array, Array, Array]:
+    """The three distinct entries ``(F00, F01, F11)`` of :func:`fisher_information`.
+
+    Scalar (elementwise) form used inside the planner's hot loop:
+    ``F00 = alpha dx^2 + beta dy^2``, ``F11 = alpha dy^2 + beta dx^2``,
+    ``F01 = (alpha - beta) dx dy`` with ``alpha = 1/(r^6 sigma_r^2) + 8/r^4`` and
+    ``beta = 1/(sigma_phi^2 (|d|^2 + eps^2)^2)`` (so that ``beta w`` matches eq. 26).
+    """
+    n2 = dx * dx + dy * dy
+    r2 = n2 + params.altitude**2
+    alpha = 1.0 / (r2**3 * params.sigma_r**2) + 8.0 / r2**2
+    beta = 1.0 / (params.sigma_phi**2 * (n2 + params.eps**2) ** 2)
+    return alpha * dx * dx + beta * dy * dy, (alpha - beta) * dx * dy, alpha * dy * dy + beta * dx * dx
+
+
 def fisher_information(d: Array, params: Params) -> Array:
     """``F(d)``, the 2x2 FIM of one measurement about the target ground position.
 

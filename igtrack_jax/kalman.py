@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 from igtrack_jax.dynamics import process_noise, transition_matrix
 from igtrack_jax.params import Params
@@ -45,12 +44,25 @@ def conversion_jacobian(r_m: Array, rho_m: Array, c: Array, s: Array) -> Array:
     return jnp.array([[k * c, -rho_m * s], [k * s, rho_m * c]])
 
 
+def converted_cov_entries(r_m: Array, c: Array, s: Array, params: Params) -> tuple[Array, Array, Array]:
+    """Entries ``(R00, R01, R11)`` of ``R = J C_m J^T`` (eq. 13) in closed form.
+
+    With ``k = r_m/rho_m``, ``C1 = r_m^4 sigma_r^2``, ``C2 = sigma_phi^2``:
+    ``R00 = k^2 c^2 C1 + rho^2 s^2 C2``, ``R01 = (k^2 C1 - rho^2 C2) c s``,
+    ``R11 = k^2 s^2 C1 + rho^2 c^2 C2`` (``c, s`` = cosine, sine of the bearing).
+    """
+    rho2 = r_m**2 - params.altitude**2
+    rho2 = jnp.maximum(rho2, params.eps**2)  # = ground_range(r_m)^2
+    kk = r_m**2 / rho2  # (r/rho)^2
+    a = kk * r_m**4 * params.sigma_r**2  # range variance mapped to ground
+    b = rho2 * params.sigma_phi**2  # cross-range variance
+    return a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c
+
+
 def converted_cov(r_m: Array, c: Array, s: Array, params: Params) -> Array:
     """``R = J C_m J^T`` (eq. 13), ``C_m = diag(r_m^4 sigma_r^2, sigma_phi^2)``, (2, 2)."""
-    rho_m = ground_range(r_m, params)
-    J = conversion_jacobian(r_m, rho_m, c, s)
-    C_diag = jnp.stack([r_m**4 * params.sigma_r**2, params.sigma_phi**2])
-    return symmetrize((J * C_diag) @ J.T)
+    R00, R01, R11 = converted_cov_entries(r_m, c, s, params)
+    return jnp.stack([jnp.stack([R00, R01]), jnp.stack([R01, R11])])
 
 
 def convert(measurement: Array, uav_pos: Array, params: Params) -> tuple[Array, Array]:
@@ -67,6 +79,17 @@ def convert(measurement: Array, uav_pos: Array, params: Params) -> tuple[Array, 
     return z, converted_cov(r_m, c, s, params)
 
 
+def predicted_cov_entries(dx: Array, dy: Array, params: Params) -> tuple[Array, Array, Array]:
+    """Entries of :func:`predicted_cov` for the ground offset ``(dx, dy)``."""
+    n2 = dx * dx + dy * dy
+    far = n2 > DIRECTION_GUARD_M**2
+    n = jnp.sqrt(jnp.where(far, n2, 1.0))
+    c = jnp.where(far, dx / n, 1.0)
+    s = jnp.where(far, dy / n, 0.0)
+    r = jnp.sqrt(n2 + params.altitude**2)
+    return converted_cov_entries(r, c, s, params)
+
+
 def predicted_cov(d: Array, params: Params) -> Array:
     """``R(d)`` at the noise-free measurement of ground offset ``d`` (SPEC section 7).
 
@@ -75,13 +98,8 @@ def predicted_cov(d: Array, params: Params) -> Array:
     (with a fixed direction within :data:`DIRECTION_GUARD_M` of overhead) so
     that gradients are finite everywhere.
     """
-    n2 = d[0] ** 2 + d[1] ** 2
-    far = n2 > DIRECTION_GUARD_M**2
-    n = jnp.sqrt(jnp.where(far, n2, 1.0))
-    c = jnp.where(far, d[0] / n, 1.0)
-    s = jnp.where(far, d[1] / n, 0.0)
-    r = jnp.sqrt(n2 + params.altitude**2)
-    return converted_cov(r, c, s, params)
+    R00, R01, R11 = predicted_cov_entries(d[0], d[1], params)
+    return jnp.stack([jnp.stack([R00, R01]), jnp.stack([R01, R11])])
 
 
 def predict(mean: Array, cov: Array, params: Params) -> tuple[Array, Array]:
@@ -91,8 +109,35 @@ def predict(mean: Array, cov: Array, params: Params) -> tuple[Array, Array]:
     return A @ mean, symmetrize(A @ cov @ A.T + Q)
 
 
+def inv2_sym(S: Array) -> Array:
+    """Inverse of a symmetric positive-definite 2x2 matrix by its adjugate.
+
+    Closed form instead of a LAPACK call: batched 2x2 factorisations are
+    slow on CPU, and this is exact up to rounding (``S`` here is at least
+    ``H P H^T`` plus a PD ``R``, so ``det S > 0``).
+    """
+    a, b, c = S[0, 0], 0.5 * (S[0, 1] + S[1, 0]), S[1, 1]
+    det = a * c - b * b
+    return jnp.stack([jnp.stack([c, -b]), jnp.stack([-b, a])]) / det
+
+
+def gain(cov: Array, R: Array) -> Array:
+    """Kalman gain ``K = P H^T (H P H^T + R)^-1``, shape (4, 2)."""
+    return cov[:, :2] @ inv2_sym(cov[:2, :2] + R)
+
+
+def covariance_update(cov: Array, R: Array) -> Array:
+    """Posterior covariance ``P - K (H P H^T + R) K^T = P - P H^T S^-1 H P`` (4, 4).
+
+    The short form used inside the planning objective (eq. 19), symmetrised;
+    equal to the information form ``(P^-1 + H^T R^-1 H)^-1`` of SPEC section 7.
+    """
+    PHt = cov[:, :2]
+    return symmetrize(cov - PHt @ inv2_sym(cov[:2, :2] + R) @ PHt.T)
+
+
 def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, Array]:
-    """KF update with ``H = [I 0]`` in Joseph form (eq. 18), via a Cholesky solve.
+    """KF update with ``H = [I 0]`` in Joseph form (eq. 18).
 
     Args:
       mean: prior mean (4,); cov: prior covariance (4, 4);
@@ -100,10 +145,7 @@ def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, A
     Returns:
       Posterior mean (4,) and symmetric covariance (4, 4).
     """
-    S = cov[:2, :2] + R  # H P H^T + R
-    PHt = cov[:, :2]  # P H^T
-    cho = jsl.cho_factor(S, lower=True)
-    K = jsl.cho_solve(cho, PHt.T).T  # P H^T S^-1
+    K = gain(cov, R)
     mean_new = mean + K @ (z - mean[:2])
     IKH = jnp.eye(4, dtype=cov.dtype) - K @ H_POS
     # Joseph form: stays symmetric positive definite under rounding.

@@ -21,8 +21,13 @@ import jax
 import jax.numpy as jnp
 
 from igtrack_jax.dynamics import process_noise, transition_matrix, uav_step
-from igtrack_jax.information import det2, fisher_information
-from igtrack_jax.kalman import linear_update, predicted_cov, symmetrize
+from igtrack_jax.information import det2, fisher_entries, fisher_information
+from igtrack_jax.kalman import (
+    covariance_update,
+    predicted_cov,
+    predicted_cov_entries,
+    symmetrize,
+)
 from igtrack_jax.params import Params
 
 Array = jnp.ndarray
@@ -53,7 +58,7 @@ def _masked_sum(terms: Array, horizon: Array) -> Array:
     """``sum_{i=1..horizon} terms[i-1]``, added in order (so a masked long horizon
     gives bit-identical sums to a short one)."""
     idx = jnp.arange(1, terms.shape[0] + 1)
-    kept = jnp.where(idx <= horizon, terms, 0.0)
+    kept = jnp.where(idx <= jnp.asarray(horizon, idx.dtype), terms, 0.0)
 
     def add(acc, t):
         return acc + t, None
@@ -66,7 +71,40 @@ def ig_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     """IG criterion ``J = sum_{i=1..H} det(G_i)``, ``G_i = G_{i-1} + F(d_i)`` (eqs. 25-28, 32).
 
     Maximised. Independent of ``cov`` (the FIM depends on geometry only).
+    Written on the scalar entries of the symmetric 2x2 matrices (no stacking or
+    generic ``det``), so that under ``vmap`` the whole rollout and its gradient
+    fuse into a few elementwise loops.
     """
+    del cov
+    T, g = params.dt, params.g
+    tx, ty, tvx, tvy = mean[0], mean[1], mean[2], mean[3]
+    idx = jnp.arange(1, actions.shape[0] + 1)
+    horizon = jnp.asarray(horizon, idx.dtype)
+
+    def step(carry, inp):
+        x, y, v, th, tx, ty, G00, G01, G11, J = carry
+        u, i = inp
+        # eq. (1): position from the pre-update speed and heading
+        x, y, v, th = (
+            x + v * T * jnp.cos(th),
+            y + v * T * jnp.sin(th),
+            jnp.clip(v + u[0] * T, params.v_min, params.v_max),
+            th + g * T * jnp.tan(u[1]) / v,
+        )
+        tx, ty = tx + T * tvx, ty + T * tvy  # mu_i = A mu_{i-1}
+        F00, F01, F11 = fisher_entries(tx - x, ty - y, params)
+        G00, G01, G11 = G00 + F00, G01 + F01, G11 + F11  # eq. (25)
+        J = J + jnp.where(i <= horizon, G00 * G11 - G01 * G01, 0.0)
+        return (x, y, v, th, tx, ty, G00, G01, G11, J), None
+
+    zero = jnp.zeros((), mean.dtype)
+    init = (uav_state[0], uav_state[1], uav_state[2], uav_state[3], tx, ty, zero, zero, zero, zero)
+    carry, _ = jax.lax.scan(step, init, (actions, idx))
+    return carry[-1]
+
+
+def ig_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
+    """:func:`ig_objective` written with 2x2 matrices (a readable cross-check)."""
     del cov
     d = nominal_offsets(actions, mean, uav_state, params)
     F = jax.vmap(fisher_information, in_axes=(0, None))(d, params)
@@ -83,15 +121,76 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     """KF criterion ``J = sum_{i=1..H} tr(P_i)`` (eq. 19). Minimised.
 
     ``P_i = ((A P_{i-1} A^T + Q)^{-1} + H^T R(d_i)^{-1} H)^{-1}``, ``P_0 = P_k``,
-    computed in the equivalent Joseph covariance form (no 4x4 inverses).
+    computed in the equivalent covariance form ``P - P H^T S^-1 H P``,
+    ``S = H P H^T + R`` (no 4x4 inverses), on the ten distinct entries of the
+    symmetric ``P`` so that the rollout fuses under ``vmap`` (see
+    :func:`kf_objective_matrix` for the matrix form).
     """
+    T, g = params.dt, params.g
+    q = params.q_filter
+    q3, q2, q1 = q * T**3 / 3, q * T**2 / 2, q * T  # Q(q) blocks
+    idx = jnp.arange(1, actions.shape[0] + 1)
+    horizon = jnp.asarray(horizon, idx.dtype)
+    P = symmetrize(cov)
+    P0 = (P[0, 0], P[0, 1], P[0, 2], P[0, 3], P[1, 1], P[1, 2], P[1, 3], P[2, 2], P[2, 3], P[3, 3])
+
+    def step(carry, inp):
+        x, y, v, th, tx, ty, Pe, J = carry
+        u, i = inp
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = Pe
+        x, y, v, th = (
+            x + v * T * jnp.cos(th),
+            y + v * T * jnp.sin(th),
+            jnp.clip(v + u[0] * T, params.v_min, params.v_max),
+            th + g * T * jnp.tan(u[1]) / v,
+        )
+        tx, ty = tx + T * mean[2], ty + T * mean[3]
+        # predict: A P A^T + Q with A = [[I, T I], [0, I]]
+        p00, p01, p11, p02, p03, p12, p13, p22, p33 = (
+            p00 + 2 * T * p02 + T * T * p22 + q3,
+            p01 + T * (p03 + p12) + T * T * p23,
+            p11 + 2 * T * p13 + T * T * p33 + q3,
+            p02 + T * p22 + q2,
+            p03 + T * p23,
+            p12 + T * p23,
+            p13 + T * p33 + q2,
+            p22 + q1,
+            p33 + q1,
+        )
+        # update with R(d_i): P - M S^-1 M^T, M = P H^T (rows m_i = (P_i0, P_i1))
+        R00, R01, R11 = predicted_cov_entries(tx - x, ty - y, params)
+        s00, s01, s11 = p00 + R00, p01 + R01, p11 + R11
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        m = ((p00, p01), (p01, p11), (p02, p12), (p03, p13))
+        w = tuple((a * i00 + b * i01, a * i01 + b * i11) for a, b in m)  # M S^-1
+
+        def dP(i, j):
+            return w[i][0] * m[j][0] + w[i][1] * m[j][1]
+
+        Pe = (
+            p00 - dP(0, 0), p01 - dP(0, 1), p02 - dP(0, 2), p03 - dP(0, 3),
+            p11 - dP(1, 1), p12 - dP(1, 2), p13 - dP(1, 3),
+            p22 - dP(2, 2), p23 - dP(2, 3), p33 - dP(3, 3),
+        )
+        tr = Pe[0] + Pe[4] + Pe[7] + Pe[9]
+        J = J + jnp.where(i <= horizon, tr, 0.0)
+        return (x, y, v, th, tx, ty, Pe, J), None
+
+    zero = jnp.zeros((), mean.dtype)
+    init = (uav_state[0], uav_state[1], uav_state[2], uav_state[3], mean[0], mean[1], P0, zero)
+    carry, _ = jax.lax.scan(step, init, (actions, idx))
+    return carry[-1]
+
+
+def kf_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
+    """:func:`kf_objective` written with 4x4 matrices (a readable cross-check)."""
     d = nominal_offsets(actions, mean, uav_state, params)
     A = transition_matrix(params.dt)
     Q = process_noise(params.q_filter, params.dt)
 
     def step(P, di):
-        P = symmetrize(A @ P @ A.T + Q)
-        _, P = linear_update(jnp.zeros(4, P.dtype), P, jnp.zeros(2, P.dtype), predicted_cov(di, params))
+        P = covariance_update(symmetrize(A @ P @ A.T + Q), predicted_cov(di, params))
         return P, jnp.trace(P)
 
     _, traces = jax.lax.scan(step, cov, d)
