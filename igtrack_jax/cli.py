@@ -237,6 +237,10 @@ def cmd_plan(args, t_start: float) -> int:
 
 # --------------------------------------------------------------------------- run
 
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
 RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
 
 
@@ -273,7 +277,8 @@ def cmd_run(args, t_start: float) -> int:
     if not args.quiet:
         dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
         print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
-              f"H = {settings.horizon}, {settings.trials} trials x {settings.steps} steps, "
+              f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
+              f"{_plural(settings.steps, 'step')}, "
               f"seed {settings.seed}")
         print(f"  wrote {summary_path} and {npz_path}")
         print(f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
