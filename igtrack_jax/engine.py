@@ -25,12 +25,16 @@ class RunOutput(NamedTuple):
 
     ``decision_time_s`` is the closed loop's wall time divided by the number of
     decisions (it includes the filter and simulation, a few percent of the work).
+    ``compile_time_s`` is the compile time of the executable that ran;
+    ``compiled_now`` is False when it came from the cache (same shapes and
+    config earlier in this process), so no compilation happened in this call.
     """
 
     trajectory: Trajectory
     compile_time_s: float
     run_time_s: float
     decisions: int
+    compiled_now: bool = True
 
     @property
     def decision_time_s(self) -> float:
@@ -44,27 +48,35 @@ def _signature(fn, args, config):
 
 
 def compiled(fn, args, config: Config):
-    """AOT-compile ``fn(*args, config=config)``; returns ``(executable, compile_s)``.
+    """AOT-compile ``fn(*args, config=config)``.
 
-    A second call with the same shapes and config returns the cached
-    executable and a compile time of 0.
+    Returns ``(executable, compile_s, compiled_now)``; a second call with the
+    same shapes and config returns the cached executable, its original compile
+    time and ``compiled_now = False``.
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
-        return _COMPILED[key], 0.0
+        exe, dt = _COMPILED[key]
+        return exe, dt, False
     t0 = time.perf_counter()
     exe = fn.lower(*args, config=config).compile()
     dt = time.perf_counter() - t0
-    _COMPILED[key] = exe
-    return exe, dt
+    _COMPILED[key] = (exe, dt)
+    return exe, dt, True
+
+
+def _as_arrays(tree):
+    """Leaves as JAX arrays (``Params()`` defaults are Python floats)."""
+    return jax.tree.map(jnp.asarray, tree)
 
 
 def _run(fn, args, config, decisions) -> RunOutput:
-    exe, compile_s = compiled(fn, args, config)
+    args = _as_arrays(args)
+    exe, compile_s, now = compiled(fn, args, config)
     t0 = time.perf_counter()
     out = jax.block_until_ready(exe(*args))
     run_s = time.perf_counter() - t0
-    return RunOutput(jax.tree.map(np.asarray, out), compile_s, run_s, decisions)
+    return RunOutput(jax.tree.map(np.asarray, out), compile_s, run_s, decisions, now)
 
 
 def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,

@@ -79,7 +79,7 @@ from igtrack_jax.config import (
 )
 from igtrack_jax.io import write_figure, write_json, write_npz, write_text
 from igtrack_jax.params import Config
-from igtrack_jax.planner import BANK_STARTS, plan
+from igtrack_jax.planner import plan, resolved_newton_iterations
 
 __all__ = ["table2", "sweep", "paper_table2", "machine_info", "TABLE2_OBJECTIVES",
            "LATENCY_CALLS", "LATENCY_WARMUP", "CONFIDENCE"]
@@ -146,14 +146,16 @@ def _config_dict(config: Config) -> dict[str, Any]:
         "objective": config.objective, "filter": config.filter,
         "max_horizon": config.max_horizon, "trials": config.trials, "steps": config.steps,
         "iterations": config.iterations, "learning_rate": config.learning_rate,
-        "final_lr_fraction": config.final_lr_fraction, "starts": 1 + len(BANK_STARTS),
+        "final_lr_fraction": config.final_lr_fraction, "starts": 1 + len(config.bank_starts),
+        "newton_iterations": resolved_newton_iterations(config), "planner_dtype": config.planner_dtype,
     }
 
 
 def _planner_dict(config: Config) -> dict[str, Any]:
     d = _config_dict(config)
     return {k: d[k] for k in ("filter", "iterations", "learning_rate",
-                              "final_lr_fraction", "starts")}
+                              "final_lr_fraction", "starts", "newton_iterations",
+                              "planner_dtype")}
 
 
 def _progress(total: int, desc: str, quiet: bool):
@@ -407,9 +409,9 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         f"(belief of trial {s['latency']['belief']['trial']}, step "
         f"{s['latency']['belief']['step']}). The paper's figures (MATLAB R2016b, "
         "fmincon) are the mean of its ten rows with their [min, max]. Compile: the "
-        "closed loop's compile time; 0.0 means the executable of an earlier cell was "
-        "reused (the group parameters are traced, so the four groups share one "
-        "executable per objective).",
+        "compile time of the closed loop's executable; the group parameters are traced, "
+        "so the four groups share one executable per objective (compiled once, for "
+        "the first group, and reused).",
         "",
         "| group | objective | error [m]: ours, mean [95% CI] | error [m]: paper, mean [range] "
         "| decision time [ms]: ours, batched (amortised) | ours, single decision "
@@ -651,8 +653,8 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             f"compile {b['compile_time_s']:.1f} s, run {b['run_time_s']:.2f} s"
             + (f"; largest |error| difference from the separate runs: {diff:.2g} m."
                if diff is not None else ".")
-            + " Compile 0.0 s: an executable compiled earlier (same shapes and config) "
-            "was reused.",
+            + " Compile times are those of each executable; one compiled earlier in the "
+            "process (same shapes and config) is reused, not recompiled.",
             "",
             f"| horizon H | avg error [m], mean [{int(100 * s['confidence'])}% CI] "
             "| final-step RMSE [m] | decision time per step [ms] | compile [s] |",

@@ -198,24 +198,37 @@ def kf_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) 
 
 
 class Objective(NamedTuple):
-    """A registered objective: the SPEC value function and its sense."""
+    """A registered objective: the SPEC value function, its sense, and how many
+    projected-Newton polish iterations the planner gives it by default (0 for
+    smooth landscapes that Adam alone solves; see ``planner._newton_polish``)."""
 
     fn: Callable
     maximize: bool
     description: str
+    newton_iterations: int = 0
 
 
 OBJECTIVES: dict[str, Objective] = {}
 
 
-def register(name: str, fn: Callable, *, maximize: bool, description: str = "") -> None:
-    """Add an objective to :data:`OBJECTIVES` (see the module docstring for ``fn``)."""
-    OBJECTIVES[name] = Objective(fn, maximize, description)
+def register(name: str, fn: Callable, *, maximize: bool, description: str = "",
+             newton_iterations: int = 0) -> None:
+    """Add an objective to :data:`OBJECTIVES` (see the module docstring for ``fn``).
+
+    Names are never re-bound: compiled programs are cached by name (it is part
+    of the static :class:`~igtrack_jax.params.Config`), so replacing the
+    function behind a name would silently keep running the old one.
+    """
+    if name in OBJECTIVES:
+        raise ValueError(f"objective: {name!r} is already registered; choose a new name")
+    OBJECTIVES[name] = Objective(fn, maximize, description, int(newton_iterations))
 
 
-register("ig", ig_objective, maximize=True,
+# The IG landscape has narrow ridges (a pass within ~eps of the predicted target
+# makes det G spike) that Adam's fixed-size steps miss: polish with Newton.
+register("ig", ig_objective, maximize=True, newton_iterations=6,
          description="sum of determinants of the cumulative FIM (eq. 28, 32)")
-register("kf", kf_objective, maximize=False,
+register("kf", kf_objective, maximize=False, newton_iterations=0,
          description="sum of traces of the predicted KF covariance (eq. 19)")
 
 
@@ -233,7 +246,7 @@ def planning_loss(name: str) -> Callable:
 
     ``-log J`` for a maximised objective, ``log J`` for a minimised one: a
     monotone transform, so the optimum is unchanged, but the IG value, which
-    falls like ``r^-6`` with distance, becomes well scaled for gradient steps.
+    falls like ``r^-6`` (``r^-4`` beyond ``1/(sqrt(8) sigma_r)``) with distance, becomes well scaled for gradient steps.
     ``J`` is floored at the smallest normal float so the log is finite.
     """
     obj = get_objective(name)

@@ -89,6 +89,14 @@ class Config:
       iterations: projected-Adam iterations per start.
       learning_rate: initial Adam step on the normalised actions (box = [-1, 1]).
       final_lr_fraction: the cosine schedule decays to ``learning_rate * this``.
+      polish: how many of the best Adam results get Newton refinement.
+      newton_iterations: projected damped-Newton iterations per polished result;
+        ``None`` takes the objective's registered default (6 for ``ig``, 0 for ``kf``).
+      planner_dtype: dtype of the planner's search (``"float32"`` or
+        ``"float64"``); the filter, the decision among candidates and every
+        reported value stay in the input dtype (float64).
+      bank_starts: constant bank fractions (of ``bank_max``, zero acceleration)
+        used as starts besides the warm start.
     """
 
     objective: str = "ig"
@@ -96,9 +104,17 @@ class Config:
     max_horizon: int = 6
     trials: int = 200
     steps: int = 100
-    iterations: int = 40
+    iterations: int = 20
     learning_rate: float = 0.3
     final_lr_fraction: float = 0.02
+    polish: int = 1
+    newton_iterations: int | None = None
+    planner_dtype: str = "float64"
+    bank_starts: tuple = (0.0, 1.0, -1.0, 0.5, -0.5)
+
+    def __post_init__(self):
+        # keep the dataclass hashable (it is a static jit argument)
+        object.__setattr__(self, "bank_starts", tuple(float(b) for b in self.bank_starts))
 
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)

@@ -17,14 +17,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from igtrack_jax.objectives import planning_loss
+from igtrack_jax.objectives import get_objective, planning_loss
 from igtrack_jax.params import Config, Params
 
 Array = jnp.ndarray
-
-#: Constant bank fractions of the fixed starts (besides the warm start):
-#: straight, hard left/right, half left/right (acceleration 0).
-BANK_STARTS = (0.0, 1.0, -1.0, 0.5, -0.5)
 
 
 class PlanResult(NamedTuple):
@@ -47,15 +43,15 @@ def action_scale(params: Params) -> Array:
     return jnp.stack([params.accel_max, params.bank_max])
 
 
-def starts(warm: Array, horizon: Array, params: Params) -> Array:
-    """Starting sequences, normalised, shape ``(1 + len(BANK_STARTS), H_max, 2)``.
+def starts(warm: Array, params: Params, bank_starts=Config.bank_starts) -> Array:
+    """Starting sequences, normalised, shape ``(1 + len(bank_starts), H_max, 2)``.
 
-    The first is the warm start (clipped into the box), then constant bank
-    fractions :data:`BANK_STARTS` at zero acceleration.
+    The first is the warm start (clipped into the box), then the constant bank
+    fractions ``bank_starts`` (``Config.bank_starts``) at zero acceleration.
     """
     x_warm = jnp.clip(warm / action_scale(params), -1.0, 1.0)
     fixed = jnp.stack(
-        [jnp.broadcast_to(jnp.array([0.0, b], warm.dtype), warm.shape) for b in BANK_STARTS]
+        [jnp.broadcast_to(jnp.array([0.0, b], warm.dtype), warm.shape) for b in bank_starts]
     )
     return jnp.concatenate([x_warm[None], fixed], axis=0)
 
@@ -108,23 +104,102 @@ def _solve_from(x0, loss_x, optimizer, iterations):
     )
 
 
+def _newton_polish(x0, loss0, J0, loss_x, iterations):
+    """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
+
+    Adam's fixed-size steps cannot climb the narrow ridges of the IG objective
+    (a pass within ~eps of the predicted target makes ``det G`` spike), so the
+    best Adam iterates are refined with exact second-order steps (as SQP
+    would): per iteration, the gradient ``g`` and Hessian ``B`` of the loss
+    (``jax.hessian``), the variables held at a bound by the gradient are
+    frozen (projected Newton, Bertsekas 1982), ``(B_free + lam I) p = -g_free``
+    is solved, ``x + p`` is projected onto the box and accepted only if the loss
+    decreases; ``lam`` shrinks 4x on success and grows 4x on failure, so the
+    loss never increases and an indefinite ``B`` is handled by damping.
+    """
+    n = x0.size
+    shape = x0.shape
+    flat_loss = lambda z: loss_x(z.reshape(shape))[0]  # noqa: E731
+    grad_fn = jax.grad(flat_loss)
+    hess_fn = jax.hessian(flat_loss)
+    eye = jnp.eye(n, dtype=x0.dtype)
+
+    def step(carry, _):
+        x, loss, J, lam = carry
+        g, B = grad_fn(x), hess_fn(x)
+        held = ((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0))
+        free = ~held
+        Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
+        A = Bf + jnp.diag(jnp.where(free, lam, 1.0))
+        p = jnp.linalg.solve(A, -jnp.where(free, g, 0.0))
+        x_new = jnp.clip(x + p, -1.0, 1.0)
+        loss_new, J_new = loss_x(x_new.reshape(shape))
+        ok = loss_new < loss  # False for NaN too
+        return (
+            jnp.where(ok, x_new, x),
+            jnp.where(ok, loss_new, loss),
+            jnp.where(ok, J_new, J),
+            jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10),
+        ), None
+
+    lam0 = jnp.ones((), x0.dtype)
+    (x, loss, J, _), _ = jax.lax.scan(step, (x0.ravel(), loss0, J0, lam0), None, length=iterations)
+    return x.reshape(shape), loss, J
+
+
+def resolved_newton_iterations(config: Config) -> int:
+    """``config.newton_iterations``, or the objective's registered default if ``None``."""
+    if config.newton_iterations is None:
+        return get_objective(config.objective).newton_iterations
+    return int(config.newton_iterations)
+
+
 def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
-    """One decision (pure, unjitted; ``vmap`` it for many). See :func:`plan`."""
+    """One decision (pure, unjitted; ``vmap`` it for many). See :func:`plan`.
+
+    Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
+    damped Newton (:func:`_newton_polish`) on the ``config.polish`` best Adam
+    results. Both stages run in ``config.planner_dtype`` (float32 by default:
+    twice the SIMD width; the search needs no more). The decision itself is
+    made in the inputs' dtype (float64): the starts and the refined
+    candidates are re-evaluated exactly and the best wins, ties going to the
+    earliest (a start before its refinement, the warm start first), so the
+    result is never worse than a start and a constant objective (``H = 1``)
+    returns the warm start (SPEC section 2). ``value`` is the exact SPEC ``J``.
+    """
     loss = planning_loss(config.objective)
+    newton_iterations = resolved_newton_iterations(config)
     scale = action_scale(params)
 
-    def loss_x(x):
+    def loss_exact(x):
         return loss(x * scale, mean, cov, uav_state, horizon, params)
 
+    dt = jnp.dtype(config.planner_dtype)
+    cast = lambda t: jax.tree.map(lambda a: jnp.asarray(a).astype(dt), t)  # noqa: E731
+    mean_s, cov_s, uav_s, params_s = cast((mean, cov, uav_state, params))
+    scale_s = action_scale(params_s)
+
+    def loss_x(x):
+        return loss(x * scale_s, mean_s, cov_s, uav_s, horizon, params_s)
+
     optimizer = make_optimizer(config)
-    x0s = starts(warm, horizon, params)
-    best_x, best_loss, best_J, J0 = jax.vmap(
+    x0s = starts(warm, params, config.bank_starts)
+    best_x, best_loss, best_J, _ = jax.vmap(
         lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
-    )(x0s)
-    # argmin returns the first minimiser: with a constant objective (H = 1)
-    # that is the warm start (SPEC section 2).
-    k = jnp.argmin(best_loss)
-    return PlanResult(best_x[k] * scale, best_J[k], J0)
+    )(x0s.astype(dt))
+    if config.polish > 0 and newton_iterations > 0:
+        m = min(config.polish, best_loss.shape[0])
+        _, top = jax.lax.top_k(-best_loss, m)
+        px, pl, pJ = jax.vmap(
+            lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations)
+        )(best_x[top], best_loss[top], best_J[top])
+        best_x = best_x.at[top].set(px)
+    # Exact decision among starts (first) and refined candidates.
+    cands = jnp.concatenate([x0s, best_x.astype(x0s.dtype)], axis=0)
+    cand_loss, cand_J = jax.vmap(loss_exact)(cands)
+    cand_loss = jnp.where(jnp.isnan(cand_loss), jnp.inf, cand_loss)
+    k = jnp.argmin(cand_loss)  # first minimiser
+    return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
 
 
 def _plan(mean, cov, uav_state, warm, horizon, params, config):
