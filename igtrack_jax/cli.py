@@ -314,6 +314,7 @@ def cmd_table2(args, t_start: float) -> int:
     out_dir = prepare_out_dir(args.out)
     experiments.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
                        seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet)
+    _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
 
@@ -330,6 +331,7 @@ def cmd_sweep(args, t_start: float) -> int:
     experiments.sweep(out_dir, horizons=horizons, trials=counts["trials"],
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet)
+    _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
 
 
@@ -339,8 +341,25 @@ def cmd_bench(args, t_start: float) -> int:
     if bench is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
+    result = bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
+    fmt = getattr(bench, "format_summary", None)
+    if not args.quiet and callable(fmt) and isinstance(result, dict):
+        print(fmt(result))
+    _report(out_dir, None, args.quiet, t_start)
     return 0
+
+
+def _report(out_dir, markdown: str | None, quiet: bool, t_start: float) -> None:
+    """Print a study's Markdown table (if any) and the files it wrote, unless quiet."""
+    if quiet:
+        return
+    out_dir = Path(out_dir)
+    md = out_dir / markdown if markdown else None
+    if md is not None and md.is_file():
+        print(md.read_text())
+    files = sorted(p.name for p in out_dir.iterdir() if p.is_file()) if out_dir.is_dir() else []
+    if files:
+        print(f"wrote {', '.join(files)} to {out_dir} in {time.perf_counter() - t_start:.1f} s")
 
 
 # --------------------------------------------------------------------------- entry

@@ -110,7 +110,7 @@ class Config:
     polish: int = 1
     newton_iterations: int | None = None
     planner_dtype: str = "float64"
-    bank_starts: tuple = (0.0, 1.0, -1.0, 0.5, -0.5)
+    bank_starts: tuple = (0.0, 1.0, -1.0)
 
     def __post_init__(self):
         # keep the dataclass hashable (it is a static jit argument)

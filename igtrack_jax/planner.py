@@ -111,29 +111,39 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
     (a pass within ~eps of the predicted target makes ``det G`` spike), so the
     best Adam iterates are refined with exact second-order steps (as SQP
     would): per iteration, the gradient ``g`` and Hessian ``B`` of the loss
-    (``jax.hessian``), the variables held at a bound by the gradient are
+    (forward-over-reverse ``jax.jacfwd`` of ``jax.grad``), the variables held at a bound by the gradient are
     frozen (projected Newton, Bertsekas 1982), ``(B_free + lam I) p = -g_free``
     is solved, ``x + p`` is projected onto the box and accepted only if the loss
     decreases; ``lam`` shrinks 4x on success and grows 4x on failure, so the
     loss never increases and an indefinite ``B`` is handled by damping.
+    The last action row is left out: it affects no term (SPEC section 2).
     """
-    n = x0.size
     shape = x0.shape
-    flat_loss = lambda z: loss_x(z.reshape(shape))[0]  # noqa: E731
+    last = x0[-1:]
+
+    def full(z):
+        return jnp.concatenate([z.reshape(shape[0] - 1, shape[1]), last], axis=0)
+
+    flat_loss = lambda z: loss_x(full(z))[0]  # noqa: E731
     grad_fn = jax.grad(flat_loss)
-    hess_fn = jax.hessian(flat_loss)
-    eye = jnp.eye(n, dtype=x0.dtype)
+
+    def grad_and_hessian(z):
+        # forward-over-reverse: the Hessian and (as aux) the gradient in one pass
+        g = grad_fn(z)
+        return g, g
+
+    hess_fn = jax.jacfwd(grad_and_hessian, has_aux=True)
 
     def step(carry, _):
         x, loss, J, lam = carry
-        g, B = grad_fn(x), hess_fn(x)
+        B, g = hess_fn(x)
         held = ((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0))
         free = ~held
         Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
         A = Bf + jnp.diag(jnp.where(free, lam, 1.0))
         p = jnp.linalg.solve(A, -jnp.where(free, g, 0.0))
         x_new = jnp.clip(x + p, -1.0, 1.0)
-        loss_new, J_new = loss_x(x_new.reshape(shape))
+        loss_new, J_new = loss_x(full(x_new))
         ok = loss_new < loss  # False for NaN too
         return (
             jnp.where(ok, x_new, x),
@@ -143,8 +153,9 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
         ), None
 
     lam0 = jnp.ones((), x0.dtype)
-    (x, loss, J, _), _ = jax.lax.scan(step, (x0.ravel(), loss0, J0, lam0), None, length=iterations)
-    return x.reshape(shape), loss, J
+    (z, loss, J, _), _ = jax.lax.scan(step, (x0[:-1].ravel(), loss0, J0, lam0), None,
+                                      length=iterations)
+    return full(z), loss, J
 
 
 def resolved_newton_iterations(config: Config) -> int:
@@ -187,7 +198,7 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     best_x, best_loss, best_J, _ = jax.vmap(
         lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
     )(x0s.astype(dt))
-    if config.polish > 0 and newton_iterations > 0:
+    if config.polish > 0 and newton_iterations > 0 and warm.shape[0] > 1:
         m = min(config.polish, best_loss.shape[0])
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
