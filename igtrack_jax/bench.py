@@ -534,6 +534,47 @@ def _cost_ratios(eng, lat, evals) -> dict[str, Any]:
     }
 
 
+#: Planner ablations of the breakdown (section 6): name -> Config changes. Each
+#: adds one stage to the previous, so the differences are the stages' costs.
+BREAKDOWN = (
+    ("filter, simulation and exact selection of the starts",
+     dict(iterations=0, newton_iterations=0)),
+    ("+ projected Adam (all starts)", dict(newton_iterations=0)),
+    ("+ Newton polish (the default planner)", dict()),
+)
+#: The float32 search (``Config.planner_dtype``), an opt-in speed mode.
+SPEED_MODE = ("default planner, float32 search", dict(planner_dtype="float32"))
+
+
+def _breakdown(sizes: Sizes, eng: dict, objectives: Sequence[str], speed_mode: bool,
+               bar) -> dict[str, Any]:
+    """Where a decision's time goes: the engine (group I, ``sizes.trials x steps``)
+    with the planner's stages added one by one, warm runs, compile apart."""
+    scenario, params = scenarios.group_scenario(GROUP), scenarios.group_params(GROUP)
+    out: dict[str, Any] = {}
+    for o in objectives:
+        rows = []
+        variants = list(BREAKDOWN) + ([SPEED_MODE] if speed_mode else [])
+        for name, changes in variants:
+            bar.set_postfix_str(f"breakdown {o}: {name}")
+            if not changes and o in eng:  # the default planner: section 1's run
+                t, c = eng[o]["decision_time_s"], eng[o]["compile_time_s"]
+            else:
+                config = _engine_config(o, sizes.trials, sizes.steps, HORIZON).replace(**changes)
+                first = engine.run(scenario, params, config, seed=SEED)
+                warm = engine.run(scenario, params, config, seed=SEED)
+                t, c = warm.decision_time_s, first.compile_time_s
+            rows.append({"stage": name, "changes": changes, "decision_time_s": float(t),
+                         "compile_time_s": float(c)})
+        base = 0.0
+        for row in rows[:len(BREAKDOWN)]:
+            row["stage_time_s"] = row["decision_time_s"] - base
+            base = row["decision_time_s"]
+        out[o] = rows
+        bar.update(1)
+    return out
+
+
 def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
     eng, lat, ref, sc = (result["engine"], result["latency"], result["reference"],
                          result["scaling"])
@@ -595,7 +636,8 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
     rng = np.random.default_rng(SEED)
     cache: dict = {}
     n_scaling = len(sizes.scaling_trials) + len(sizes.scaling_horizons)
-    stages = 2 + 2 + 2 + n_scaling + 1
+    breakdown_objectives = ("ig",) if quick and _sizes is None else OBJECTIVE_NAMES
+    stages = 2 + 2 + 2 + n_scaling + 1 + len(breakdown_objectives)
     bar = tqdm(total=stages, desc="igtrack bench", unit="stage", leave=False,
                disable=bool(quiet) or not sys.stderr.isatty())
     try:
@@ -618,6 +660,8 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
         evals = _objective_costs(eng["ig"]["_trajectory"], sizes.objective_batch,
                                  sizes.objective_repeats, rng)
         bar.update(1)
+        breakdown = _breakdown(sizes, eng, breakdown_objectives,
+                               speed_mode=not quick and _sizes is None, bar=bar)
     finally:
         bar.close()
 
@@ -639,6 +683,7 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
         "reference": ref,
         "scaling": scaling,
         "objective_evaluation": evals,
+        "breakdown": breakdown,
     }
     result["cost_ratio"] = _cost_ratios(engine_out, lat, evals)
     result["targets"] = _targets(result)
@@ -819,6 +864,17 @@ def _markdown(r: dict[str, Any]) -> str:
           "", f"Objective evaluations: a batch of {ev['batch']} random action sequences on one "
           "closed-loop belief, `jit(vmap(value_and_grad(objective)))` and `jit(vmap(objective))`, "
           f"median of {ev['repeats']} calls.", ""]
+    L += ["## 6. Where a decision's time goes (planner stages added one by one)", "",
+          f"Group {r['group']}, H = {r['horizon']}, the section-1 sizes; warm runs, time per "
+          "decision of the whole closed loop. *Stage* is the difference from the row above.",
+          "", "| objective | planner | time per decision [ms] | stage [ms] | compile [s] |",
+          "|---|---|---|---|---|"]
+    for o, rows in r.get("breakdown", {}).items():
+        for row in rows:
+            stage = _ms(row["stage_time_s"]) if "stage_time_s" in row else "-"
+            L.append(f"| {o} | {row['stage']} | {_ms(row['decision_time_s'])} | {stage} | "
+                     f"{row['compile_time_s']:.1f} |")
+    L.append("")
     return "\n".join(L)
 
 

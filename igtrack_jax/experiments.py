@@ -79,6 +79,7 @@ from igtrack_jax.config import (
 )
 from igtrack_jax.io import write_figure, write_json, write_npz, write_text
 from igtrack_jax.params import Config
+from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.planner import plan, resolved_newton_iterations
 
 __all__ = ["table2", "sweep", "paper_table2", "machine_info", "TABLE2_OBJECTIVES",
@@ -390,7 +391,10 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
         f"Python {m['python']}, jax {m['jax_version']}, device {m['device']}",
         f"- dtype: {s['dtype']}",
         f"- planner: filter {p['filter']}, {p['starts']} starts x {p['iterations']} "
-        f"projected-Adam iterations, learning rate {p['learning_rate']:g}",
+        f"projected-Adam iterations (learning rate {p['learning_rate']:g}), then a "
+        f"projected-Newton polish of the best start ("
+        + ", ".join(f"{name}: {o.newton_iterations} iterations" for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
+        + f"); search dtype {p.get('planner_dtype', 'float64')}",
         f"- igtrack_jax {result['version']}",
         "",
     ]

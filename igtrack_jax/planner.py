@@ -1,10 +1,18 @@
-"""Receding-horizon planner: multi-start projected Adam on the action box (Algorithm 1).
+"""Receding-horizon planner: multi-start projected gradient search on the action box
+(Algorithm 1).
 
 The decision variables are the normalised actions ``x = u / (accel_max, bank_max)``
-in the box ``[-1, 1]^(H_max x 2)``. Each start runs a fixed number of
-``optax.adam`` steps with a cosine-decayed learning rate, each followed by
-``optax.projections.projection_box``; the best iterate of every start is
-kept (so the result is never worse than any start), and the best start wins.
+in the box ``[-1, 1]^(H_max x 2)``. Three stages, all with static iteration counts:
+
+1. every start (the warm start, straight, hard left, hard right) runs
+   ``Config.iterations`` ``optax.adam`` steps with a cosine-decayed learning rate,
+   each followed by ``optax.projections.projection_box``; the best iterate is kept;
+2. the best result is refined by projected damped Newton steps
+   (:func:`_newton_polish`; the objective's registered default: 6 for ``ig``,
+   whose ridges Adam misses, 0 for ``kf``);
+3. the starts and the refined candidates are re-evaluated exactly and the best
+   wins (ties to the earliest), so the result is never worse than any start.
+
 The loss is the monotone transform of :func:`~igtrack_jax.objectives.planning_loss`;
 the reported value is the SPEC value ``J``.
 """
@@ -104,6 +112,29 @@ def _solve_from(x0, loss_x, optimizer, iterations):
     )
 
 
+def _solve_in_order(A: Array, b: Array) -> Array:
+    """``A^-1 b`` by Gauss-Jordan elimination in a fixed pivot order, no pivoting.
+
+    Used instead of ``jnp.linalg.solve`` (LAPACK LU) on purpose: LAPACK's
+    recursive blocking depends on the matrix size, so a masked horizon
+    (trailing inert variables, block ``lam I``) would round differently from a
+    separate run at that horizon, and the chaotic closed loop would amplify the
+    difference. Here every operation is elementwise in a fixed order and inert
+    trailing variables contribute exact zeros, so sweeps stay bit-identical.
+    ``A`` is the damped Newton matrix; a bad pivot yields a non-finite step,
+    which the caller rejects (and then raises the damping).
+    """
+    n = A.shape[0]
+    M = jnp.concatenate([A, b[:, None]], axis=1)
+
+    def eliminate(k, M):
+        row = M[k] / M[k, k]
+        M = M - M[:, k][:, None] * row[None, :]
+        return M.at[k].set(row)
+
+    return jax.lax.fori_loop(0, n, eliminate, M)[:, n]
+
+
 def _newton_polish(x0, loss0, J0, loss_x, iterations):
     """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
 
@@ -141,7 +172,8 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
         free = ~held
         Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
         A = Bf + jnp.diag(jnp.where(free, lam, 1.0))
-        p = jnp.linalg.solve(A, -jnp.where(free, g, 0.0))
+        p = _solve_in_order(A, -jnp.where(free, g, 0.0))
+        p = jnp.where(jnp.all(jnp.isfinite(p)), p, 0.0)  # a failed solve: no step
         x_new = jnp.clip(x + p, -1.0, 1.0)
         loss_new, J_new = loss_x(full(x_new))
         ok = loss_new < loss  # False for NaN too
@@ -170,8 +202,8 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
     damped Newton (:func:`_newton_polish`) on the ``config.polish`` best Adam
-    results. Both stages run in ``config.planner_dtype`` (float32 by default:
-    twice the SIMD width; the search needs no more). The decision itself is
+    results. Both stages run in ``config.planner_dtype`` (float64 by default;
+    float32 is an opt-in speed mode with twice the SIMD width). The decision itself is
     made in the inputs' dtype (float64): the starts and the refined
     candidates are re-evaluated exactly and the best wins, ties going to the
     earliest (a start before its refinement, the warm start first), so the

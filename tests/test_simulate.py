@@ -120,3 +120,17 @@ def test_group_one_tracks_within_10m(group_one):
     v = traj.uav[..., 2]
     assert np.all((v >= float(params.v_min)) & (v <= float(params.v_max)))
     assert np.all(np.isfinite(traj.plan_value)) and np.all(traj.plan_value > 0)
+
+
+def test_masked_horizon_is_bit_identical_over_a_long_run(group_one):
+    """The acceptance run (max_horizon 6, 16 x 60) repeated inside a grid compiled with
+    max_horizon 9 and a traced horizon of 6: bit-identical (tolerance 0). Sixty closed-loop
+    steps amplify any rounding difference (e.g. a size-dependent linear solve in the
+    Newton polish) into visibly different paths, so this guards the one-compile sweep."""
+    obj, params, traj = group_one
+    config = ACCEPT.replace(objective=obj, max_horizon=9)
+    grid = run_grid(trial_keys(0, config.trials), stack([group_scenario("I")]),
+                    stack([params]), jnp.asarray([6]), config=config)
+    for name in ("truth", "estimate", "uav", "actions", "error", "plan_value"):
+        np.testing.assert_array_equal(np.asarray(getattr(grid, name))[0], getattr(traj, name),
+                                      err_msg=name)
