@@ -108,6 +108,7 @@ def _solve_from(x0, loss_x, optimizer, iterations):
         jnp.where(better, x, best_x),
         jnp.where(better, loss_last, best_loss),
         jnp.where(better, J_last, best_J),
+        loss0,
         J0,
     )
 
@@ -227,7 +228,7 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
 
     optimizer = make_optimizer(config)
     x0s = starts(warm, params, config.bank_starts)
-    best_x, best_loss, best_J, _ = jax.vmap(
+    best_x, best_loss, best_J, loss0, J0 = jax.vmap(
         lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
     )(x0s.astype(dt))
     if config.polish > 0 and newton_iterations > 0 and warm.shape[0] > 1:
@@ -237,9 +238,15 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
             lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations)
         )(best_x[top], best_loss[top], best_J[top])
         best_x = best_x.at[top].set(px)
+        best_loss, best_J = best_loss.at[top].set(pl), best_J.at[top].set(pJ)
     # Exact decision among starts (first) and refined candidates.
     cands = jnp.concatenate([x0s, best_x.astype(x0s.dtype)], axis=0)
-    cand_loss, cand_J = jax.vmap(loss_exact)(cands)
+    if dt == jnp.result_type(x0s):
+        # the search ran in the input dtype: its values are already exact
+        cand_loss = jnp.concatenate([loss0, best_loss])
+        cand_J = jnp.concatenate([J0, best_J])
+    else:
+        cand_loss, cand_J = jax.vmap(loss_exact)(cands)
     cand_loss = jnp.where(jnp.isnan(cand_loss), jnp.inf, cand_loss)
     k = jnp.argmin(cand_loss)  # first minimiser
     return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
