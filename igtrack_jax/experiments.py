@@ -40,9 +40,15 @@ with the horizons as the grid axis. The plan arrays have the static length
 cannot time one horizon, so the decision time per horizon comes from separate
 runs, one :func:`igtrack_jax.engine.run` per horizon with
 ``Config(max_horizon=h)`` (``timing_trials`` trials), compile time apart. When
-``timing_trials == trials`` those runs repeat the batched ones exactly (same
-trial keys), and the largest difference of their error arrays is recorded as a
-self-check (``batched_vs_separate_max_abs_error_diff_m``).
+``timing_trials == trials`` those runs repeat the batched ones with the same
+trial keys; their average error is recorded beside the batched one, and the
+largest difference of their error arrays as a self-check
+(``batched_vs_separate_max_abs_error_diff_m``). At small sizes the two agree to
+rounding (the tests require 1e-9 m); at full size XLA vectorises a 2000-trial
+grid differently from a 200-trial run, the filter's arithmetic then differs in
+the last bits (about 1e-13 m at the first step), and the chaotic closed loop
+amplifies that in a few trials: single paths may differ by metres while the
+averages agree within their confidence intervals.
 
 Note (SPEC section 2): ``H = 1`` is degenerate. The first predicted offset
 depends on no action, so a one-step plan has a constant objective and the
@@ -401,6 +407,11 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
     return lines
 
 
+def _sep(row: dict[str, Any]) -> str:
+    e = row.get("separate_run_avg_tracking_error_m")
+    return "-" if e is None else _m(e["mean"])
+
+
 def _table2_markdown(result: dict[str, Any]) -> str:
     s = result["settings"]
     lines = _header("Table 2: decision time and average tracking error", result)
@@ -566,9 +577,12 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
                 timed = engine.run(scenario, params,
                                    Config(objective=objective, max_horizon=h,
                                           trials=timing_trials, steps=steps), seed=seed)
+                separate = None
                 if timing_trials == trials:
                     diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
+                    separate = _ci(metrics.per_trial_error(timed.trajectory.error))
                 rows.append({
+                    "separate_run_avg_tracking_error_m": separate,
                     "horizon": h,
                     "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
                     "final_rmse_m": float(rmse[i, -1]),
@@ -655,21 +669,25 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             "",
             f"Batched accuracy call (all horizons, max_horizon = {b['max_horizon']}): "
             f"compile {b['compile_time_s']:.1f} s, run {b['run_time_s']:.2f} s"
-            + (f"; largest |error| difference from the separate runs: {diff:.2g} m."
+            + (f"; largest single |error| difference from the separate runs (same keys): "
+               f"{diff:.2g} m (vectorisation rounding amplified by the closed loop; see the "
+               "module docstring of `igtrack_jax.experiments`). The separate runs' average "
+               "errors are listed beside the batched ones."
                if diff is not None else ".")
             + " Compile times are those of each executable; one compiled earlier in the "
             "process (same shapes and config) is reused, not recompiled.",
             "",
             f"| horizon H | avg error [m], mean [{int(100 * s['confidence'])}% CI] "
-            "| final-step RMSE [m] | decision time per step [ms] | compile [s] |",
-            "|---|---|---|---|---|",
+            "| separate run, avg error [m] | final-step RMSE [m] "
+            "| decision time per step [ms] | compile [s] |",
+            "|---|---|---|---|---|---|",
         ]
         for row in r["horizons"]:
             e = row["avg_tracking_error_m"]
             flag = " (degenerate: flies straight)" if row["horizon"] == 1 else ""
             lines.append(
                 f"| {row['horizon']}{flag} | {_m(e['mean'])} [{_m(e['ci95_low'])}, "
-                f"{_m(e['ci95_high'])}] | {_m(row['final_rmse_m'])} "
+                f"{_m(e['ci95_high'])}] | {_sep(row)} | {_m(row['final_rmse_m'])} "
                 f"| {_ms(row['decision_time_s'])} | {row['compile_time_s']:.1f} |"
             )
         lines += ["", f"Figure: `sweep_{g}.png`.", ""]
