@@ -60,7 +60,7 @@ import numpy as np
 from tqdm import tqdm
 
 from igtrack_jax import engine, metrics, planner, reference, scenarios
-from igtrack_jax.config import ConfigError
+from igtrack_jax.config import check_out_dir
 from igtrack_jax.io import json_dumps, write_figure, write_text
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config
@@ -167,16 +167,7 @@ TARGET_EXPONENT = (0.8, 1.2)
 
 def _out_dir(out_dir) -> Path:
     """Validate and create the output directory; ConfigError naming ``out``."""
-    if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
-        raise ConfigError("out", "an output directory is required")
-    path = Path(out_dir)
-    if path.exists() and not path.is_dir():
-        raise ConfigError("out", f"{str(path)!r} exists and is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError("out", f"cannot create {str(path)!r}: {err.strerror or err}") from None
-    return path
+    return check_out_dir(out_dir, "out")
 
 
 def _check_sizes(sizes: Sizes) -> Sizes:

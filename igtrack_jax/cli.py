@@ -135,14 +135,7 @@ def _count_flags(args, defaults=None) -> dict[str, int | None]:
 
 def prepare_out_dir(path: str, field: str = "out") -> Path:
     """Create the output directory (and parents) if missing; ConfigError if impossible."""
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(field, f"{path!r} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(field, f"cannot create directory {path!r}: {e.strerror or e}") from None
-    return out
+    return cfgmod.check_out_dir(path, field)
 
 
 # --------------------------------------------------------------------------- plan

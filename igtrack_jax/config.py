@@ -581,3 +581,25 @@ def packaged_config_path(group: str) -> Path:
     """Path of the packaged run config of a group (``igtrack_jax/data/group_<G>.toml``)."""
     check_group(group)
     return Path(str(resources.files("igtrack_jax") / "data" / f"group_{group}.toml"))
+
+
+def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
+    """Validate an output directory (and create it with its parents if ``create``).
+
+    Raises :class:`ConfigError` naming ``field`` if it is missing or empty, exists as
+    something other than a directory, or cannot be created. Returns a ``Path``.
+    """
+    from pathlib import Path
+
+    if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
+        raise ConfigError(field, "an output directory is required")
+    path = Path(out_dir)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(field, f"{str(path)!r} exists and is not a directory")
+    if create:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(field, f"cannot create directory {str(path)!r}: "
+                                     f"{err.strerror or err}") from None
+    return path

@@ -80,6 +80,7 @@ from igtrack_jax.config import (
     check_group,
     check_horizon,
     check_int,
+    check_out_dir,
     check_objective,
     check_seed,
 )
@@ -172,12 +173,7 @@ def _progress(total: int, desc: str, quiet: bool):
 
 
 def _out_dir(out_dir) -> Path:
-    if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
-        raise ConfigError("out", "an output directory is required")
-    path = Path(out_dir)
-    if path.exists() and not path.is_dir():
-        raise ConfigError("out", f"{str(path)!r} exists and is not a directory")
-    return path
+    return check_out_dir(out_dir, "out", create=False)
 
 
 def _make_dir(path: Path) -> None:
