@@ -438,6 +438,10 @@ def _scaling(sizes: Sizes, cache: dict, bar) -> dict[str, Any]:
                                                     cache)))
         bar.update(1)
     fit_n = [p for p in trial_points if p["trials"] >= sizes.fit_min_trials]
+    # H = 1 is degenerate (constant objective, no Newton polish): fit over H >= 2
+    fit_h = [p for p in horizon_points if p["horizon"] >= 2]
+    if len(fit_h) < 2:
+        fit_h = horizon_points
     return {
         "objective": "ig", "steps": K,
         "trials": {
@@ -450,11 +454,13 @@ def _scaling(sizes: Sizes, cache: dict, bar) -> dict[str, Any]:
         },
         "horizon": {
             "trials": sizes.scaling_fixed_trials, "points": horizon_points,
-            "exponent": _fit_exponent([p["horizon"] for p in horizon_points],
-                                      [p["run_time_s"] for p in horizon_points]),
-            "fit_over": [p["horizon"] for p in horizon_points],
-            "note": "least squares on log-log over all horizons; each H compiled with "
-                    "max_horizon = H (no masked work)",
+            "exponent": _fit_exponent([p["horizon"] for p in fit_h],
+                                      [p["run_time_s"] for p in fit_h]),
+            "fit_over": [p["horizon"] for p in fit_h],
+            "note": "least squares on log-log over H >= 2 (H = 1 is degenerate: a constant "
+                    "objective, no Newton polish); each H compiled with max_horizon = H "
+                    "(no masked work); the Newton polish's Hessian has 2(H-1) directions, "
+                    "so its cost grows faster than linearly",
         },
     }
 
@@ -531,7 +537,7 @@ BREAKDOWN = (
     ("filter, simulation and exact selection of the starts",
      dict(iterations=0, newton_iterations=0)),
     ("+ projected Adam (all starts)", dict(newton_iterations=0)),
-    ("+ Newton polish (the default planner)", dict()),
+    ("+ Newton polish if the objective has one (the default planner)", dict()),
 )
 #: The float32 search (``Config.planner_dtype``), an opt-in speed mode.
 SPEED_MODE = ("default planner, float32 search", dict(planner_dtype="float32"))
