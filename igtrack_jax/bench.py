@@ -47,7 +47,6 @@ shows a ``tqdm`` progress bar on a terminal (standard error), and prints nothing
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import sys
 import time
@@ -194,23 +193,8 @@ def _version() -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    """Where the numbers were measured: platform, CPUs, versions, devices, dtype."""
-    import jaxlib
-
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "jax_version": jax.__version__,
-        "jaxlib_version": getattr(jaxlib, "__version__", "unknown"),
-        "numpy_version": np.__version__,
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "dtype": str(jnp.zeros(()).dtype),
-        "x64": bool(jax.config.jax_enable_x64),
-        "load_average": _load_average(),  # at the end of the run
-    }
+    """:func:`igtrack_jax.engine.machine_info` plus the load average at the end."""
+    return {**engine.machine_info(), "load_average": _load_average()}
 
 
 def _load_average() -> list[float] | None:

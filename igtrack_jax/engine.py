@@ -65,6 +65,31 @@ def compiled(fn, args, config: Config):
     return exe, dt, True
 
 
+def machine_info() -> dict:
+    """Where numbers were measured: platform, CPUs, library versions, JAX devices, dtype."""
+    import os
+    import platform
+
+    import jaxlib
+
+    dev = jax.devices()[0]
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax_version": jax.__version__,
+        "jaxlib_version": getattr(jaxlib, "__version__", "unknown"),
+        "numpy_version": np.__version__,
+        "backend": jax.default_backend(),
+        "device": f"{dev.platform}:{getattr(dev, 'device_kind', str(dev))}",
+        "devices": [str(d) for d in jax.devices()],
+        "device_count": jax.device_count(),
+        "dtype": str(jnp.zeros(()).dtype),
+        "x64": bool(jax.config.jax_enable_x64),
+    }
+
+
 def _as_arrays(tree):
     """Leaves as JAX arrays (``Params()`` defaults are Python floats)."""
     return jax.tree.map(jnp.asarray, tree)

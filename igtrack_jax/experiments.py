@@ -59,8 +59,6 @@ planner returns its warm start: the UAV keeps its initial heading and speed
 from __future__ import annotations
 
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -118,19 +116,8 @@ def _version() -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    """Where the numbers were measured: platform, CPUs, versions, JAX device."""
-    dev = jax.devices()[0]
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "jax_version": jax.__version__,
-        "numpy_version": np.__version__,
-        "backend": jax.default_backend(),
-        "device": f"{dev.platform}:{getattr(dev, 'device_kind', str(dev))}",
-        "device_count": jax.device_count(),
-    }
+    """Where the numbers were measured (:func:`igtrack_jax.engine.machine_info`)."""
+    return engine.machine_info()
 
 
 def paper_table2() -> dict[str, Any]:
