@@ -206,7 +206,8 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     results. Both stages run in ``config.planner_dtype`` (float64 by default;
     float32 is an opt-in speed mode with twice the SIMD width). The decision itself is
     made in the inputs' dtype (float64): the starts and the refined
-    candidates are re-evaluated exactly and the best wins, ties going to the
+    candidates are compared by their exact values (the search's own with a
+    float64 search, re-evaluated after a float32 one) and the best wins, ties going to the
     earliest (a start before its refinement, the warm start first), so the
     result is never worse than a start and a constant objective (``H = 1``)
     returns the warm start (SPEC section 2). ``value`` is the exact SPEC ``J``.
@@ -252,11 +253,7 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
 
 
-def _plan(mean, cov, uav_state, warm, horizon, params, config):
-    return plan_impl(mean, cov, uav_state, warm, horizon, params, config)
-
-
-_plan_jit = jax.jit(_plan, static_argnames=("config",))
+_plan_jit = jax.jit(plan_impl, static_argnames=("config",))
 
 
 def plan(
