@@ -617,7 +617,8 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
     rng = np.random.default_rng(SEED)
     cache: dict = {}
     n_scaling = len(sizes.scaling_trials) + len(sizes.scaling_horizons)
-    breakdown_objectives = ("ig",) if quick and _sizes is None else OBJECTIVE_NAMES
+    # the stage breakdown costs three compilations per objective: full mode only
+    breakdown_objectives = () if quick or _sizes is not None else OBJECTIVE_NAMES
     stages = 2 + 2 + 2 + n_scaling + 1 + len(breakdown_objectives)
     bar = tqdm(total=stages, desc="igtrack bench", unit="stage", leave=False,
                disable=bool(quiet) or not sys.stderr.isatty())
@@ -845,6 +846,8 @@ def _markdown(r: dict[str, Any]) -> str:
           "", f"Objective evaluations: a batch of {ev['batch']} random action sequences on one "
           "closed-loop belief, `jit(vmap(value_and_grad(objective)))` and `jit(vmap(objective))`, "
           f"median of {ev['repeats']} calls.", ""]
+    if not r.get("breakdown"):
+        return "\n".join(L)
     L += ["## 6. Where a decision's time goes (planner stages added one by one)", "",
           f"Group {r['group']}, H = {r['horizon']}, the section-1 sizes; warm runs, time per "
           "decision of the whole closed loop. *Stage* is the difference from the row above.",
