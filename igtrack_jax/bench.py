@@ -205,10 +205,6 @@ def _load_average() -> list[float] | None:
         return None
 
 
-def _bank_starts(config: Config) -> tuple:
-    return tuple(getattr(config, "bank_starts", reference.BANK_STARTS))
-
-
 #: Config fields that are sizes or the objective, not planner settings.
 _NOT_PLANNER = ("objective", "max_horizon", "trials", "steps")
 
@@ -221,7 +217,7 @@ def planner_info(config: Config) -> dict[str, Any]:
     out = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
            if f.name not in _NOT_PLANNER}
     out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in out.items()}
-    out["starts"] = 1 + len(_bank_starts(config))
+    out["starts"] = 1 + len(config.bank_starts)
     out["warm_start"] = "zeros in sections 2, 3, 5 (the closed loop uses its shifted plan)"
     return out
 
@@ -390,7 +386,7 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     scipy_dps = _ratio(n, many.time_s)
     return {
         "problems": int(n), "sense": "maximise" if maximize else "minimise",
-        "starts": 1 + len(_bank_starts(config)),
+        "starts": 1 + len(config.bank_starts),
         "jax": {"compile_time_s": compile_s, "time_s": jax_time, "repeats": int(repeats),
                 "decisions_per_s": jax_dps, "mean_value": float(np.mean(J_jax))},
         "scipy": {"time_s": float(many.time_s), "decisions_per_s": scipy_dps,
