@@ -255,3 +255,18 @@ def test_registry():
         J_ref = float(get_objective(name).fn(a, m, c, u, jnp.asarray(6), params))
         assert float(J) == J_ref
         assert float(loss) == pytest.approx(sign * math.log(J_ref), rel=1e-15)
+
+
+@pytest.mark.parametrize("group", ["I", "IV"])
+def test_scalar_forms_equal_matrix_forms(group):
+    """The hot-loop objectives (scalar entries) equal their readable matrix forms
+    (``*_objective_matrix``: 2x2 FIM with ``det2``, 4x4 covariance recursion), rtol 1e-12,
+    on random problems including a near-overhead one (d_min = 0.5 m)."""
+    params = group_params(group)
+    problems = _problems(np.random.default_rng(77), 12, 4, d_min=0.5)
+    args = [jnp.asarray(a) for a in _stack(problems)]
+    for fast, slow in ((objectives.ig_objective, objectives.ig_objective_matrix),
+                       (objectives.kf_objective, objectives.kf_objective_matrix)):
+        got = np.asarray(_batched(fast)(*args, params))
+        want = np.asarray(_batched(slow)(*args, params))
+        np.testing.assert_allclose(got, want, rtol=1e-12)
