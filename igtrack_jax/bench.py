@@ -297,16 +297,7 @@ def _latency(traj, objective: str, calls: int, rng) -> dict[str, Any]:
         return jax.block_until_ready(planner.plan(m, P, s, params, config=config, warm=warm,
                                                   horizon=horizon))
 
-    t0 = time.perf_counter()
-    call(0)
-    first = time.perf_counter() - t0
-    for i in range(LATENCY_WARMUP):
-        call(i)
-    times = []
-    for i in range(calls):
-        t0 = time.perf_counter()
-        call(i)
-        times.append(time.perf_counter() - t0)
+    first, times = engine.time_calls(call, calls, LATENCY_WARMUP)
     return {
         "calls": int(calls), "distinct_beliefs": len(beliefs),
         "median_s": statistics.median(times), "p90_s": _percentile(times, 90),
@@ -347,16 +338,7 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     # JAX: one vmapped call, compiled apart, timed warm (median of `repeats`).
     args = (jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(uav), jnp.asarray(warm),
             jnp.asarray(HORIZON), params)
-    t0 = time.perf_counter()
-    exe = _plan_many_fn(config).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    res = jax.block_until_ready(exe(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(exe(*args))
-        times.append(time.perf_counter() - t0)
-    jax_time = statistics.median(times)
+    compile_s, jax_time, res = _time_calls(_plan_many_fn(config), args, repeats)
     J_jax = np.asarray(res.value, dtype=float)
     actions_jax = np.asarray(res.actions, dtype=float)
 
@@ -445,18 +427,18 @@ def _scaling(sizes: Sizes, cache: dict, bar) -> dict[str, Any]:
     }
 
 
-def _time_calls(fn, args, repeats: int) -> tuple[float, float]:
-    """``(compile_s, median warm call s)`` of a jitted ``fn``."""
+def _time_calls(fn, args, repeats: int):
+    """``(compile_s, median warm call s, result)`` of a jitted ``fn`` on ``args``."""
     t0 = time.perf_counter()
     exe = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(exe(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(exe(*args))
-        times.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(times)
+    last = []
+
+    def call(_i):
+        last[:] = [jax.block_until_ready(exe(*args))]
+
+    _, times = engine.time_calls(call, repeats, 0)
+    return compile_s, statistics.median(times), last[0]
 
 
 def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
@@ -476,8 +458,8 @@ def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
         vg = jax.jit(jax.vmap(jax.value_and_grad(fn), in_axes=in_axes))
         v = jax.jit(jax.vmap(fn, in_axes=in_axes))
         args = (actions, mean, cov, uav, horizon, params)
-        c_vg, t_vg = _time_calls(vg, args, repeats)
-        c_v, t_v = _time_calls(v, args, repeats)
+        c_vg, t_vg, _ = _time_calls(vg, args, repeats)
+        c_v, t_v, _ = _time_calls(v, args, repeats)
         out[name] = {
             "value_and_grad": {"compile_time_s": c_vg, "batch_time_s": t_vg,
                                "per_evaluation_s": t_vg / batch},

@@ -65,6 +65,25 @@ def compiled(fn, args, config: Config):
     return exe, dt, True
 
 
+def time_calls(call, calls: int, warmup: int) -> tuple[float, list[float]]:
+    """Time ``call(i)`` (which must block until its result is ready).
+
+    Returns the first call's wall time (compilation included) and the wall times
+    of ``calls`` further calls made after ``warmup`` untimed ones [s].
+    """
+    t0 = time.perf_counter()
+    call(0)
+    first = time.perf_counter() - t0
+    for i in range(warmup):
+        call(i)
+    times = []
+    for i in range(calls):
+        t0 = time.perf_counter()
+        call(i)
+        times.append(time.perf_counter() - t0)
+    return first, times
+
+
 def machine_info() -> dict:
     """Where numbers were measured: platform, CPUs, library versions, JAX devices, dtype."""
     import os

@@ -184,20 +184,11 @@ def _single_decision_latency(traj, step: int, params, config: Config, horizon: i
     warm = jnp.zeros((config.max_horizon, 2), mean.dtype)
     h = jnp.asarray(horizon)
 
-    def call():
+    def call(_i):
         return jax.block_until_ready(plan(mean, cov, uav, params, config=config,
                                           warm=warm, horizon=h))
 
-    t0 = time.perf_counter()
-    call()
-    first = time.perf_counter() - t0
-    for _ in range(LATENCY_WARMUP - 1):
-        call()
-    times = []
-    for _ in range(LATENCY_CALLS):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
+    first, times = engine.time_calls(call, LATENCY_CALLS, LATENCY_WARMUP - 1)
     return {
         "median_s": statistics.median(times),
         "min_s": min(times),
