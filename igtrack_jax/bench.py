@@ -314,16 +314,6 @@ def _reference_settings() -> dict[str, Any]:
     return {k: sig[k].default for k in ("maxiter", "ftol") if k in sig}
 
 
-def _plan_many_fn(config: Config):
-    """``jit(vmap(plan_impl))`` over problems: mean (B,4), cov (B,4,4), uav (B,4),
-    warm (B,H,2); one horizon and the group's params shared."""
-
-    def one(mean, cov, uav, warm, horizon, params):
-        return planner.plan_impl(mean, cov, uav, warm, horizon, params, config)
-
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None)))
-
-
 def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any]:
     """The same closed-loop decision problems, SciPy SLSQP vs one vmapped JAX call."""
     params = scenarios.group_params(GROUP)
@@ -337,8 +327,8 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
 
     # JAX: one vmapped call, compiled apart, timed warm (median of `repeats`).
     args = (jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(uav), jnp.asarray(warm),
-            jnp.asarray(HORIZON), params)
-    compile_s, jax_time, res = _time_calls(_plan_many_fn(config), args, repeats)
+            jnp.asarray(HORIZON), scenarios.stack([params] * n))
+    compile_s, jax_time, res = _time_calls(planner.plan_many, args, repeats, config=config)
     J_jax = np.asarray(res.value, dtype=float)
     actions_jax = np.asarray(res.actions, dtype=float)
 
@@ -427,10 +417,11 @@ def _scaling(sizes: Sizes, cache: dict, bar) -> dict[str, Any]:
     }
 
 
-def _time_calls(fn, args, repeats: int):
-    """``(compile_s, median warm call s, result)`` of a jitted ``fn`` on ``args``."""
+def _time_calls(fn, args, repeats: int, **static):
+    """``(compile_s, median warm call s, result)`` of a jitted ``fn`` on ``args``
+    (``static``: its static keyword arguments)."""
     t0 = time.perf_counter()
-    exe = fn.lower(*args).compile()
+    exe = fn.lower(*args, **static).compile()
     compile_s = time.perf_counter() - t0
     last = []
 

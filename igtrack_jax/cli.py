@@ -140,36 +140,6 @@ def prepare_out_dir(path: str, field: str = "out") -> Path:
 
 # --------------------------------------------------------------------------- plan
 
-_PLAN_CACHE: dict = {}
-
-
-def _plan_batch(mean, cov, uav_state, warm, horizon, params, config):
-    """``vmap`` of :func:`igtrack_jax.planner.plan_impl` over problems (leading axis B):
-    mean (B,4), cov (B,4,4), uav_state (B,4), warm (B,H,2), params leaves (B,); one
-    shared horizon (a scalar) and one static config."""
-    from igtrack_jax.planner import plan_impl
-
-    return jax.vmap(lambda m, P, s, w, prm: plan_impl(m, P, s, w, horizon, prm, config))(
-        mean, cov, uav_state, warm, params
-    )
-
-
-_plan_batch_jit = jax.jit(_plan_batch, static_argnames=("config",))
-
-
-def _compiled_plan(args: tuple, config) -> tuple[Any, float]:
-    """AOT-compile the batched planner for these shapes; ``(executable, seconds)``.
-    A repeated shape (in one process) reuses the executable, at 0 s."""
-    key = (config, tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(args)))
-    if key in _PLAN_CACHE:
-        return _PLAN_CACHE[key], 0.0
-    t0 = time.perf_counter()
-    exe = _plan_batch_jit.lower(*args, config=config).compile()
-    seconds = time.perf_counter() - t0
-    _PLAN_CACHE[key] = exe
-    return exe, seconds
-
-
 def solve_problems(problems: Sequence[cfgmod.PlanProblem]) -> dict[str, Any]:
     """Solve validated problems, one batched compiled call per (objective, horizon).
 
@@ -177,6 +147,7 @@ def solve_problems(problems: Sequence[cfgmod.PlanProblem]) -> dict[str, Any]:
     with ``H`` action rows ``[a, phi]`` and the SPEC value ``J``; ``time_s`` the
     summed solve times and ``compile_time_s`` the summed compile times [s].
     """
+    from igtrack_jax import engine, planner
     from igtrack_jax.params import Config
     from igtrack_jax.scenarios import stack
 
@@ -198,8 +169,8 @@ def solve_problems(problems: Sequence[cfgmod.PlanProblem]) -> dict[str, Any]:
             stack([p.params for p in batch]),
         )
         config = Config(objective=objective, max_horizon=H)
-        exe, seconds = _compiled_plan(args, config)
-        compile_s += seconds
+        exe, seconds, compiled_now = engine.compiled(planner.plan_many, args, config)
+        compile_s += seconds if compiled_now else 0.0  # this call's compilation only
         t0 = time.perf_counter()
         out = jax.block_until_ready(exe(*args))
         solve_s += time.perf_counter() - t0

@@ -256,6 +256,21 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
 _plan_jit = jax.jit(plan_impl, static_argnames=("config",))
 
 
+def plan_many_impl(mean, cov, uav_state, warm, horizon, params: Params,
+                   config: Config) -> PlanResult:
+    """:func:`plan_impl` ``vmap``-ped over problems (pure, unjitted).
+
+    Leading axis ``B`` on ``mean`` (B, 4), ``cov`` (B, 4, 4), ``uav_state`` (B, 4),
+    ``warm`` (B, H_max, 2) and every ``params`` leaf (B,); ``horizon`` is shared.
+    """
+    return jax.vmap(lambda m, P, s, w, prm: plan_impl(m, P, s, w, horizon, prm, config))(
+        mean, cov, uav_state, warm, params)
+
+
+#: Jitted :func:`plan_many_impl`: many decisions in one compiled call.
+plan_many = jax.jit(plan_many_impl, static_argnames=("config",))
+
+
 def plan(
     mean: Array,
     cov: Array,
