@@ -655,7 +655,7 @@ def _scaling_figure(scaling: dict[str, Any]):
     """Warm wall time vs ``N`` and vs ``H`` (log-log), with the fitted power laws."""
     from matplotlib.figure import Figure
 
-    from igtrack_jax.plots import DPI, OBJECTIVE_COLORS
+    from igtrack_jax.plots import DPI, OBJECTIVE_COLORS, plain_log_axis
 
     fig = Figure(figsize=(9.0, 3.8), dpi=DPI, layout="constrained")
     axes = fig.subplots(1, 2)
@@ -677,7 +677,7 @@ def _scaling_figure(scaling: dict[str, Any]):
         grid = np.geomspace(fx.min(), fx.max(), 20)
         ax.loglog(grid, c * grid ** s["exponent"], "--", color="k", lw=1,
                   label=f"fit: exponent {s['exponent']:.2f}")
-        _plain_log_axis(ax.yaxis)
+        plain_log_axis(ax.yaxis)
         ax.set_xticks(x, [f"{v:g}" for v in x])  # the measured points
         ax.set_xticks([], minor=True)
         ax.set_xlabel(xlabel)
@@ -686,24 +686,6 @@ def _scaling_figure(scaling: dict[str, Any]):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     return fig
-
-
-def _plain_log_axis(axis) -> None:
-    """Plain-number tick labels (``0.2``, ``10``) on a log axis; minor ticks labelled
-    (2, 3, 5 x 10^n; only 3 x 10^n up to 2.5 decades) when the axis spans few decades."""
-    from matplotlib.ticker import FuncFormatter
-
-    def minor(x, _pos):
-        lo, hi = sorted(axis.get_view_interval())
-        if x <= 0 or lo <= 0:
-            return ""
-        decades = np.log10(hi / lo)
-        keep = {2, 3, 5} if decades < 1.3 else ({3} if decades < 2.5 else set())
-        lead = int(round(x / 10.0 ** np.floor(np.log10(x))))
-        return f"{x:g}" if lead in keep else ""
-
-    axis.set_major_formatter(FuncFormatter(lambda x, _pos: f"{x:g}"))
-    axis.set_minor_formatter(FuncFormatter(minor))
 
 
 def _ms(seconds: float) -> str:

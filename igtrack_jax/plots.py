@@ -34,7 +34,7 @@ OBJECTIVE_COLORS = {"ig": "tab:blue", "kf": "tab:orange"}
 OBJECTIVE_LABELS = {"ig": "IG (sum det FIM)", "kf": "KF (sum tr P)"}
 
 
-def _plain_log_axis(axis) -> None:
+def plain_log_axis(axis) -> None:
     """Plain-number tick labels (``0.6``, ``2``, ``30``) on a logarithmic axis;
     minor ticks are labelled (2, 3, 5 x 10^n) only when the axis spans few decades."""
 
@@ -118,7 +118,7 @@ def rmse_figure(
             ax.plot(np.arange(curve.size), curve, color=_color(objective, i), lw=1.4,
                     label=_label(objective))
         ax.set_yscale("log")
-        _plain_log_axis(ax.yaxis)
+        plain_log_axis(ax.yaxis)
         ax.set_title((titles or {}).get(group, f"Group {group}"))
         ax.set_xlabel(f"step k (T = {dt:g} s)")
         ax.set_ylabel("position RMSE [m]")
@@ -162,7 +162,7 @@ def decision_time_figure(
                    label=f"{objective.upper()}: {name}")
             j += 1
     ax.set_yscale("log")
-    _plain_log_axis(ax.yaxis)
+    plain_log_axis(ax.yaxis)
     ax.set_xticks(x, [f"Group {g}" for g in groups])
     ax.set_ylabel("decision time per step [s] (log scale)")
     ax.set_title("Computation time per decision")
@@ -205,7 +205,7 @@ def sweep_figure(
     for h, curve, c in zip(horizons, rmse, colors):
         ax_r.plot(np.arange(curve.size), curve, color=c, lw=1.2, label=f"H = {h}")
     ax_r.set_yscale("log")
-    _plain_log_axis(ax_r.yaxis)
+    plain_log_axis(ax_r.yaxis)
     ax_r.set_xlabel(f"step k (T = {dt:g} s)")
     ax_r.set_ylabel("position RMSE [m]")
     ax_r.set_title("(a) RMSE of tracking")
@@ -227,7 +227,7 @@ def sweep_figure(
     ax_t.plot(horizons, np.asarray(decision_time_s), "s-", color="tab:green",
               label="batched, amortised per decision")
     ax_t.set_yscale("log")
-    _plain_log_axis(ax_t.yaxis)
+    plain_log_axis(ax_t.yaxis)
     ax_t.set_xlabel("planning horizon H [steps]")
     ax_t.set_ylabel("decision time per step [s] (log scale)")
     ax_t.set_title("(b) computation time")
