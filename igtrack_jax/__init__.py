@@ -1,13 +1,49 @@
-"""igtrack_jax: JAX-vectorized Monte Carlo engine for information-driven UAV target tracking."""
+"""igtrack_jax: a JAX-vectorized Monte Carlo engine for information-driven UAV target tracking.
+
+The numerical core (this package's top-level modules) is pure JAX; the command
+line, files, plots, studies and the benchmark live in :mod:`igtrack_jax.app`,
+which the core never imports. Importing :mod:`igtrack_jax` does not change
+JAX's global settings: enable float64 yourself
+(``jax.config.update("jax_enable_x64", True)``), as the command line and the
+tests do.
+
+Main entry points:
+
+* :func:`run` -- all trials of one configuration in one compiled call
+  (:class:`RunOutput`); :func:`run_grid` -- a stacked grid of configurations
+  (:func:`stack`).
+* :func:`plan` -- one decision; :func:`solve_problems` -- many, batched.
+* :func:`group_params`, :func:`group_scenario` -- the paper's four groups.
+* the metrics (:func:`avg_tracking_error`, :func:`rmse_per_step`, ...).
+* the registries: :func:`register_objective` / :func:`get_objective` and
+  :func:`register_filter` / :func:`get_filter`.
+"""
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from igtrack_jax.params import Config, Params, Scenario, as_params
-from igtrack_jax.scenarios import GROUPS, group_params, group_scenario, motion_scenario
-from igtrack_jax.objectives import OBJECTIVES, get_objective, register
-from igtrack_jax.kalman import FILTERS, get_filter
-from igtrack_jax.planner import PlanResult, plan, plan_many
-from igtrack_jax.simulate import Trajectory, run_batch, run_grid, simulate_trial, trial_keys
+from igtrack_jax.engine import RunOutput, run, run_grid
+from igtrack_jax.kalman import FILTERS, Filter, get_filter, register_filter
+from igtrack_jax.metrics import (
+    avg_tracking_error,
+    mean_confidence_interval,
+    per_trial_error,
+    rmse_per_step,
+)
+from igtrack_jax.objectives import OBJECTIVES, Objective, get_objective, register_objective
+from igtrack_jax.params import (
+    Config,
+    Params,
+    PlannerConfig,
+    Scenario,
+    ValidationError,
+    as_params,
+    validate_config,
+    validate_params,
+    validate_scenario,
+)
+from igtrack_jax.planner import PlanProblem, PlanResult, PlanSolution, plan, solve_problems
+from igtrack_jax.scenarios import GROUPS, group_params, group_scenario, motion_scenario, stack
+from igtrack_jax.simulate import Trajectory, trial_keys
 
 try:
     __version__ = _version("igtrack_jax")
@@ -15,11 +51,19 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
-    "Config", "Params", "Scenario", "as_params",
-    "GROUPS", "group_params", "group_scenario", "motion_scenario",
-    "OBJECTIVES", "get_objective", "register",
-    "FILTERS", "get_filter",
-    "PlanResult", "plan", "plan_many",
-    "Trajectory", "run_batch", "run_grid", "simulate_trial", "trial_keys",
+    # running
+    "run", "run_grid", "RunOutput", "Trajectory", "trial_keys",
+    # planning
+    "plan", "solve_problems", "PlanProblem", "PlanResult", "PlanSolution",
+    # types and their rules
+    "Config", "PlannerConfig", "Params", "Scenario", "as_params", "ValidationError",
+    "validate_config", "validate_params", "validate_scenario",
+    # presets
+    "GROUPS", "group_params", "group_scenario", "motion_scenario", "stack",
+    # metrics
+    "avg_tracking_error", "rmse_per_step", "per_trial_error", "mean_confidence_interval",
+    # registries
+    "OBJECTIVES", "Objective", "register_objective", "get_objective",
+    "FILTERS", "Filter", "register_filter", "get_filter",
     "__version__",
 ]

@@ -1,4 +1,4 @@
-"""UAV kinematics (eq. 1) and target motion (eqs. 2-3, SPEC sections 2-3)."""
+"""UAV kinematics (eq. 1) and target motion (eqs. 2-3; ``docs/theory.md``)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,32 @@ from igtrack_jax.params import Params, Scenario
 Array = jnp.ndarray
 
 
+def uav_step_entries(x, y, v, theta, a, phi, params: Params):
+    """Eq. (1) on scalar entries; the one place the UAV model is written.
+
+    Args:
+      x, y: position [m]; v: speed [m/s]; theta: heading [rad].
+      a: forward acceleration [m/s^2]; phi: bank angle [rad].
+      params: model parameters (``dt``, ``g``, ``v_min``, ``v_max``).
+
+    Returns:
+      ``(x', y', v', theta')``. Position and turn use the speed and heading
+      *before* the update (the paper's model), so an action moves the UAV only
+      from the step after next; the speed is clipped to ``[v_min, v_max]``;
+      the heading is not wrapped. The objectives call this form directly, so
+      that under ``vmap`` their rollouts fuse into elementwise loops.
+    """
+    T = params.dt
+    return (
+        x + v * T * jnp.cos(theta),
+        y + v * T * jnp.sin(theta),
+        jnp.clip(v + a * T, params.v_min, params.v_max),
+        theta + params.g * T * jnp.tan(phi) / v,
+    )
+
+
 def uav_step(s: Array, u: Array, params: Params) -> Array:
-    """One step of the unicycle model, eq. (1).
+    """One step of the unicycle model, eq. (1) (:func:`uav_step_entries` on arrays).
 
     Args:
       s: UAV state ``(x, y, v, theta)`` [m, m, m/s, rad], shape (4,).
@@ -19,21 +43,9 @@ def uav_step(s: Array, u: Array, params: Params) -> Array:
       params: model parameters (``dt``, ``g``, ``v_min``, ``v_max``).
 
     Returns:
-      The next state, shape (4,). Position and turn use the speed *before* the
-      update (the paper's model); the speed is clipped to ``[v_min, v_max]``;
-      the heading is not wrapped.
+      The next state, shape (4,).
     """
-    x, y, v, theta = s[0], s[1], s[2], s[3]
-    a, phi = u[0], u[1]
-    T = params.dt
-    return jnp.stack(
-        [
-            x + v * T * jnp.cos(theta),
-            y + v * T * jnp.sin(theta),
-            jnp.clip(v + a * T, params.v_min, params.v_max),
-            theta + params.g * T * jnp.tan(phi) / v,
-        ]
-    )
+    return jnp.stack(uav_step_entries(s[0], s[1], s[2], s[3], u[0], u[1], params))
 
 
 def transition_matrix(dt: Array) -> Array:
@@ -81,7 +93,7 @@ def circular_step(x: Array, scenario: Scenario, params: Params) -> Array:
 
 
 def truth_step(key: Array, x: Array, scenario: Scenario, params: Params) -> Array:
-    """Advance the true target one step: circular or noisy rectilinear (SPEC section 3).
+    """Advance the true target one step: circular or noisy rectilinear (docs/theory.md).
 
     ``scenario.circular`` is a traced 0/1 flag, so groups of both motions can be
     batched in one compiled call.

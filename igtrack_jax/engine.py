@@ -1,4 +1,7 @@
-"""Thin convenience layer: compile a configuration once (AOT), run it, time it.
+"""The host side of the core: compile a configuration once (AOT), run it, time it.
+
+The public entry points :func:`run` and :func:`run_grid` check their inputs
+(:mod:`igtrack_jax.params`'s validators) before any work.
 
 Compile time is measured apart from run time by lowering and compiling the jitted
 closed loop explicitly (``jax.jit(...).lower(...).compile()``); the compiled
@@ -14,8 +17,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from igtrack_jax.params import Config, Params, Scenario
-from igtrack_jax.simulate import Trajectory, run_batch, run_grid, trial_keys
+from igtrack_jax.params import (
+    Config,
+    Params,
+    Scenario,
+    ValidationError,
+    check_horizon,
+    check_seed,
+    validate_config,
+    validate_params,
+    validate_scenario,
+)
+from igtrack_jax.simulate import Trajectory, simulate_batch_jit, simulate_grid_jit, trial_keys
 
 _COMPILED: dict = {}
 
@@ -43,23 +56,25 @@ class RunOutput(NamedTuple):
 
 def _signature(fn, args, config):
     leaves = jax.tree.leaves(args)
-    return (fn.__name__, config, tuple((x.shape, str(x.dtype)) for x in leaves),
-            jax.tree.structure(args))
+    return (getattr(fn, "__name__", repr(fn)), id(fn), config,
+            tuple((x.shape, str(x.dtype)) for x in leaves), jax.tree.structure(args))
 
 
-def compiled(fn, args, config: Config):
-    """AOT-compile ``fn(*args, config=config)``.
+def compiled(fn, args, config: Config | None = None):
+    """AOT-compile the jitted ``fn`` for ``args`` (and the static ``config=config``
+    keyword, unless ``None``).
 
     Returns ``(executable, compile_s, compiled_now)``; a second call with the
-    same shapes and config returns the cached executable, its original compile
-    time and ``compiled_now = False``.
+    same function, shapes and config returns the cached executable, its
+    original compile time and ``compiled_now = False``.
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
         exe, dt = _COMPILED[key]
         return exe, dt, False
     t0 = time.perf_counter()
-    exe = fn.lower(*args, config=config).compile()
+    lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
+    exe = lowered.compile()
     dt = time.perf_counter() - t0
     _COMPILED[key] = (exe, dt)
     return exe, dt, True
@@ -114,30 +129,156 @@ def _as_arrays(tree):
     return jax.tree.map(jnp.asarray, tree)
 
 
-def _run(fn, args, config, decisions) -> RunOutput:
+class Timing(NamedTuple):
+    """Timings of one :func:`call_compiled` [s]."""
+
+    compile_time_s: float
+    run_time_s: float
+    compiled_now: bool
+
+
+def call_compiled(fn, args, config: Config | None = None):
+    """Compile ``fn`` for ``args`` once (:func:`compiled`), call it, time it.
+
+    The one compile-and-time path of the package: the runners, the batched
+    planning service, the studies and the benchmark all go through it.
+
+    Returns:
+      ``(out, Timing)``; ``out`` is the (blocked-on) output of the executable.
+    """
     args = _as_arrays(args)
     exe, compile_s, now = compiled(fn, args, config)
     t0 = time.perf_counter()
     out = jax.block_until_ready(exe(*args))
-    run_s = time.perf_counter() - t0
-    return RunOutput(jax.tree.map(np.asarray, out), compile_s, run_s, decisions, now)
+    return out, Timing(compile_s, time.perf_counter() - t0, now)
+
+
+def _run(fn, args, config, decisions) -> RunOutput:
+    out, t = call_compiled(fn, args, config)
+    return RunOutput(jax.tree.map(np.asarray, out), t.compile_time_s, t.run_time_s,
+                     decisions, t.compiled_now)
+
+
+def _leading(tree) -> int:
+    sizes = {int(np.shape(x)[0]) if np.ndim(x) else None for x in jax.tree.leaves(tree)}
+    if None in sizes or len(sizes) != 1:
+        raise ValidationError("grid", "every leaf of the stacked scenarios and params must "
+                                      f"have the same leading grid axis; got sizes {sorted(map(str, sizes))}")
+    return sizes.pop()
 
 
 def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
         horizon: int | None = None) -> RunOutput:
-    """All ``config.trials`` trials of one configuration, arrays ``(N, K, ...)``."""
-    h = config.max_horizon if horizon is None else horizon
+    """All ``config.trials`` trials of one configuration in one compiled call.
+
+    Args:
+      scenario: initial conditions and truth motion (:func:`~igtrack_jax.group_scenario`).
+      params: model parameters (:func:`~igtrack_jax.group_params`).
+      config: static settings (objective, filter, sizes, planner).
+      seed: integer seed of the trial keys.
+      horizon: active horizon ``<= config.max_horizon``; default the maximum.
+
+    Returns:
+      :class:`RunOutput` with NumPy arrays of shape ``(N, K, ...)``.
+
+    Raises:
+      ValidationError: (a ``ValueError``) naming the bad field, before any work.
+    """
+    validate_config(config)
+    validate_scenario(scenario)
+    validate_params(params)
+    check_seed(seed)
+    h = config.max_horizon if horizon is None else check_horizon(horizon)
+    if h > config.max_horizon:
+        raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), got {h}")
     keys = trial_keys(seed, config.trials)
     args = (keys, scenario, params, jnp.asarray(h))
-    return _run(run_batch, args, config, config.trials * config.steps)
+    return _run(simulate_batch_jit, args, config, config.trials * config.steps)
 
 
-def run_many(scenarios: Scenario, params: Params, horizons, config: Config, *,
+def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
              seed: int = 0) -> RunOutput:
-    """A grid of configurations in one compiled call (leading axis ``G`` on
-    ``scenarios``, ``params`` and ``horizons``), arrays ``(G, N, K, ...)``.
-    Every configuration uses the same trial keys (common random numbers)."""
+    """A grid of configurations in one compiled call (leading axis ``G`` on every
+    leaf of ``scenarios`` and ``params``, and on ``horizons``; build them with
+    :func:`igtrack_jax.scenarios.stack`), arrays ``(G, N, K, ...)``.
+    Every configuration uses the same trial keys (common random numbers).
+
+    Raises:
+      ValidationError: naming the bad field, before any work.
+    """
+    validate_config(config)
+    validate_scenario(scenarios)
+    validate_params(params)
+    check_seed(seed)
+    horizons = np.asarray(horizons)
+    if horizons.ndim != 1 or not np.issubdtype(horizons.dtype, np.integer):
+        raise ValidationError("horizons", f"must be a 1-D integer array, got {horizons!r}")
+    if horizons.size and not (1 <= horizons.min() and horizons.max() <= config.max_horizon):
+        raise ValidationError("horizons", f"must lie in [1, max_horizon = {config.max_horizon}], "
+                                          f"got {horizons.tolist()}")
+    G = _leading((scenarios, params))
+    if horizons.shape[0] != G:
+        raise ValidationError("horizons", f"must have the grid's length {G}, got {horizons.shape[0]}")
     keys = trial_keys(seed, config.trials)
-    horizons = jnp.asarray(horizons)
-    args = (keys, scenarios, params, horizons)
-    return _run(run_grid, args, config, int(horizons.shape[0]) * config.trials * config.steps)
+    args = (keys, scenarios, params, jnp.asarray(horizons))
+    return _run(simulate_grid_jit, args, config, G * config.trials * config.steps)
+
+
+def time_compiled(fn, args, repeats: int, config: Config | None = None):
+    """Compile ``fn`` once (:func:`compiled`), then time ``repeats`` warm calls.
+
+    Returns:
+      ``(compile_s, median_call_s, out)``.
+    """
+    import statistics
+
+    args = _as_arrays(args)
+    exe, compile_s, _ = compiled(fn, args, config)
+    last = []
+
+    def call(_i):
+        last[:] = [jax.block_until_ready(exe(*args))]
+
+    _, times = time_calls(call, repeats, 0)
+    return compile_s, statistics.median(times), last[0]
+
+
+def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
+                     warmup: int, horizon: int | None = None) -> dict:
+    """Wall time of single warm decisions, the one latency measurement.
+
+    Each call is one :func:`igtrack_jax.planner.decide_jit` on one belief (cycling
+    through ``beliefs``), zero warm start, timed with ``block_until_ready``; the
+    first call (compilation) is timed apart and ``warmup`` untimed calls follow it.
+
+    Args:
+      beliefs: a sequence of ``(mean (4,), cov (4, 4), uav_state (4,))``.
+      params, config: the problem's parameters and settings.
+      calls: timed calls; warmup: untimed calls after the first.
+      horizon: active horizon; default ``config.max_horizon``.
+
+    Returns:
+      ``{"calls", "distinct_beliefs", "median_s", "p90_s", "mean_s", "min_s",
+      "max_s", "first_call_s"}`` [s].
+    """
+    import statistics
+
+    from igtrack_jax.planner import decide_jit
+
+    validate_config(config)
+    beliefs = [tuple(jnp.asarray(x) for x in b) for b in beliefs]
+    warm = jnp.zeros((config.max_horizon, 2), beliefs[0][0].dtype)
+    h = jnp.asarray(config.max_horizon if horizon is None else horizon)
+    params = _as_arrays(params)
+
+    def call(i):
+        m, P, s = beliefs[i % len(beliefs)]
+        return jax.block_until_ready(decide_jit(m, P, s, warm, h, params, config))
+
+    first, times = time_calls(call, calls, warmup)
+    return {
+        "calls": int(calls), "distinct_beliefs": len(beliefs),
+        "median_s": statistics.median(times), "p90_s": float(np.percentile(times, 90)),
+        "mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
+        "first_call_s": first,
+    }

@@ -33,7 +33,7 @@ def fisher_information(d: Array, params: Params) -> Array:
     ``w = (-d_y, d_x) / (|d|^2 + eps^2)``,
 
     the first term from the range (mean plus the covariance's dependence on
-    ``r``), the second from the bearing. The ``eps`` in ``w`` (SPEC section 7)
+    ``r``), the second from the bearing. The ``eps`` in ``w`` (docs/theory.md)
     keeps ``F`` and its gradient finite directly overhead; ``r`` is not
     regularised (it is at least the altitude).
 

@@ -1,4 +1,4 @@
-"""Converted-measurement Kalman filter (eqs. 7-13, 18; SPEC section 5).
+"""Converted-measurement Kalman filter (eqs. 7-13, 18; docs/theory.md).
 
 A filter is a pair of pure functions behind the :data:`FILTERS` registry:
 ``predict(mean, cov, params) -> (mean, cov)`` and
@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from igtrack_jax.dynamics import process_noise, transition_matrix
 from igtrack_jax.params import Params
+from igtrack_jax.registry import Registry
 
 Array = jnp.ndarray
 
@@ -30,7 +31,7 @@ def symmetrize(P: Array) -> Array:
 
 
 def ground_range(r_m: Array, params: Params) -> Array:
-    """``rho_m = sqrt(max(r_m^2 - h^2, eps^2))`` [m] (SPEC section 5)."""
+    """``rho_m = sqrt(max(r_m^2 - h^2, eps^2))`` [m] (docs/theory.md)."""
     return jnp.sqrt(jnp.maximum(r_m**2 - params.altitude**2, params.eps**2))
 
 
@@ -38,7 +39,7 @@ def conversion_jacobian(r_m: Array, rho_m: Array, c: Array, s: Array) -> Array:
     """``J = d z / d (r_m, b_m)`` of ``z = rho_m (cos b, sin b)``, ``rho = sqrt(r^2 - h^2)``.
 
     ``J = [[(r/rho) cos b, -rho sin b], [(r/rho) sin b, rho cos b]]``, evaluated
-    with the floored ``rho_m`` (SPEC section 5; the paper's eq. 11 has ``h/r``).
+    with the floored ``rho_m`` (docs/theory.md; the paper's eq. 11 has ``h/r``).
     """
     k = r_m / rho_m
     return jnp.array([[k * c, -rho_m * s], [k * s, rho_m * c]])
@@ -91,7 +92,7 @@ def predicted_cov_entries(dx: Array, dy: Array, params: Params) -> tuple[Array, 
 
 
 def predicted_cov(d: Array, params: Params) -> Array:
-    """``R(d)`` at the noise-free measurement of ground offset ``d`` (SPEC section 7).
+    """``R(d)`` at the noise-free measurement of ground offset ``d`` (docs/theory.md).
 
     Same as :func:`converted_cov` with ``r_m = sqrt(|d|^2 + h^2)`` and the
     bearing ``atan2(d_y, d_x)``, whose cosine and sine are taken as ``d/|d|``
@@ -130,7 +131,7 @@ def covariance_update(cov: Array, R: Array) -> Array:
     """Posterior covariance ``P - K (H P H^T + R) K^T = P - P H^T S^-1 H P`` (4, 4).
 
     The short form used inside the planning objective (eq. 19), symmetrised;
-    equal to the information form ``(P^-1 + H^T R^-1 H)^-1`` of SPEC section 7.
+    equal to the information form ``(P^-1 + H^T R^-1 H)^-1`` of docs/theory.md.
     """
     PHt = cov[:, :2]
     return symmetrize(cov - PHt @ inv2_sym(cov[:2, :2] + R) @ PHt.T)
@@ -162,20 +163,37 @@ def cmkf_update(
 
 
 class Filter(NamedTuple):
-    """A filter as two pure functions (see the module docstring)."""
+    """A filter as two pure functions (see the module docstring).
+
+    Attributes:
+      predict: ``predict(mean, cov, params) -> (mean, cov)``.
+      update: ``update(mean, cov, measurement, uav_pos, params) -> (mean, cov)``.
+      description: one line for listings.
+    """
 
     predict: Callable
     update: Callable
+    description: str = ""
 
 
-#: Registry of filters: name -> :class:`Filter`. Add one by writing two functions.
-FILTERS: dict[str, Filter] = {"cmkf": Filter(predict, cmkf_update)}
+#: Registry of filters: name -> :class:`Filter`.
+FILTERS: Registry[Filter] = Registry("filter")
+
+
+def register_filter(name: str, predict: Callable, update: Callable, *,
+                    description: str = "") -> None:
+    """Add a filter: its ``predict`` and ``update`` functions (pure, jit-able).
+
+    Raises:
+      ValidationError: if the name is taken.
+    """
+    FILTERS.register(name, Filter(predict, update, description))
 
 
 def get_filter(name: str) -> Filter:
-    try:
-        return FILTERS[name]
-    except KeyError:
-        raise ValueError(
-            f"filter: unknown filter {name!r}; expected one of {sorted(FILTERS)}"
-        ) from None
+    """The registered :class:`Filter` called ``name`` (``ValidationError`` if none)."""
+    return FILTERS.get(name)
+
+
+register_filter("cmkf", predict, cmkf_update,
+                description="converted-measurement Kalman filter (eqs. 7-13, 18)")

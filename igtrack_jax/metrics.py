@@ -1,4 +1,4 @@
-"""Tracking metrics (SPEC section 8). Plain NumPy: they run once, after the loop."""
+"""Tracking metrics (docs/theory.md). Plain NumPy: they run once, after the loop."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Planning objectives on the nominal belief (eqs. 17-28, SPEC section 7).
+"""Planning objectives on the nominal belief (eqs. 17-28, docs/theory.md).
 
 An objective is a pure function
 
@@ -7,7 +7,7 @@ An objective is a pure function
 with ``actions`` of shape ``(H_max, 2)`` (rows ``(a, phi)``), the current belief
 ``mean`` (4,) and ``cov`` (4, 4), the UAV state (4,), a traced integer
 ``horizon <= H_max`` (terms ``i > horizon`` are masked out) and
-:class:`~igtrack_jax.params.Params`. It returns the SPEC value ``J`` (a positive
+:class:`~igtrack_jax.params.Params`. It returns the reported value ``J`` (a positive
 scalar). It is registered in :data:`OBJECTIVES` with its sense (maximise or
 minimise); adding an objective is writing one such function and calling
 :func:`register`.
@@ -20,7 +20,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from igtrack_jax.dynamics import process_noise, transition_matrix, uav_step
+from igtrack_jax.dynamics import process_noise, transition_matrix, uav_step, uav_step_entries
 from igtrack_jax.information import det2, fisher_entries, fisher_information
 from igtrack_jax.kalman import (
     covariance_update,
@@ -29,6 +29,7 @@ from igtrack_jax.kalman import (
     symmetrize,
 )
 from igtrack_jax.params import Params
+from igtrack_jax.registry import Registry
 
 Array = jnp.ndarray
 
@@ -38,7 +39,7 @@ def nominal_offsets(actions: Array, mean: Array, uav_state: Array, params: Param
 
     ``s_u_i = f(s_u_{i-1}, u_{i-1})`` (eq. 1). Because eq. (1) moves the UAV with
     the speed and heading from before the step, ``d_1`` depends on no action and
-    ``u_{H-1}`` on no offset (SPEC section 2).
+    ``u_{H-1}`` on no offset (docs/theory.md).
 
     Returns:
       ``d``, shape (H_max, 2) [m].
@@ -76,7 +77,7 @@ def ig_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     fuse into a few elementwise loops.
     """
     del cov
-    T, g = params.dt, params.g
+    T = params.dt
     tx, ty, tvx, tvy = mean[0], mean[1], mean[2], mean[3]
     idx = jnp.arange(1, actions.shape[0] + 1)
     horizon = jnp.asarray(horizon, idx.dtype)
@@ -84,13 +85,7 @@ def ig_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     def step(carry, inp):
         x, y, v, th, tx, ty, G00, G01, G11, J = carry
         u, i = inp
-        # eq. (1): position from the pre-update speed and heading
-        x, y, v, th = (
-            x + v * T * jnp.cos(th),
-            y + v * T * jnp.sin(th),
-            jnp.clip(v + u[0] * T, params.v_min, params.v_max),
-            th + g * T * jnp.tan(u[1]) / v,
-        )
+        x, y, v, th = uav_step_entries(x, y, v, th, u[0], u[1], params)  # eq. (1)
         tx, ty = tx + T * tvx, ty + T * tvy  # mu_i = A mu_{i-1}
         F00, F01, F11 = fisher_entries(tx - x, ty - y, params)
         G00, G01, G11 = G00 + F00, G01 + F01, G11 + F11  # eq. (25)
@@ -104,7 +99,7 @@ def ig_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
 
 
 def ig_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
-    """:func:`ig_objective` written with 2x2 matrices (a readable cross-check)."""
+    """Cross-check twin of :func:`ig_objective`, written with 2x2 matrices (readable; tests only)."""
     del cov
     d = nominal_offsets(actions, mean, uav_state, params)
     F = jax.vmap(fisher_information, in_axes=(0, None))(d, params)
@@ -126,7 +121,7 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     symmetric ``P`` so that the rollout fuses under ``vmap`` (see
     :func:`kf_objective_matrix` for the matrix form).
     """
-    T, g = params.dt, params.g
+    T = params.dt
     q = params.q_filter
     q3, q2, q1 = q * T**3 / 3, q * T**2 / 2, q * T  # Q(q) blocks
     idx = jnp.arange(1, actions.shape[0] + 1)
@@ -138,12 +133,7 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
         x, y, v, th, tx, ty, Pe, J = carry
         u, i = inp
         p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = Pe
-        x, y, v, th = (
-            x + v * T * jnp.cos(th),
-            y + v * T * jnp.sin(th),
-            jnp.clip(v + u[0] * T, params.v_min, params.v_max),
-            th + g * T * jnp.tan(u[1]) / v,
-        )
+        x, y, v, th = uav_step_entries(x, y, v, th, u[0], u[1], params)  # eq. (1)
         tx, ty = tx + T * mean[2], ty + T * mean[3]
         # predict: A P A^T + Q with A = [[I, T I], [0, I]]
         p00, p01, p11, p02, p03, p12, p13, p22, p33 = (
@@ -184,7 +174,7 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
 
 
 def kf_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
-    """:func:`kf_objective` written with 4x4 matrices (a readable cross-check)."""
+    """Cross-check twin of :func:`kf_objective`, written with 4x4 matrices (readable; tests only)."""
     d = nominal_offsets(actions, mean, uav_state, params)
     A = transition_matrix(params.dt)
     Q = process_noise(params.q_filter, params.dt)
@@ -198,7 +188,7 @@ def kf_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) 
 
 
 class Objective(NamedTuple):
-    """A registered objective: the SPEC value function, its sense, and how many
+    """A registered objective: the value function, its sense, and how many
     projected-Newton polish iterations the planner gives it by default (0 for
     smooth landscapes that Adam alone solves; see ``planner._newton_polish``)."""
 
@@ -208,37 +198,40 @@ class Objective(NamedTuple):
     newton_iterations: int = 0
 
 
-OBJECTIVES: dict[str, Objective] = {}
+#: Registry of objectives: name -> :class:`Objective`.
+OBJECTIVES: Registry[Objective] = Registry("objective")
 
 
-def register(name: str, fn: Callable, *, maximize: bool, description: str = "",
-             newton_iterations: int = 0) -> None:
-    """Add an objective to :data:`OBJECTIVES` (see the module docstring for ``fn``).
+def register_objective(name: str, fn: Callable, *, maximize: bool, description: str = "",
+                       newton_iterations: int = 0) -> None:
+    """Add an objective (see the module docstring for ``fn``'s signature).
 
-    Names are never re-bound: compiled programs are cached by name (it is part
-    of the static :class:`~igtrack_jax.params.Config`), so replacing the
-    function behind a name would silently keep running the old one.
+    Args:
+      name: the new name (names are never re-bound).
+      fn: ``fn(actions, mean, cov, uav_state, horizon, params) -> J``, pure and
+        differentiable, ``J > 0``.
+      maximize: whether the planner maximises ``J`` (else it minimises it).
+      description: one line for listings.
+      newton_iterations: projected-Newton polish iterations the planner gives it
+        by default (``PlannerConfig.newton_iterations = None``).
+
+    Raises:
+      ValidationError: if the name is taken.
     """
-    if name in OBJECTIVES:
-        raise ValueError(f"objective: {name!r} is already registered; choose a new name")
-    OBJECTIVES[name] = Objective(fn, maximize, description, int(newton_iterations))
+    OBJECTIVES.register(name, Objective(fn, bool(maximize), description, int(newton_iterations)))
+
+
+def get_objective(name: str) -> Objective:
+    """The registered :class:`Objective` called ``name`` (``ValidationError`` if none)."""
+    return OBJECTIVES.get(name)
 
 
 # The IG landscape has narrow ridges (a pass within ~eps of the predicted target
 # makes det G spike) that Adam's fixed-size steps miss: polish with Newton.
-register("ig", ig_objective, maximize=True, newton_iterations=6,
-         description="sum of determinants of the cumulative FIM (eq. 28, 32)")
-register("kf", kf_objective, maximize=False, newton_iterations=0,
-         description="sum of traces of the predicted KF covariance (eq. 19)")
-
-
-def get_objective(name: str) -> Objective:
-    try:
-        return OBJECTIVES[name]
-    except KeyError:
-        raise ValueError(
-            f"objective: unknown objective {name!r}; expected one of {sorted(OBJECTIVES)}"
-        ) from None
+register_objective("ig", ig_objective, maximize=True, newton_iterations=6,
+                   description="sum of determinants of the cumulative FIM (eq. 28, 32)")
+register_objective("kf", kf_objective, maximize=False, newton_iterations=0,
+                   description="sum of traces of the predicted KF covariance (eq. 19)")
 
 
 def planning_loss(name: str) -> Callable:

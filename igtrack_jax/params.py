@@ -13,15 +13,18 @@ Three kinds of data, never mixed (see ``docs/architecture.md``):
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+import math
+from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = jnp.ndarray
 
 
 class Params(NamedTuple):
-    """Numeric model parameters (SPEC sections 1-5). Every leaf is a scalar array.
+    """Numeric model parameters (``docs/theory.md``). Every leaf is a scalar array.
 
     Attributes:
       dt: time step ``T`` [s].
@@ -55,7 +58,7 @@ PARAM_FIELDS = Params._fields
 
 
 class Scenario(NamedTuple):
-    """Initial conditions and truth motion of one group (SPEC sections 2-3, 5).
+    """Initial conditions and truth motion of one group (``docs/theory.md``).
 
     Attributes:
       uav0: initial UAV state ``(x, y, v, theta)`` [m, m, m/s, rad], shape (4,).
@@ -75,61 +78,377 @@ class Scenario(NamedTuple):
     P0: Array
 
 
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """Static configuration: values that fix shapes or control flow (hashable).
+#: The paper's Monte Carlo sizes and horizon (Table 2): 200 trials x 100 steps, H = 6, seed 0.
+PAPER_TRIALS = 200
+PAPER_STEPS = 100
+PAPER_HORIZON = 6
+PAPER_SEED = 0
 
-    Attributes:
-      objective: name in :data:`igtrack_jax.objectives.OBJECTIVES` (``"ig"``, ``"kf"``).
-      filter: name in :data:`igtrack_jax.kalman.FILTERS`.
-      max_horizon: static horizon length of the plan arrays; the actual horizon
-        is a traced integer ``<= max_horizon`` (a mask hides the rest).
-      trials: Monte Carlo trials ``N``.
-      steps: closed-loop steps ``K``.
-      iterations: projected-Adam iterations per start.
-      learning_rate: initial Adam step on the normalised actions (box = [-1, 1]).
-      final_lr_fraction: the cosine schedule decays to ``learning_rate * this``.
-      polish: how many of the best Adam results get Newton refinement.
-      newton_iterations: projected damped-Newton iterations per polished result;
-        ``None`` takes the objective's registered default (6 for ``ig``, 0 for ``kf``).
-      planner_dtype: dtype of the planner's search (``"float32"`` or
-        ``"float64"``); the filter, the decision among candidates and every
-        reported value stay in the input dtype (float64).
-      bank_starts: constant bank fractions (of ``bank_max``, zero acceleration)
-        used as starts besides the warm start.
-    """
+#: Largest accepted planning horizon [steps] (the paper sweeps 1..10).
+MAX_HORIZON = 50
 
-    objective: str = "ig"
-    filter: str = "cmkf"
-    max_horizon: int = 6
-    trials: int = 200
-    steps: int = 100
-    iterations: int = 20
-    learning_rate: float = 0.3
-    final_lr_fraction: float = 0.02
-    polish: int = 1
-    newton_iterations: int | None = None
-    planner_dtype: str = "float64"
-    bank_starts: tuple = (0.0, 1.0, -1.0)
+#: Largest accepted integer seed (``jax.random.key`` takes a signed 64-bit integer).
+MAX_SEED = 2**63 - 1
 
-    def __post_init__(self):
-        # keep the dataclass hashable (it is a static jit argument)
-        object.__setattr__(self, "bank_starts", tuple(float(b) for b in self.bank_starts))
-
-    def replace(self, **changes) -> "Config":
-        return dataclasses.replace(self, **changes)
+PLANNER_DTYPES = ("float64", "float32")
 
 
 def default_P0() -> Array:
-    """``P0 = diag(10^2, 10^2, 5^2, 5^2)`` (SPEC section 5)."""
+    """The default initial belief covariance ``P0 = diag(10^2, 10^2, 5^2, 5^2)``."""
     return jnp.diag(jnp.array([100.0, 100.0, 25.0, 25.0]))
 
 
 def as_params(**overrides) -> Params:
-    """Build :class:`Params` with float leaves; unknown names raise ``TypeError``."""
+    """Build :class:`Params` with float leaves; unknown names raise ``TypeError``.
+
+    Values are not range-checked here (they may be tracers); the public entry
+    points check them with :func:`validate_params`.
+    """
     base = Params()._asdict()
     unknown = set(overrides) - set(base)
     if unknown:
         raise TypeError(f"unknown parameter(s): {sorted(unknown)}")
     base.update(overrides)
     return Params(**{k: jnp.asarray(v, dtype=float) for k, v in base.items()})
+
+
+# --------------------------------------------------------------------------- domain rules
+#
+# Each rule is written once, here, next to the types; the public host-side entry
+# points (``igtrack_jax.run``, ``run_grid``, ``plan``, ``solve_problems``) call the
+# validators, and the command line turns text into values and lets these errors
+# through as its one-line message (exit status 2).
+
+
+class ValidationError(ValueError):
+    """An invalid value: ``str(err) == f"{field}: {message}"``.
+
+    Attributes:
+      field: where the problem is, as a path (``sigma_r``, ``planner.iterations``,
+        ``params.sigma_r``, ``problems[2].target_cov``) or a file name.
+      message: what is wrong, with the offending value.
+    """
+
+    def __init__(self, field: str, message: str):
+        super().__init__(field, message)
+        self.field = field
+        self.message = message
+
+    def __str__(self) -> str:
+        return f"{self.field}: {self.message}"
+
+    def within(self, prefix: str) -> "ValidationError":
+        """The same error with its field under ``prefix`` (``prefix.field``)."""
+        return ValidationError(f"{prefix}.{self.field}" if prefix else self.field, self.message)
+
+
+#: Params fields that must be ``> 0``, and ``>= 0``; every field is in one of them.
+POSITIVE_PARAMS = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_min", "v_max",
+                   "accel_max", "bank_max", "eps")
+NONNEGATIVE_PARAMS = ("q_filter", "q_truth")
+assert set(POSITIVE_PARAMS) | set(NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
+
+
+def _show(value: Any) -> str:
+    """A short rendering of an offending value for messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) > 0:
+        text = np.array2string(np.asarray(value), threshold=6, precision=6)
+    else:
+        text = repr(value.item() if hasattr(value, "item") and np.ndim(value) == 0 else value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _concrete(x: Any) -> np.ndarray | None:
+    """``x`` as a NumPy array, or ``None`` for a tracer (checked by no rule)."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x, dtype=float)
+
+
+def check_int(value: Any, field: str, minimum: int | None = None,
+               maximum: int | None = None) -> int:
+    """An integer (not bool, not float) within ``[minimum, maximum]``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValidationError(field, f"must be an integer, got {_show(value)}")
+    n = int(value)
+    if minimum is not None and n < minimum:
+        raise ValidationError(field, f"must be >= {minimum}, got {n}")
+    if maximum is not None and n > maximum:
+        raise ValidationError(field, f"must be <= {maximum}, got {n}")
+    return n
+
+
+def check_horizon(value: Any, field: str = "horizon") -> int:
+    """An integer planning horizon in ``[1, MAX_HORIZON]``."""
+    return check_int(value, field, 1, MAX_HORIZON)
+
+
+def check_seed(value: Any, field: str = "seed") -> int:
+    """An integer seed in ``[0, MAX_SEED]``."""
+    return check_int(value, field, 0, MAX_SEED)
+
+
+def check_number(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValidationError(field, f"must be a number, got {_show(value)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ValidationError(field, f"must be finite, got {_show(value)}")
+    return x
+
+
+def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
+    """The rules of :class:`PlannerConfig` (called at construction).
+
+    ``iterations`` an integer in ``[0, 100000]`` (0: the starts only); ``learning_rate > 0`` finite;
+    ``final_lr_fraction`` in ``[0, 1]``; ``polish >= 0``; ``newton_iterations``
+    ``None`` or an integer in ``[0, 1000]``; ``dtype`` in ``PLANNER_DTYPES``;
+    every bank start a fraction in ``[-1, 1]``.
+    """
+    check_int(planner.iterations, "planner.iterations", 0, 100_000)
+    if check_number(planner.learning_rate, "planner.learning_rate") <= 0:
+        raise ValidationError("planner.learning_rate",
+                              f"must be > 0, got {_show(planner.learning_rate)}")
+    f = check_number(planner.final_lr_fraction, "planner.final_lr_fraction")
+    if not 0.0 <= f <= 1.0:
+        raise ValidationError("planner.final_lr_fraction", f"must be in [0, 1], got {f:g}")
+    check_int(planner.polish, "planner.polish", 0)
+    if planner.newton_iterations is not None:
+        check_int(planner.newton_iterations, "planner.newton_iterations", 0, 1000)
+    if planner.dtype not in PLANNER_DTYPES:
+        raise ValidationError("planner.dtype", f"must be one of {list(PLANNER_DTYPES)}, "
+                                               f"got {_show(planner.dtype)}")
+    for i, b in enumerate(planner.bank_starts):
+        if not -1.0 <= check_number(b, f"planner.bank_starts[{i}]") <= 1.0:
+            raise ValidationError(f"planner.bank_starts[{i}]",
+                                  f"must be a fraction of bank_max in [-1, 1], got {b:g}")
+    return planner
+
+
+def validate_config(config: Config) -> Config:
+    """All rules of a :class:`Config`: its construction checks, and that
+    ``objective`` and ``filter`` name registered entries."""
+    from igtrack_jax import kalman, objectives  # the registries (import-time cycle)
+
+    if config.objective not in objectives.OBJECTIVES:
+        raise ValidationError("objective", f"unknown objective {config.objective!r}; "
+                                           f"expected one of {objectives.OBJECTIVES.names()}")
+    if config.filter not in kalman.FILTERS:
+        raise ValidationError("filter", f"unknown filter {config.filter!r}; "
+                                        f"expected one of {kalman.FILTERS.names()}")
+    return config
+
+
+def validate_params(params: Params, *, pairs: bool = True) -> Params:
+    """The rules of :class:`Params` (every element of a swept leaf is checked).
+
+    Every value finite; ``dt, altitude, g, sigma_r, sigma_phi, v_min, v_max,
+    accel_max, bank_max, eps > 0``; ``q_filter, q_truth >= 0``;
+    ``bank_max < pi/2`` (``tan`` of the bank angle in eq. 1); ``v_min < v_max``.
+    Traced leaves (inside ``jit``) are not checked. ``pairs=False`` skips the
+    rules between fields (``v_min < v_max``), for values that a later merge
+    may still complete.
+
+    Raises:
+      ValidationError: naming the field (``sigma_r``; ``v_max`` for a bad pair).
+    """
+    if not isinstance(params, Params):
+        raise ValidationError("params", f"must be a Params, got {type(params).__name__}")
+    vals = {name: _concrete(getattr(params, name)) for name in PARAM_FIELDS}
+    for name, x in vals.items():
+        if x is None:
+            continue
+        bad = ~np.isfinite(x)
+        if np.any(bad):
+            raise ValidationError(name, f"must be finite, got {_show(x[bad].ravel()[0])}")
+        if name in POSITIVE_PARAMS and not np.all(x > 0):
+            raise ValidationError(name, f"must be > 0, got {_show(x[~(x > 0)].ravel()[0])}")
+        if name in NONNEGATIVE_PARAMS and not np.all(x >= 0):
+            raise ValidationError(name, f"must be >= 0, got {_show(x[~(x >= 0)].ravel()[0])}")
+    bank = vals["bank_max"]
+    if bank is not None and not np.all(bank < math.pi / 2):
+        raise ValidationError("bank_max", f"must be < pi/2 (tan of the bank angle in eq. 1), "
+                                          f"got {_show(bank[~(bank < math.pi / 2)].ravel()[0])}")
+    lo, hi = vals["v_min"], vals["v_max"]
+    if pairs and lo is not None and hi is not None and not np.all(lo < hi):
+        raise ValidationError("v_max", f"must be > v_min ({_show(np.max(lo))}), "
+                                       f"got {_show(np.min(hi))}")
+    return params
+
+
+def check_covariance_matrix(P: Any, field: str) -> np.ndarray:
+    """A (..., 4, 4) finite, symmetric, positive-definite matrix (or a stack of them).
+
+    Symmetry tolerance: ``|P - P^T| <= 1e-9 max(1, max|P|)`` elementwise (text
+    round-off); positive definiteness: a Cholesky factorisation succeeds and the
+    smallest eigenvalue is ``> 1e-12 max|P|``. Returns the symmetrised matrix.
+    """
+    P = np.asarray(P, dtype=float)
+    if P.shape[-2:] != (4, 4):
+        raise ValidationError(field, f"must be a 4x4 matrix, got shape {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise ValidationError(field, "must be finite")
+    scale = max(1.0, float(np.max(np.abs(P))))
+    asym = np.abs(P - np.swapaxes(P, -1, -2))
+    if float(np.max(asym)) > 1e-9 * scale:
+        idx = np.unravel_index(int(np.argmax(asym)), P.shape)
+        i, j = idx[-2], idx[-1]
+        Pm = P[idx[:-2]]
+        raise ValidationError(field, f"must be symmetric; [{i}][{j}] = {Pm[i, j]:g} but "
+                                     f"[{j}][{i}] = {Pm[j, i]:g}")
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    lam_min = float(np.min(np.linalg.eigvalsh(P)))
+    try:
+        np.linalg.cholesky(P)
+        ok = lam_min > 1e-12 * float(np.max(np.abs(P)))
+    except np.linalg.LinAlgError:
+        ok = False
+    if not ok:
+        raise ValidationError(field, f"must be positive definite; smallest eigenvalue "
+                                     f"{lam_min:.6g}")
+    return P
+
+
+def check_uav_state(s: Any, field: str = "uav_state") -> np.ndarray:
+    """A (..., 4) finite UAV state ``(x, y, v, theta)`` with speed ``v > 0``."""
+    s = np.asarray(s, dtype=float)
+    if s.shape[-1:] != (4,):
+        raise ValidationError(field, f"must hold 4 numbers (x, y, v, theta), got shape {s.shape}")
+    if not np.all(np.isfinite(s)):
+        raise ValidationError(field, "must be finite")
+    if not np.all(s[..., 2] > 0):
+        raise ValidationError(f"{field}[2]", f"the speed v must be > 0, got "
+                                             f"{float(np.min(s[..., 2])):g}")
+    return s
+
+
+def check_target_state(m: Any, field: str = "target_mean") -> np.ndarray:
+    """A (..., 4) finite target state ``(x, y, vx, vy)``."""
+    m = np.asarray(m, dtype=float)
+    if m.shape[-1:] != (4,):
+        raise ValidationError(field, f"must hold 4 numbers (x, y, vx, vy), got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValidationError(field, "must be finite")
+    return m
+
+
+def validate_scenario(scenario: Scenario) -> Scenario:
+    """The rules of :class:`Scenario` (every element of a swept leaf is checked).
+
+    ``uav0`` finite with speed ``> 0``; ``target0``, ``center``, ``omega``
+    finite; ``circular`` 0 or 1; ``P0`` symmetric positive definite.
+    Traced leaves (inside ``jit``) are not checked.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ValidationError("scenario", f"must be a Scenario, got {type(scenario).__name__}")
+    if any(isinstance(x, jax.core.Tracer) for x in scenario):
+        return scenario
+    check_uav_state(scenario.uav0, "uav0")
+    check_target_state(scenario.target0, "target0")
+    circ = np.asarray(scenario.circular, dtype=float)
+    if not np.all((circ == 0.0) | (circ == 1.0)):
+        raise ValidationError("circular", f"must be 0 (rectilinear) or 1 (circular), "
+                                          f"got {_show(circ)}")
+    for name in ("center", "omega"):
+        if not np.all(np.isfinite(np.asarray(getattr(scenario, name), dtype=float))):
+            raise ValidationError(name, "must be finite")
+    check_covariance_matrix(scenario.P0, "P0")
+    return scenario
+
+
+# --------------------------------------------------------------------------- static configuration
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Static settings of the receding-horizon planner (hashable).
+
+    Attributes:
+      iterations: projected-Adam iterations per start.
+      learning_rate: initial Adam step on the normalised actions (box = [-1, 1]).
+      final_lr_fraction: the cosine schedule decays to ``learning_rate * this``.
+      polish: how many of the best Adam results get Newton refinement.
+      newton_iterations: projected damped-Newton iterations per polished result;
+        ``None`` takes the objective's registered default (6 for ``ig``, 0 for ``kf``).
+      dtype: dtype of the search (``"float64"`` or ``"float32"``); the filter,
+        the decision among candidates and every reported value stay in the
+        input dtype (float64).
+      bank_starts: constant bank fractions (of ``bank_max``, zero acceleration)
+        used as starts besides the warm start.
+    """
+
+    iterations: int = 20
+    learning_rate: float = 0.3
+    final_lr_fraction: float = 0.02
+    polish: int = 1
+    newton_iterations: int | None = None
+    dtype: str = "float64"
+    bank_starts: tuple = (0.0, 1.0, -1.0)
+
+    def __post_init__(self):
+        # keep the dataclass hashable (it is part of a static jit argument)
+        object.__setattr__(self, "bank_starts", tuple(float(b) for b in self.bank_starts))
+        validate_planner_config(self)
+
+    def replace(self, **changes) -> "PlannerConfig":
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def starts(self) -> int:
+        """Number of starts: the warm start plus one per bank fraction."""
+        return 1 + len(self.bank_starts)
+
+    def to_dict(self) -> dict:
+        """Plain ``{name: value}`` (for summaries); ``bank_starts`` as a list."""
+        d = dataclasses.asdict(self)
+        d["bank_starts"] = list(self.bank_starts)
+        return d
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static configuration: values that fix shapes or control flow (hashable).
+
+    Attributes:
+      objective: a registered objective name (``"ig"``, ``"kf"``, ...; see
+        :func:`igtrack_jax.objectives.get_objective`).
+      filter: a registered filter name (``"cmkf"``, ...; see
+        :func:`igtrack_jax.kalman.get_filter`).
+      max_horizon: static horizon length of the plan arrays; the actual horizon
+        is a traced integer ``<= max_horizon`` (a mask hides the rest).
+      trials: Monte Carlo trials ``N``.
+      steps: closed-loop steps ``K``.
+      planner: the planner's settings (:class:`PlannerConfig`).
+
+    Raises:
+      ValidationError: at construction, naming the field (``trials``,
+        ``max_horizon``, ``planner.iterations``, ...). Whether ``objective``
+        and ``filter`` are registered is checked by :func:`validate_config`,
+        which the public entry points call.
+    """
+
+    objective: str = "ig"
+    filter: str = "cmkf"
+    max_horizon: int = PAPER_HORIZON
+    trials: int = PAPER_TRIALS
+    steps: int = PAPER_STEPS
+    planner: PlannerConfig = PlannerConfig()
+
+    def __post_init__(self):
+        check_int(self.max_horizon, "max_horizon", 1, MAX_HORIZON)
+        check_int(self.trials, "trials", 1)
+        check_int(self.steps, "steps", 1)
+        if not isinstance(self.planner, PlannerConfig):
+            raise ValidationError("planner", f"must be a PlannerConfig, got {self.planner!r}")
+        for name in ("objective", "filter"):
+            if not isinstance(getattr(self, name), str):
+                raise ValidationError(name, f"must be a name (str), got {getattr(self, name)!r}")
+
+    def replace(self, **changes) -> "Config":
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)

@@ -5,7 +5,7 @@ The decision variables are the normalised actions ``x = u / (accel_max, bank_max
 in the box ``[-1, 1]^(H_max x 2)``. Three stages, all with static iteration counts:
 
 1. every start (the warm start, straight, hard left, hard right) runs
-   ``Config.iterations`` ``optax.adam`` steps with a cosine-decayed learning rate,
+   ``PlannerConfig.iterations`` ``optax.adam`` steps with a cosine-decayed learning rate,
    each followed by ``optax.projections.projection_box``; the best iterate is kept;
 2. the best result is refined by projected damped Newton steps
    (:func:`_newton_polish`; the objective's registered default: 6 for ``ig``,
@@ -14,19 +14,31 @@ in the box ``[-1, 1]^(H_max x 2)``. Three stages, all with static iteration coun
    wins (ties to the earliest), so the result is never worse than any start.
 
 The loss is the monotone transform of :func:`~igtrack_jax.objectives.planning_loss`;
-the reported value is the SPEC value ``J``.
+the reported value is the reported value ``J``.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from igtrack_jax.objectives import get_objective, planning_loss
-from igtrack_jax.params import Config, Params
+from igtrack_jax.params import (
+    Config,
+    Params,
+    PlannerConfig,
+    ValidationError,
+    check_covariance_matrix,
+    check_horizon,
+    check_target_state,
+    check_uav_state,
+    validate_config,
+    validate_params,
+)
 
 Array = jnp.ndarray
 
@@ -37,8 +49,8 @@ class PlanResult(NamedTuple):
     Attributes:
       actions: ``(H_max, 2)`` actions ``(a [m/s^2], phi [rad])``; rows past the
         horizon are the (unused) start values.
-      value: the SPEC objective value ``J`` of ``actions``.
-      start_values: ``(n_starts,)`` SPEC values of the starts before optimisation.
+      value: the objective value ``J`` of ``actions``.
+      start_values: ``(n_starts,)`` values of the starts before optimisation.
     """
 
     actions: Array
@@ -51,11 +63,11 @@ def action_scale(params: Params) -> Array:
     return jnp.stack([params.accel_max, params.bank_max])
 
 
-def starts(warm: Array, params: Params, bank_starts=Config.bank_starts) -> Array:
+def starts(warm: Array, params: Params, bank_starts=PlannerConfig.bank_starts) -> Array:
     """Starting sequences, normalised, shape ``(1 + len(bank_starts), H_max, 2)``.
 
     The first is the warm start (clipped into the box), then the constant bank
-    fractions ``bank_starts`` (``Config.bank_starts``) at zero acceleration.
+    fractions ``bank_starts`` (``PlannerConfig.bank_starts``) at zero acceleration.
     """
     x_warm = jnp.clip(warm / action_scale(params), -1.0, 1.0)
     fixed = jnp.stack(
@@ -73,10 +85,10 @@ def shift_plan(actions: Array, horizon: Array) -> Array:
     return actions[idx]
 
 
-def make_optimizer(config: Config) -> optax.GradientTransformation:
+def make_optimizer(pc: PlannerConfig) -> optax.GradientTransformation:
     """Adam with a cosine-decayed step (the planner's optax value)."""
     schedule = optax.cosine_decay_schedule(
-        config.learning_rate, max(config.iterations, 1), alpha=config.final_lr_fraction
+        pc.learning_rate, max(pc.iterations, 1), alpha=pc.final_lr_fraction
     )
     return optax.adam(schedule)
 
@@ -148,7 +160,7 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
     is solved, ``x + p`` is projected onto the box and accepted only if the loss
     decreases; ``lam`` shrinks 4x on success and grows 4x on failure, so the
     loss never increases and an indefinite ``B`` is handled by damping.
-    The last action row is left out: it affects no term (SPEC section 2).
+    The last action row is left out: it affects no term (docs/theory.md).
     """
     shape = x0.shape
     last = x0[-1:]
@@ -192,25 +204,26 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
 
 
 def resolved_newton_iterations(config: Config) -> int:
-    """``config.newton_iterations``, or the objective's registered default if ``None``."""
-    if config.newton_iterations is None:
+    """``config.planner.newton_iterations``, or the objective's registered default
+    if ``None``."""
+    if config.planner.newton_iterations is None:
         return get_objective(config.objective).newton_iterations
-    return int(config.newton_iterations)
+    return int(config.planner.newton_iterations)
 
 
-def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
-    """One decision (pure, unjitted; ``vmap`` it for many). See :func:`plan`.
+def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
+    """One decision (pure; ``vmap`` it for many, :func:`decide_jit` compiles it). See :func:`plan`.
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
-    damped Newton (:func:`_newton_polish`) on the ``config.polish`` best Adam
-    results. Both stages run in ``config.planner_dtype`` (float64 by default;
+    damped Newton (:func:`_newton_polish`) on the ``config.planner.polish`` best Adam
+    results. Both stages run in ``config.planner.dtype`` (float64 by default;
     float32 is an opt-in speed mode with twice the SIMD width). The decision itself is
     made in the inputs' dtype (float64): the starts and the refined
     candidates are compared by their exact values (the search's own with a
     float64 search, re-evaluated after a float32 one) and the best wins, ties going to the
     earliest (a start before its refinement, the warm start first), so the
     result is never worse than a start and a constant objective (``H = 1``)
-    returns the warm start (SPEC section 2). ``value`` is the exact SPEC ``J``.
+    returns the warm start (docs/theory.md). ``value`` is the exact ``J``.
     """
     loss = planning_loss(config.objective)
     newton_iterations = resolved_newton_iterations(config)
@@ -219,7 +232,8 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     def loss_exact(x):
         return loss(x * scale, mean, cov, uav_state, horizon, params)
 
-    dt = jnp.dtype(config.planner_dtype)
+    pc = config.planner
+    dt = jnp.dtype(pc.dtype)
     cast = lambda t: jax.tree.map(lambda a: jnp.asarray(a).astype(dt), t)  # noqa: E731
     mean_s, cov_s, uav_s, params_s = cast((mean, cov, uav_state, params))
     scale_s = action_scale(params_s)
@@ -227,13 +241,13 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     def loss_x(x):
         return loss(x * scale_s, mean_s, cov_s, uav_s, horizon, params_s)
 
-    optimizer = make_optimizer(config)
-    x0s = starts(warm, params, config.bank_starts)
+    optimizer = make_optimizer(pc)
+    x0s = starts(warm, params, pc.bank_starts)
     best_x, best_loss, best_J, loss0, J0 = jax.vmap(
-        lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
+        lambda x0: _solve_from(x0, loss_x, optimizer, pc.iterations)
     )(x0s.astype(dt))
-    if config.polish > 0 and newton_iterations > 0 and warm.shape[0] > 1:
-        m = min(config.polish, best_loss.shape[0])
+    if pc.polish > 0 and newton_iterations > 0 and warm.shape[0] > 1:
+        m = min(pc.polish, best_loss.shape[0])
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
             lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations)
@@ -253,22 +267,27 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
 
 
-_plan_jit = jax.jit(plan_impl, static_argnames=("config",))
+#: Jitted :func:`decide` (``config`` static).
+decide_jit = jax.jit(decide, static_argnames=("config",))
 
 
-def plan_many_impl(mean, cov, uav_state, warm, horizon, params: Params,
-                   config: Config) -> PlanResult:
-    """:func:`plan_impl` ``vmap``-ped over problems (pure, unjitted).
+def decide_many(mean, cov, uav_state, warm, horizon, params: Params,
+                config: Config) -> PlanResult:
+    """:func:`decide` ``vmap``-ped over problems (pure).
 
     Leading axis ``B`` on ``mean`` (B, 4), ``cov`` (B, 4, 4), ``uav_state`` (B, 4),
     ``warm`` (B, H_max, 2) and every ``params`` leaf (B,); ``horizon`` is shared.
     """
-    return jax.vmap(lambda m, P, s, w, prm: plan_impl(m, P, s, w, horizon, prm, config))(
+    return jax.vmap(lambda m, P, s, w, prm: decide(m, P, s, w, horizon, prm, config))(
         mean, cov, uav_state, warm, params)
 
 
-#: Jitted :func:`plan_many_impl`: many decisions in one compiled call.
-plan_many = jax.jit(plan_many_impl, static_argnames=("config",))
+#: Jitted :func:`decide_many`: many decisions in one compiled call.
+decide_many_jit = jax.jit(decide_many, static_argnames=("config",))
+
+
+def _is_traced(*trees) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
 def plan(
@@ -283,20 +302,148 @@ def plan(
 ) -> PlanResult:
     """Best action sequence for one belief, jit-compiled (also fine under ``vmap``).
 
+    The inputs are checked first (on concrete values; a traced call is not):
+    ``ValidationError`` (a ``ValueError``) names the bad field.
+
     Args:
-      mean: target mean ``(x, y, vx, vy)``, shape (4,); cov: (4, 4).
-      uav_state: ``(x, y, v, theta)``, shape (4,).
+      mean: target mean ``(x, y, vx, vy)`` [m, m/s], shape (4,).
+      cov: target covariance, shape (4, 4), symmetric positive definite.
+      uav_state: ``(x, y, v, theta)`` [m, m, m/s, rad], shape (4,), ``v > 0``.
       params: model parameters.
-      config: static settings (objective, ``max_horizon``, iterations, ...).
+      config: static settings (objective, ``max_horizon``, ``planner``).
       warm: warm-start actions ``(max_horizon, 2)``; zeros if omitted.
       horizon: active horizon ``<= config.max_horizon`` (traced); default the maximum.
 
     Returns:
       :class:`PlanResult`; apply ``actions[0]``.
+
+    Example:
+      >>> import jax; jax.config.update("jax_enable_x64", True)
+      >>> import jax.numpy as jnp, igtrack_jax as ig
+      >>> res = ig.plan(jnp.array([0., 0., 15., 0.]), jnp.eye(4),
+      ...               jnp.array([0., 50., 30., 0.]), ig.group_params("I"))
+      >>> res.actions.shape
+      (6, 2)
     """
     dtype = jnp.result_type(mean, float)
     if warm is None:
         warm = jnp.zeros((config.max_horizon, 2), dtype)
     if horizon is None:
         horizon = config.max_horizon
-    return _plan_jit(mean, cov, uav_state, warm, jnp.asarray(horizon), params, config)
+    if not _is_traced(mean, cov, uav_state, params, warm, horizon):
+        validate_config(config)
+        validate_params(params)
+        check_target_state(mean, "mean")
+        check_covariance_matrix(cov, "cov")
+        check_uav_state(uav_state, "uav_state")
+        h = check_horizon(int(horizon), "horizon")
+        if h > config.max_horizon:
+            raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), "
+                                             f"got {h}")
+        if np.shape(warm) != (config.max_horizon, 2):
+            raise ValidationError("warm", f"must have shape ({config.max_horizon}, 2), "
+                                          f"got {np.shape(warm)}")
+    return decide_jit(mean, cov, uav_state, warm, jnp.asarray(horizon), params, config)
+
+
+# --------------------------------------------------------------------------- batched service
+
+
+class PlanProblem(NamedTuple):
+    """One planning problem for :func:`solve_problems` (``igtrack plan``).
+
+    Attributes:
+      objective: objective name.
+      horizon: planning horizon ``H`` [steps].
+      uav_state: ``(x, y, v, theta)`` [m, m, m/s, rad], (4,).
+      target_mean: ``(x, y, vx, vy)`` [m, m/s], (4,).
+      target_cov: (4, 4) symmetric positive definite.
+      params: the model parameters.
+      warm_start: ``(H, 2)`` actions ``(a, phi)`` to start from, or ``None`` (zeros).
+    """
+
+    objective: str
+    horizon: int
+    uav_state: Any
+    target_mean: Any
+    target_cov: Any
+    params: Params
+    warm_start: Any = None
+
+
+class PlanSolution(NamedTuple):
+    """What :func:`solve_problems` returns.
+
+    Attributes:
+      actions: per problem, an ``(H, 2)`` NumPy array of actions ``(a, phi)``.
+      values: per problem, the objective value ``J`` of its actions.
+      time_s: summed wall time of the solves [s], compilation excluded.
+      compile_time_s: compile time spent in this call [s] (0 for cached programs).
+    """
+
+    actions: list
+    values: list
+    time_s: float
+    compile_time_s: float
+
+
+def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> PlanSolution:
+    """Solve many problems: one compiled, batched call per (objective, horizon).
+
+    Problems are grouped by objective and horizon, stacked (parameters
+    included, so each problem keeps its own) and solved by
+    :func:`decide_many_jit` compiled once per group (cached in-process by
+    :func:`igtrack_jax.engine.compiled`). Results come back in input order.
+
+    Args:
+      problems: a sequence of :class:`PlanProblem`.
+      planner: the planner settings shared by all problems.
+
+    Raises:
+      ValidationError: naming ``problems[i].<field>``.
+    """
+    from igtrack_jax import engine  # host-side compile cache (engine imports simulate -> planner)
+    from igtrack_jax.scenarios import stack
+
+    problems = list(problems)
+    if not problems:
+        raise ValidationError("problems", "must not be empty")
+    batches: dict[tuple[str, int], list[int]] = {}
+    for i, p in enumerate(problems):
+        try:
+            validate_config(Config(objective=p.objective, max_horizon=check_horizon(p.horizon)))
+            validate_params(p.params)
+            check_uav_state(p.uav_state)
+            check_target_state(p.target_mean)
+            check_covariance_matrix(p.target_cov, "target_cov")
+            if p.warm_start is not None and np.shape(p.warm_start) != (p.horizon, 2):
+                raise ValidationError("warm_start", f"must have shape ({p.horizon}, 2), "
+                                                    f"got {np.shape(p.warm_start)}")
+        except ValidationError as err:
+            raise err.within(f"problems[{i}]") from None
+        batches.setdefault((p.objective, int(p.horizon)), []).append(i)
+    actions: list = [None] * len(problems)
+    values: list = [None] * len(problems)
+    solve_s = compile_s = 0.0
+    f64 = jnp.float64
+    for (objective, H), idx in batches.items():
+        batch = [problems[i] for i in idx]
+        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start)
+                         for p in batch])
+        args = (
+            jnp.asarray(np.stack([np.asarray(p.target_mean) for p in batch]), dtype=f64),
+            jnp.asarray(np.stack([np.asarray(p.target_cov) for p in batch]), dtype=f64),
+            jnp.asarray(np.stack([np.asarray(p.uav_state) for p in batch]), dtype=f64),
+            jnp.asarray(warm, dtype=f64),
+            jnp.asarray(H),
+            stack([p.params for p in batch]),
+        )
+        config = Config(objective=objective, max_horizon=H, planner=planner)
+        out, timing = engine.call_compiled(decide_many_jit, args, config)
+        solve_s += timing.run_time_s
+        compile_s += timing.compile_time_s if timing.compiled_now else 0.0
+        acts, vals = np.asarray(out.actions), np.asarray(out.value)
+        for j, i in enumerate(idx):
+            actions[i] = acts[j, :H]
+            values[i] = float(vals[j])
+    return PlanSolution(actions, values, solve_s, compile_s)

@@ -1,4 +1,4 @@
-"""Range-and-bearing radar (eqs. 4-6, SPEC section 4)."""
+"""Range-and-bearing radar (eqs. 4-6, docs/theory.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The paper's four sensor/target groups as presets (SPEC sections 2-4)."""
+"""The paper's four sensor/target groups as presets (docs/theory.md)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ MOTIONS = ("rectilinear", "circular")
 
 
 def group_params(group: str, **overrides) -> Params:
-    """:class:`Params` of a group (SPEC table, section 4), with optional overrides."""
+    """:class:`Params` of a group (the group table of docs/theory.md), with optional overrides."""
     g = _lookup(group)
     values = dict(sigma_r=g.sigma_r, sigma_phi=g.sigma_phi, q_filter=g.q_filter)
     values.update(overrides)
@@ -39,7 +39,7 @@ def group_params(group: str, **overrides) -> Params:
 
 
 def motion_scenario(motion: str) -> Scenario:
-    """Initial conditions of a truth motion (SPEC sections 2-3, 5).
+    """Initial conditions of a truth motion (docs/theory.md).
 
     rectilinear: UAV ``(0, 50, 30, 0)``, target from ``(0, 0)`` at ``(15, 0)`` m/s.
     circular: UAV ``(0, 100, 30, 0)``, target on the radius-200 m circle about the

@@ -1,8 +1,9 @@
-"""The closed loop of Algorithm 1 (SPEC section 6) as one ``lax.scan``, batched by ``vmap``.
+"""The closed loop of Algorithm 1 (docs/theory.md) as one ``lax.scan``, batched by ``vmap``.
 
 Write one trial (:func:`simulate_trial`); ``vmap`` adds trials
 (:func:`simulate_batch`), and ``vmap`` again over swept leaves (horizons,
 params, scenarios) gives a whole study in one compiled call (:func:`simulate_grid`).
+Pure functions have plain names; their jitted variants end in ``_jit``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import jax.numpy as jnp
 from igtrack_jax.dynamics import truth_step, uav_step
 from igtrack_jax.kalman import get_filter
 from igtrack_jax.params import Config, Params, Scenario
-from igtrack_jax.planner import plan_impl, shift_plan
+from igtrack_jax.planner import decide, shift_plan
 from igtrack_jax.radar import measure
 
 Array = jnp.ndarray
@@ -35,13 +36,13 @@ class LoopState(NamedTuple):
 class Trajectory(NamedTuple):
     """Per-step records of one trial (leading axis K; more under ``vmap``).
 
-    Index ``k`` holds step ``k`` of SPEC section 6: ``uav[k]`` is the state
+    Index ``k`` holds step ``k`` of docs/theory.md: ``uav[k]`` is the state
     the radar measured from, ``actions[k]`` the action applied there.
 
     Attributes:
       truth: (K, 4); estimate: posterior mean (K, 4); estimate_cov: (K, 4, 4);
       uav: (K, 4); actions: (K, 2); measurements: ``(r_m, b_m)`` (K, 2);
-      error: ``|mu_k[:2] - truth_k[:2]|`` [m] (K,); plan_value: SPEC ``J`` (K,).
+      error: ``|mu_k[:2] - truth_k[:2]|`` [m] (K,); plan_value: ``J`` (K,).
     """
 
     truth: Array
@@ -55,7 +56,7 @@ class Trajectory(NamedTuple):
 
 
 def initial_state(key: Array, scenario: Scenario, config: Config) -> LoopState:
-    """Initial carry; the prior mean is drawn from ``N(target0, P0)`` (SPEC section 5)."""
+    """Initial carry; the prior mean is drawn from ``N(target0, P0)`` (docs/theory.md)."""
     dtype = scenario.target0.dtype
     L = jnp.linalg.cholesky(scenario.P0)
     mean0 = scenario.target0 + L @ jax.random.normal(key, (4,), dtype)
@@ -71,7 +72,7 @@ def initial_state(key: Array, scenario: Scenario, config: Config) -> LoopState:
 def simulate_trial(
     key: Array, scenario: Scenario, params: Params, horizon: Array, config: Config
 ) -> Trajectory:
-    """One Monte Carlo trial of ``config.steps`` steps (SPEC section 6).
+    """One Monte Carlo trial of ``config.steps`` steps (docs/theory.md).
 
     Args:
       key: PRNG key of the trial.
@@ -92,7 +93,7 @@ def simulate_trial(
         # 3. tracking error
         err = jnp.linalg.norm(mean[:2] - state.truth[:2])
         # 4. plan from the posterior and apply u_0
-        res = plan_impl(mean, cov, state.uav, state.warm, horizon, params, config)
+        res = decide(mean, cov, state.uav, state.warm, horizon, params, config)
         u0 = res.actions[0]
         # 5. advance UAV and truth; predict the belief to k+1
         uav_next = uav_step(state.uav, u0, params)
@@ -113,8 +114,8 @@ def simulate_batch(keys, scenario, params, horizon, config: Config) -> Trajector
     )
 
 
-run_batch = jax.jit(simulate_batch, static_argnames=("config",))
-run_batch.__doc__ = """Jitted :func:`simulate_batch`: all trials of one configuration."""
+#: Jitted :func:`simulate_batch`: all trials of one configuration.
+simulate_batch_jit = jax.jit(simulate_batch, static_argnames=("config",))
 
 
 def simulate_grid(keys, scenarios, params, horizons, config: Config) -> Trajectory:
@@ -125,8 +126,8 @@ def simulate_grid(keys, scenarios, params, horizons, config: Config) -> Trajecto
     )
 
 
-run_grid = jax.jit(simulate_grid, static_argnames=("config",))
-run_grid.__doc__ = """Jitted :func:`simulate_grid`: a whole parameter grid in one call."""
+#: Jitted :func:`simulate_grid`: a whole parameter grid in one call.
+simulate_grid_jit = jax.jit(simulate_grid, static_argnames=("config",))
 
 
 def trial_keys(seed: int, trials: int) -> Array:

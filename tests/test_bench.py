@@ -9,8 +9,8 @@ import math
 
 import pytest
 
-from igtrack_jax import bench
-from igtrack_jax.config import ConfigError
+from igtrack_jax.app import bench
+from igtrack_jax.app.inputs import ConfigError
 
 #: Smaller than quick mode: the batched runs double as the N = 4, H = 6 scaling point,
 #: so the scaling adds two compilations (N = 2; H = 1).

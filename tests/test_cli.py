@@ -1,4 +1,4 @@
-"""End-to-end tests of the ``igtrack`` command line and the atomic writers (SPEC section 9).
+"""End-to-end tests of the ``igtrack`` command line and the atomic writers (docs/formats.md).
 
 Oracles:
 * ``plan``: each batched result equals the single-problem jitted planner
@@ -7,7 +7,7 @@ Oracles:
   (:data:`igtrack_jax.objectives.OBJECTIVES`) to 1e-9 relative; actions lie in the
   problem's own action box (to 1e-12).
 * ``run``: ``summary.json`` metrics are recomputed from ``results.npz`` with NumPy
-  (SPEC section 8) to 1e-12, and ``error`` from ``estimate`` and ``truth``.
+  (docs/theory.md) to 1e-12, and ``error`` from ``estimate`` and ``truth``.
 * errors: exit status 2, exactly one stderr line ``igtrack: error: <field>: ...``.
 
 Sizes are tiny and shared between tests so that the closed loop compiles once
@@ -31,9 +31,10 @@ import numpy as np
 import pytest
 
 import igtrack_jax
-from igtrack_jax import cli, io
+from igtrack_jax.app import cli
+from igtrack_jax.app import formats as io
 from igtrack_jax.objectives import OBJECTIVES
-from igtrack_jax.params import Config
+from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.planner import plan
 from igtrack_jax.scenarios import group_params
 
@@ -79,7 +80,7 @@ def one_error_line(err: str, field: str) -> str:
 
 @functools.cache
 def _objective(name):
-    """The registered SPEC value function, jitted once per objective (eager scans are slow)."""
+    """The registered value function, jitted once per objective (eager scans are slow)."""
     return jax.jit(OBJECTIVES[name].fn)
 
 
@@ -97,7 +98,7 @@ def check_plan_output(doc, problems):
         assert np.all(np.abs(a[:, 0]) <= float(params.accel_max) + 1e-12)
         assert np.all(np.abs(a[:, 1]) <= float(params.bank_max) + 1e-12)
         assert isinstance(res["value"], float) and res["value"] > 0
-        # the value is the SPEC J of the returned actions (independent evaluation)
+        # the value is the J of the returned actions (independent evaluation)
         J = _objective(prob["objective"])(
             jnp.asarray(a), jnp.asarray(prob["target_mean"]),
             jnp.asarray(prob.get("target_cov", P0)), jnp.asarray(prob["uav_state"]),
@@ -148,7 +149,7 @@ def test_plan_from_stdin_in_process(monkeypatch, capsys):
 
 def test_plan_warm_start_is_accepted(tmp_path, capsys):
     # H = 1 has a constant objective: the planner returns its first start, the warm
-    # start (SPEC section 2), clipped into the box.
+    # start (docs/theory.md), clipped into the box.
     f = tmp_path / "warm.json"
     f.write_text(json.dumps(problem(horizon=1, warm_start=[[9.0, -0.3]])))
     rc, out, _ = call(["plan", f], capsys)
@@ -159,7 +160,7 @@ def test_plan_warm_start_is_accepted(tmp_path, capsys):
 
 def test_plan_subprocess_stdin():
     proc = subprocess.run(
-        [sys.executable, "-m", "igtrack_jax.cli", "plan", "-"],
+        [sys.executable, "-m", "igtrack_jax", "plan", "-"],
         input=json.dumps(problem()), capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
@@ -171,7 +172,7 @@ def test_plan_subprocess_stdin():
 def test_subprocess_bad_input_exits_2():
     bad = problem(params={"sigma_r": -1.0})
     proc = subprocess.run(
-        [sys.executable, "-m", "igtrack_jax.cli", "plan", "-"],
+        [sys.executable, "-m", "igtrack_jax", "plan", "-"],
         input=json.dumps(bad), capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 2
@@ -204,9 +205,9 @@ def test_run_end_to_end(tmp_path, capsys):
     assert {k: cfg[k] for k in ("group", "objective", "horizon", "trials", "steps", "seed")} \
         == dict(group="I", objective="ig", horizon=2, trials=2, steps=3, seed=0)
     assert cfg["params"] == {k: float(v) for k, v in group_params("I")._asdict().items()}
-    assert cfg["planner"]["iterations"] == Config().iterations
+    assert cfg["planner"]["iterations"] == PlannerConfig().iterations
     assert summary["version"] == igtrack_jax.__version__
-    # SPEC section 8 metrics, recomputed from the arrays
+    # docs/theory.md metrics, recomputed from the arrays
     e = arrays["error"]
     np.testing.assert_allclose(
         e, np.linalg.norm(arrays["estimate"][..., :2] - arrays["truth"][..., :2], axis=-1),
@@ -219,7 +220,7 @@ def test_run_end_to_end(tmp_path, capsys):
     p = group_params("I")
     assert np.all(np.abs(arrays["actions"][..., 0]) <= float(p.accel_max) + 1e-12)
     assert np.all(np.abs(arrays["actions"][..., 1]) <= float(p.bank_max) + 1e-12)
-    # the UAV starts where SPEC section 2 puts it
+    # the UAV starts where docs/theory.md puts it
     np.testing.assert_array_equal(arrays["uav"][:, 0], [[0.0, 50.0, 30.0, 0.0]] * 2)
 
 
@@ -375,10 +376,10 @@ def test_run_out_is_a_file(tmp_path, capsys):
     (["frobnicate"], "frobnicate"),
 ])
 def test_study_commands_validate_before_delegating(tmp_path, capsys, monkeypatch, argv, field):
-    # Neither experiments nor bench may be imported for a validation error.
-    sentinel = types.ModuleType("igtrack_jax.experiments")
-    monkeypatch.setitem(sys.modules, "igtrack_jax.experiments", sentinel)
-    monkeypatch.setitem(sys.modules, "igtrack_jax.bench", types.ModuleType("igtrack_jax.bench"))
+    # No study module may be used for a validation error (sentinels without functions).
+    for name in ("table2", "sweep", "bench"):
+        monkeypatch.setitem(sys.modules, f"igtrack_jax.app.{name}",
+                            types.ModuleType(f"igtrack_jax.app.{name}"))
     out_dir = tmp_path / "out"
     extra = ["--out", out_dir] if argv and argv[0] in ("sweep", "table2", "bench") else []
     rc, out, err = call([*argv, *extra], capsys)
@@ -389,13 +390,14 @@ def test_study_commands_validate_before_delegating(tmp_path, capsys, monkeypatch
 
 def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeypatch):
     calls = {}
-    experiments = types.ModuleType("igtrack_jax.experiments")
-    experiments.table2 = lambda out_dir, **kw: calls.setdefault("table2", (out_dir, kw))
-    experiments.sweep = lambda out_dir, **kw: calls.setdefault("sweep", (out_dir, kw))
-    bench = types.ModuleType("igtrack_jax.bench")
+    table2 = types.ModuleType("igtrack_jax.app.table2")
+    table2.table2 = lambda out_dir, **kw: calls.setdefault("table2", (out_dir, kw))
+    sweep = types.ModuleType("igtrack_jax.app.sweep")
+    sweep.sweep = lambda out_dir, **kw: calls.setdefault("sweep", (out_dir, kw))
+    bench = types.ModuleType("igtrack_jax.app.bench")
     bench.run_bench = lambda out_dir, **kw: calls.setdefault("bench", (out_dir, kw))
-    monkeypatch.setitem(sys.modules, "igtrack_jax.experiments", experiments)
-    monkeypatch.setitem(sys.modules, "igtrack_jax.bench", bench)
+    for module in (table2, sweep, bench):
+        monkeypatch.setitem(sys.modules, module.__name__, module)
 
     assert call(["table2", "--trials", "3", "--quiet", "--out", tmp_path / "t"], capsys)[0] == 0
     assert call(["sweep", "--horizons", "1, 4,2", "--groups", "III", "--steps", "7",

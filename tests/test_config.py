@@ -1,8 +1,8 @@
 """Unit tests of the input validators (igtrack_jax.config); no compilation involved.
 
-Oracles: the rules of SPEC sections 1-4 and 9 written out by hand (which values must
+Oracles: the rules of docs/theory.md written out by hand (which values must
 be accepted, which rejected, and which field each error must name), and the group
-table of SPEC section 4 for the packaged configs (exact float equality: the TOML
+table of docs/theory.md for the packaged configs (exact float equality: the TOML
 files must reproduce the presets bit for bit).
 """
 
@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from igtrack_jax import config as C
-from igtrack_jax.config import ConfigError
-from igtrack_jax.params import PARAM_FIELDS, Config
+from igtrack_jax import params as P
+from igtrack_jax.app import inputs as C
+from igtrack_jax.app.inputs import ConfigError
+from igtrack_jax.params import PARAM_FIELDS, Config, PlannerConfig
 from igtrack_jax.scenarios import GROUPS, group_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,13 +54,13 @@ def test_config_error_is_value_error_with_field_prefix():
 # --------------------------------------------------------------------------- params
 
 
-@pytest.mark.parametrize("name", C.POSITIVE_PARAMS)
+@pytest.mark.parametrize("name", P.POSITIVE_PARAMS)
 @pytest.mark.parametrize("value", [0, -1.0])
 def test_positive_params_reject_zero_and_negative(name, value):
     assert field_of(C.check_params, {name: value}) == f"params.{name}"
 
 
-@pytest.mark.parametrize("name", C.NONNEGATIVE_PARAMS)
+@pytest.mark.parametrize("name", P.NONNEGATIVE_PARAMS)
 def test_nonnegative_params(name):
     assert C.check_params({name: 0}) == {name: 0.0}
     assert field_of(C.check_params, {name: -1e-9}) == f"params.{name}"
@@ -76,7 +77,7 @@ def test_param_values_must_be_finite_numbers(bad):
 
 
 def test_every_params_field_has_a_rule_and_valid_values_pass():
-    assert set(C.POSITIVE_PARAMS) | set(C.NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
+    assert set(P.POSITIVE_PARAMS) | set(P.NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
     good = dict(dt=0.25, altitude=80, g=9.8, sigma_r=2e-4, sigma_phi=0.01, v_min=20,
                 v_max=40, accel_max=3, bank_max=1.2, q_filter=2, q_truth=0, eps=0.5)
     out = C.check_params(good)
@@ -101,7 +102,7 @@ def test_bank_max_below_right_angle():
 
 
 def test_inverted_speed_bounds_name_the_field_that_was_set():
-    # defaults v_min = 25, v_max = 35 (SPEC section 2)
+    # defaults v_min = 25, v_max = 35 (docs/theory.md)
     assert field_of(C.check_params, {"v_min": 40}) == "params.v_min"
     assert field_of(C.check_params, {"v_max": 20}) == "params.v_max"
     assert field_of(C.check_params, {"v_min": 30, "v_max": 28}) == "params.v_min"
@@ -305,7 +306,7 @@ def test_parse_run_toml_and_resolve():
         ("III", "kf", 4, 10, 20, 7)
     assert dict(s.params) == {"sigma_r": 2e-4, "altitude": 120.0}
     assert s.config() == Config(objective="kf", max_horizon=4, trials=10, steps=20,
-                                iterations=15, learning_rate=0.1)
+                                planner=PlannerConfig(iterations=15, learning_rate=0.1))
     d = s.to_dict()
     assert d["params"]["sigma_r"] == 2e-4 and d["params"]["q_filter"] == 5.0  # group III
     assert d["planner"]["iterations"] == 15 and d["planner"]["learning_rate"] == 0.1
@@ -316,8 +317,8 @@ def test_parse_run_toml_and_resolve():
 def test_resolve_precedence_defaults_file_flags():
     s = C.resolve_run()
     assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == \
-        ("I", "ig", 6, 200, 100, 0)                      # SPEC section 9 defaults
-    assert s.config().iterations == Config().iterations
+        ("I", "ig", 6, 200, 100, 0)                      # docs/theory.md defaults
+    assert s.config().planner.iterations == PlannerConfig().iterations
     file_values = C.parse_run_toml('group = "II"\nseed = 3\ntrials = 5\n')
     s = C.resolve_run(file_values, dict(seed=9, horizon=None, group=None))
     assert (s.group, s.trials, s.seed, s.horizon) == ("II", 5, 9, 6)
@@ -339,7 +340,7 @@ def test_resolve_checks_merged_speed_bounds():
     ("[params]\nv_min = 30\nv_max = 20\n", "params.v_min"),
     ("params = 3\n", "params"),
     ("[planner]\nsteps = 3\n", "planner.steps"),
-    ("[planner]\niterations = 0\n", "planner.iterations"),
+    ("[planner]\niterations = -1\n", "planner.iterations"),
     ("[planner]\nlearning_rate = -0.1\n", "planner.learning_rate"),
     ("planner = 1\n", "planner"),
     ("horizon = '6'\n", "horizon"),
@@ -375,7 +376,7 @@ def test_packaged_configs_reproduce_the_groups(group):
     path = C.packaged_config_path(group)
     assert path.name == f"group_{group}.toml" and path.is_file()
     s = C.resolve_run(C.load_run_toml(path))
-    # SPEC sections 1 and 4: the paper's sizes and the group's table row, exactly.
+    # docs/theory.md: the paper's sizes and the group's table row, exactly.
     assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == \
         (group, "ig", 6, 200, 100, 0)
     expected = {k: float(v) for k, v in group_params(group)._asdict().items()}

@@ -1,6 +1,6 @@
-"""UAV kinematics (eq. 1), constant-velocity model (eqs. 2-3) and truth motion (SPEC 2-3).
+"""UAV kinematics (eq. 1), constant-velocity model (eqs. 2-3) and truth motion (docs/theory.md).
 
-Oracles: hand computation with Python's ``math`` (UAV step), the SPEC closed forms
+Oracles: hand computation with Python's ``math`` (UAV step), the documented closed form
 and Van Loan's matrix-exponential discretisation (A, Q), the analytic circle and
 straight line (truth motion), and sample-covariance bounds (process noise).
 """
@@ -25,7 +25,7 @@ uav_step = jax.jit(dynamics.uav_step)
 
 
 def _hand_step(s, u, T=0.5, g=9.81, v_min=25.0, v_max=35.0):
-    """Eq. (1) written out with Python floats (the SPEC section 2 formulas)."""
+    """Eq. (1) written out with Python floats (the docs/theory.md formulas)."""
     x, y, v, th = s
     a, phi = u
     return [
@@ -121,7 +121,7 @@ def test_transition_matrix_closed_form(dt):
 
 @pytest.mark.parametrize("q, dt", [(1.0, 0.5), (5.0, 0.5), (0.01, 0.5), (2.3, 1.7)])
 def test_process_noise_closed_form_and_van_loan(q, dt):
-    """Q(q) equals the SPEC closed form (rtol 1e-14) and Van Loan's discretisation
+    """Q(q) equals the documented closed form (rtol 1e-14) and Van Loan's discretisation
     of continuous white-noise acceleration of intensity q (rtol 1e-10, expm accuracy).
     """
     T = dt

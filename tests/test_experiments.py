@@ -16,8 +16,11 @@ import numpy as np
 import pytest
 
 import igtrack_jax
-from igtrack_jax import engine, experiments, scenarios
-from igtrack_jax.config import ConfigError
+from igtrack_jax import engine, scenarios
+from igtrack_jax.app import common as study_common
+from igtrack_jax.app import sweep as sweep_study
+from igtrack_jax.app import table2 as table2_study
+from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.params import Config
 
 TRIALS, STEPS, SEED = 4, 10, 0
@@ -51,14 +54,14 @@ def _ci_oracle(error: np.ndarray):
 @pytest.fixture(scope="module")
 def table2_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("table2") / "nested" / "out"  # created by table2
-    result = experiments.table2(out, trials=TRIALS, steps=STEPS, seed=SEED, quiet=True)
+    result = table2_study.table2(out, trials=TRIALS, steps=STEPS, seed=SEED, quiet=True)
     return out, result
 
 
 @pytest.fixture(scope="module")
 def sweep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    result = experiments.sweep(out, horizons=SWEEP_HORIZONS, trials=TRIALS, steps=STEPS,
+    result = sweep_study.sweep(out, horizons=SWEEP_HORIZONS, trials=TRIALS, steps=STEPS,
                                seed=SEED, quiet=True)
     return out, result
 
@@ -86,7 +89,7 @@ def test_table2_files_and_json(table2_run):
             assert c["decisions"] == TRIALS * STEPS
             assert c["decision_time_s"] > 0
             lat = c["single_decision_latency_s"]
-            assert lat["calls"] == experiments.LATENCY_CALLS
+            assert lat["calls"] == study_common.LATENCY_CALLS
             assert 0 < lat["min_s"] <= lat["median_s"] <= lat["max_s"]
             assert c["compile_time_s"] >= 0
             e = c["avg_tracking_error_m"]
@@ -152,7 +155,7 @@ def test_table2_markdown_and_figures(table2_run):
 
 
 def test_table2_cli_same_results(table2_run, tmp_path):
-    cli = pytest.importorskip("igtrack_jax.cli")
+    cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = table2_run
     cli_out = tmp_path / "cli"
     rc = cli.main(["table2", "--trials", str(TRIALS), "--steps", str(STEPS),
@@ -216,7 +219,7 @@ def test_sweep_batched_equals_separate_runs(sweep_run):
 
 
 def test_sweep_cli(sweep_run, tmp_path):
-    cli = pytest.importorskip("igtrack_jax.cli")
+    cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = sweep_run
     rc = cli.main(["sweep", "--horizons", ",".join(map(str, SWEEP_HORIZONS)),
                    "--trials", str(TRIALS), "--steps", str(STEPS),
@@ -248,7 +251,7 @@ def test_sweep_bad_input(tmp_path, kwargs, field):
     args = dict(horizons=[1, 2], trials=TRIALS, steps=STEPS, quiet=True)
     args.update(kwargs)
     with pytest.raises(ConfigError) as info:
-        experiments.sweep(out, **args)
+        sweep_study.sweep(out, **args)
     assert info.value.field == field
     assert str(info.value).startswith(f"{field}: ")
     assert isinstance(info.value, ValueError)
@@ -264,7 +267,7 @@ def test_sweep_bad_input(tmp_path, kwargs, field):
 def test_table2_bad_input(tmp_path, kwargs, field):
     out = tmp_path / "never"
     with pytest.raises(ConfigError) as info:
-        experiments.table2(out, quiet=True, **kwargs)
+        table2_study.table2(out, quiet=True, **kwargs)
     assert info.value.field == field
     assert not out.exists()
 
@@ -273,5 +276,5 @@ def test_out_dir_that_is_a_file(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(ConfigError) as info:
-        experiments.sweep(f, horizons=[1], trials=1, steps=1, quiet=True)
+        sweep_study.sweep(f, horizons=[1], trials=1, steps=1, quiet=True)
     assert info.value.field == "out"

@@ -1,6 +1,6 @@
 """Fisher information of one radar measurement about the target position (eqs. 26, 32).
 
-Oracles: the paper's closed-form determinant (eq. 32) times the SPEC
+Oracles: the paper's closed-form determinant (eq. 32) times the documented model
 regularisation factor, and eq. (26) assembled from ``jax.jacfwd`` of the
 measurement function ``eta(s)`` and of its covariance ``C(s)`` (independent of the
 package's hand-derived formula).
@@ -58,7 +58,7 @@ def test_det_equals_regularised_eq32(group):
 
 @pytest.mark.parametrize("group", sorted(GROUPS))
 def test_det_within_two_percent_of_eq32_beyond_10m(group):
-    """For |d| >= 10 m, |det F / eq. 32 - 1| <= 2 % (SPEC section 7; the factor is
+    """For |d| >= 10 m, |det F / eq. 32 - 1| <= 2 % (docs/theory.md; the factor is
     (100/101)^2 = 0.9803 at exactly 10 m, so the bound is nearly tight there)."""
     g = GROUPS[group]
     params = group_params(group)

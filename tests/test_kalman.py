@@ -1,6 +1,6 @@
-"""Converted-measurement Kalman filter (eqs. 7-13, 18; SPEC section 5).
+"""Converted-measurement Kalman filter (eqs. 7-13, 18; docs/theory.md).
 
-Oracles: ``jax.jacfwd`` of the conversion written independently, the SPEC
+Oracles: ``jax.jacfwd`` of the conversion written independently, the documented model
 formulas written out in NumPy, the information-form KF update with explicit
 inverses (NumPy), and a Monte Carlo NEES bound for the converted measurement.
 """
@@ -23,7 +23,7 @@ R_FLOOR = math.sqrt(H_ALT**2 + EPS**2)
 
 
 def _np_R(r_m, b, sr, sp, h=H_ALT, eps=EPS):
-    """SPEC section 5 in NumPy: R = J C_m J^T with the floored rho_m."""
+    """docs/theory.md in NumPy: R = J C_m J^T with the floored rho_m."""
     rho = math.sqrt(max(r_m**2 - h**2, eps**2))
     c, s = math.cos(b), math.sin(b)
     J = np.array([[r_m / rho * c, -rho * s], [r_m / rho * s, rho * c]])
@@ -88,7 +88,7 @@ def test_conversion_jacobian_matches_autodiff_outside_floor():
 
 def test_conversion_jacobian_in_floored_region_follows_spec():
     """Inside the floor (r_m < sqrt(h^2 + eps^2)), J = [[(r/eps) c, -eps s], [(r/eps) s, eps c]]
-    (the SPEC formula, not the zero derivative of the floor); rtol 1e-14."""
+    (the documented formula, not the zero derivative of the floor); rtol 1e-14."""
     params = group_params("II")
     rng = np.random.default_rng(31)
     r = rng.uniform(20.0, 100.004, 100)
@@ -180,7 +180,7 @@ def test_linear_update_equals_information_form():
 
 @pytest.mark.parametrize("group", sorted(GROUPS))
 def test_cmkf_update_equals_information_form_on_converted_measurement(group):
-    """cmkf_update = information-form update with the NumPy (z, R) of SPEC 5, on
+    """cmkf_update = information-form update with the NumPy (z, R) of docs/theory.md, on
     realistic priors (P0 and a predicted P0) and measurements from 30 m to 5 km,
     floored ones included; tolerance 1e-8 relative to ||P+||_2 (condition up to ~1e10
     in the floored region, where R has a centimetre cross-bearing std)."""

@@ -1,9 +1,9 @@
-"""Planning objectives on the nominal belief (SPEC section 7, eqs. 17-28, 32).
+"""Planning objectives on the nominal belief (docs/theory.md, eqs. 17-28, 32).
 
-Oracle: a plain NumPy re-implementation written from the SPEC text (UAV step of
+Oracle: a plain NumPy re-implementation written from the model as documented in docs/theory.md (UAV step of
 section 2, A and Q of section 3, R of section 5, F and the two criteria of
 section 7; the KF criterion in the information form with explicit inverses,
-exactly as SPEC writes it), compared on random problems for every group and
+exactly as docs/theory.md writes it), compared on random problems for every group and
 horizons 1, 3, 6, 10.
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from igtrack_jax import objectives
-from igtrack_jax.objectives import OBJECTIVES, get_objective, planning_loss, register
+from igtrack_jax.objectives import OBJECTIVES, get_objective, planning_loss, register_objective
 from igtrack_jax.scenarios import GROUPS, group_params
 
 H_MAX = 10
@@ -26,7 +26,7 @@ N_PER_HORIZON = 6  # random problems per (group, horizon)
 
 
 def np_uav_step(s, u, T=0.5, g=9.81, v_min=25.0, v_max=35.0):
-    """SPEC section 2 (eq. 1): position and turn use the pre-update speed/heading."""
+    """docs/theory.md (eq. 1): position and turn use the pre-update speed/heading."""
     x, y, v, th = s
     a, phi = u
     return np.array([
@@ -66,7 +66,7 @@ def np_F(d, sr, sp, h=100.0, eps=1.0):
 
 
 def np_R(d, sr, sp, h=100.0, eps=1.0):
-    """R at the noise-free measurement of offset d (SPEC sections 5 and 7)."""
+    """R at the noise-free measurement of offset d (docs/theory.md)."""
     r = math.sqrt(float(d @ d) + h**2)
     b = math.atan2(d[1], d[0])
     rho = math.sqrt(max(r**2 - h**2, eps**2))
@@ -171,7 +171,7 @@ def test_masked_horizon_equals_short_actions(name):
 
 @pytest.mark.parametrize("name", ["ig", "kf"])
 def test_first_offset_free_and_last_action_inert(name):
-    """SPEC section 2 timing: u_{H-1} affects no term, and H = 1 gives a value
+    """docs/theory.md timing: u_{H-1} affects no term, and H = 1 gives a value
     independent of the actions (both exact, tolerance 0)."""
     fn = jax.jit(get_objective(name).fn)
     params = group_params("II")
@@ -241,11 +241,11 @@ def test_registry():
         return jnp.sum(actions**2) + 1.0
 
     try:
-        register("_test_const", const, maximize=False, description="test")
+        register_objective("_test_const", const, maximize=False, description="test")
         assert get_objective("_test_const").fn is const
         assert OBJECTIVES["_test_const"].description == "test"
     finally:
-        OBJECTIVES.pop("_test_const", None)
+        OBJECTIVES.unregister("_test_const")
     assert "_test_const" not in OBJECTIVES
 
     params = group_params("I")

@@ -2,7 +2,7 @@
 
 Quality: 96 seeded random decision problems (16 per objective and horizon, all four
 groups, near / far / overhead geometries, horizons 1, 3, 6). The JAX planner solves
-each (objective, horizon) batch in one vmapped, jitted call of ``plan_impl`` with the
+each (objective, horizon) batch in one vmapped, jitted call of ``decide`` with the
 default :class:`Config` (``max_horizon = 6``, the actual horizon traced, as in the
 closed loop), so there is one compilation per objective. The reference is
 :func:`igtrack_jax.reference.solve` (5 fixed + 4 random starts, SLSQP, central
@@ -20,9 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from igtrack_jax import planner, reference as ref
-from igtrack_jax.params import Config
-from igtrack_jax.planner import plan, plan_impl
+from igtrack_jax import planner
+from igtrack_jax.app import reference as ref
+from igtrack_jax.params import Config, PlannerConfig
+from igtrack_jax.planner import plan, decide
 from igtrack_jax.scenarios import group_params, stack
 
 OBJECTIVES = ("ig", "kf")
@@ -48,7 +49,7 @@ def quality():
     for obj in OBJECTIVES:
         config = Config(objective=obj, max_horizon=H_MAX)
         solver = jax.jit(jax.vmap(
-            lambda m, c, u, w, h, p: plan_impl(m, c, u, w, h, p, config)))
+            lambda m, c, u, w, h, p: decide(m, c, u, w, h, p, config)))
         for h in HORIZONS:
             probs = ref.sample_problems(1000 + 10 * h + OBJECTIVES.index(obj), N_PER, horizon=h)
             mean, cov, uav, params = _batch(probs)
@@ -123,7 +124,7 @@ def test_never_worse_than_own_starts(quality, obj):
 def test_actions_inside_box_and_value_consistent(quality, obj):
     """Actions inside the box (slack 1e-12 relative); the reported value is the
     independent NumPy objective of the reported actions (rtol 1e-9, see
-    test_reference), so it is the SPEC J and not a loss."""
+    test_reference), so it is the J and not a loss."""
     for h in HORIZONS:
         q = quality[obj, h]
         for p, a, v in zip(q["probs"], q["actions"], q["value"]):
@@ -136,7 +137,7 @@ def test_actions_inside_box_and_value_consistent(quality, obj):
 
 
 def test_horizon_one_is_constant(quality):
-    """SPEC section 2: with H = 1 the objective is constant, so planner and
+    """docs/theory.md: with H = 1 the objective is constant, so planner and
     reference agree to rounding (rtol 1e-9) and the planner returns its first
     start, the (zero) warm start, exactly."""
     for obj in OBJECTIVES:
@@ -147,7 +148,7 @@ def test_horizon_one_is_constant(quality):
 
 # ---------------------------------------------------------------- contracts
 
-SMALL = {obj: Config(objective=obj, max_horizon=3, iterations=10) for obj in OBJECTIVES}
+SMALL = {obj: Config(objective=obj, max_horizon=3, planner=PlannerConfig(iterations=10)) for obj in OBJECTIVES}
 
 
 def _small_problems(seed, n):
@@ -191,8 +192,8 @@ def test_no_retrace_on_second_call():
     mean, cov, uav, _ = _batch(probs)
     jax.block_until_ready(plan(mean[0], cov[0], uav[0], params, config=config,
                                warm=warm[0], horizon=3))
-    size = planner._plan_jit._cache_size()
+    size = planner.decide_jit._cache_size()
     jax.block_until_ready(plan(mean[1], cov[1], uav[1], group_params("IV"), config=config,
                                warm=warm[1], horizon=2))
     jax.block_until_ready(plan(mean[1], cov[1], uav[1], params, config=config))
-    assert planner._plan_jit._cache_size() == size
+    assert planner.decide_jit._cache_size() == size

@@ -1,4 +1,4 @@
-"""Range-and-bearing radar (eqs. 4-6, SPEC section 4).
+"""Range-and-bearing radar (eqs. 4-6, docs/theory.md).
 
 Oracles: the closed form with NumPy/``math`` for the noise-free measurement, the
 definition of the wrap, and standard-normal sampling bounds for the noise.

@@ -1,6 +1,6 @@
 """The NumPy reference objectives against igtrack_jax.objectives, and the reference solver.
 
-The two implementations of SPEC section 7 were written independently (JAX: scan,
+The two implementations of docs/theory.md were written independently (JAX: scan,
 closed-form 2x2 determinant, Joseph-form update; NumPy: closed-form ``A^i``,
 ``cumsum`` + ``numpy.linalg.det``, the information form with explicit inverses), so
 agreement to ``rtol = 1e-9`` checks both. The 1e-9 bound: the information form
@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from igtrack_jax import reference as ref
+from igtrack_jax.app import reference as ref
 from igtrack_jax.objectives import ig_objective, kf_objective
 from igtrack_jax.scenarios import group_params, stack
 
@@ -95,7 +95,7 @@ def test_exactly_overhead_first_offset(objective):
 
 @pytest.mark.parametrize("objective", ["ig", "kf"])
 def test_last_action_and_timing(objective):
-    """SPEC section 2: the last action affects no term (values bit-identical), and
+    """docs/theory.md: the last action affects no term (values bit-identical), and
     ``H = 1`` gives the same value for any action."""
     probs, actions, _ = _problems_with_actions(3, 6)
     for p, a in zip(probs, actions):
@@ -110,7 +110,7 @@ def test_last_action_and_timing(objective):
 
 def test_fisher_det_closed_form():
     """``det F`` of the reference FIM equals eq. (32) times ``(|d|^2/(|d|^2+eps^2))^2``
-    (SPEC section 7), for |d| from 0.1 m to 5 km and both noise levels.
+    (docs/theory.md), for |d| from 0.1 m to 5 km and both noise levels.
 
     Tolerance: relative error <= 1e-9 + 16 eps cond(F). A 2x2 determinant of a
     near-rank-one matrix loses ``cond(F)`` in relative accuracy (the two rank-one
@@ -181,7 +181,7 @@ def test_solve_beats_random_search(objective):
 
 
 def test_solve_warm_start_and_horizon_one():
-    """H = 1 is constant (SPEC section 2): the value equals the warm start's, and
+    """H = 1 is constant (docs/theory.md): the value equals the warm start's, and
     the warm start (first start) is returned unchanged."""
     pr = ref.sample_problems(2, 1, horizon=1)[0]
     p = group_params(pr["group"])
@@ -229,7 +229,7 @@ def test_imports_without_scipy():
     code = (
         "import sys; sys.modules['scipy'] = None\n"
         "import numpy as np\n"
-        "from igtrack_jax import reference as ref\n"
+        "from igtrack_jax.app import reference as ref\n"
         "from igtrack_jax.params import Params\n"
         "pr = ref.sample_problems(0, 1, horizon=2)[0]\n"
         "v = ref.value('ig', np.zeros((2, 2)), pr['mean'], pr['cov'], pr['uav'], Params())\n"

@@ -1,4 +1,4 @@
-"""The batched closed loop (SPEC section 6): batch == loop, determinism, no retracing,
+"""The batched closed loop (docs/theory.md): batch == loop, determinism, no retracing,
 acceptance runs of group I with both objectives, and the horizon grid.
 
 Sizes are tiny (2-3 trials, 4-5 steps, 8 optimiser iterations) except the acceptance
@@ -16,12 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from igtrack_jax.params import Config
+from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.scenarios import group_params, group_scenario, stack
-from igtrack_jax.simulate import Trajectory, run_batch, run_grid, simulate_trial, trial_keys
+from igtrack_jax.simulate import Trajectory, simulate_batch_jit, simulate_grid_jit, simulate_trial, trial_keys
 
 TOL = 1e-9  # see the module docstring
-TINY = Config(objective="ig", max_horizon=3, trials=3, steps=5, iterations=8)
+TINY = Config(objective="ig", max_horizon=3, trials=3, steps=5, planner=PlannerConfig(iterations=8))
 
 trial_jit = jax.jit(simulate_trial, static_argnames=("config",))
 
@@ -39,12 +39,12 @@ def tiny_run():
     """Group II (noisy radar: the planner matters), seed 0, TINY config."""
     scenario, params = group_scenario("II"), group_params("II")
     keys = trial_keys(0, TINY.trials)
-    traj = run_batch(keys, scenario, params, jnp.asarray(3), config=TINY)
+    traj = simulate_batch_jit(keys, scenario, params, jnp.asarray(3), config=TINY)
     return scenario, params, keys, jax.block_until_ready(traj)
 
 
 def test_batch_equals_loop(tiny_run):
-    """run_batch == a Python loop of jitted simulate_trial over the same keys (all fields)."""
+    """simulate_batch_jit == a Python loop of jitted simulate_trial over the same keys (all fields)."""
     scenario, params, keys, traj = tiny_run
     assert traj.truth.shape == (TINY.trials, TINY.steps, 4)
     assert traj.estimate_cov.shape == (TINY.trials, TINY.steps, 4, 4)
@@ -56,12 +56,12 @@ def test_batch_equals_loop(tiny_run):
 
 def test_seed_determinism_and_no_retrace(tiny_run):
     """Same seed: bit-identical arrays; another seed: different truth, measurements,
-    estimates and errors; neither call retraces run_batch (cache size unchanged)."""
+    estimates and errors; neither call retraces simulate_batch_jit (cache size unchanged)."""
     scenario, params, keys, traj = tiny_run
-    size = run_batch._cache_size()
-    again = run_batch(trial_keys(0, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
-    other = run_batch(trial_keys(1, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
-    assert run_batch._cache_size() == size
+    size = simulate_batch_jit._cache_size()
+    again = simulate_batch_jit(trial_keys(0, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
+    other = simulate_batch_jit(trial_keys(1, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
+    assert simulate_batch_jit._cache_size() == size
     for name in Trajectory._fields:
         np.testing.assert_array_equal(np.asarray(getattr(again, name)),
                                       np.asarray(getattr(traj, name)), err_msg=name)
@@ -73,17 +73,17 @@ def test_seed_determinism_and_no_retrace(tiny_run):
 
 
 def test_grid_over_horizons_equals_separate_runs():
-    """run_grid over horizons 1, 2, 3 with max_horizon 3 == run_batch with
+    """simulate_grid_jit over horizons 1, 2, 3 with max_horizon 3 == simulate_batch_jit with
     max_horizon = each horizon and the same keys (the mask hides the extra rows)."""
     config = TINY.replace(trials=2, steps=4)
     scenario, params = group_scenario("III"), group_params("III")
     keys = trial_keys(3, config.trials)
     hs = [1, 2, 3]
-    grid = run_grid(keys, stack([scenario] * 3), stack([params] * 3), jnp.asarray(hs),
+    grid = simulate_grid_jit(keys, stack([scenario] * 3), stack([params] * 3), jnp.asarray(hs),
                     config=config)
     assert grid.actions.shape == (3, config.trials, config.steps, 2)
     for g, h in enumerate(hs):
-        sep = run_batch(keys, scenario, params, jnp.asarray(h),
+        sep = simulate_batch_jit(keys, scenario, params, jnp.asarray(h),
                         config=config.replace(max_horizon=h))
         assert_traj_close(jax.tree.map(lambda x: x[g], grid), sep)
     # the horizons do differ (H = 1 returns the warm start: a straight, unaccelerated path)
@@ -100,7 +100,7 @@ ACCEPT = Config(trials=16, steps=60)  # default planner settings, max_horizon 6
 def group_one(request):
     config = ACCEPT.replace(objective=request.param)
     params = group_params("I")
-    traj = run_batch(trial_keys(0, config.trials), group_scenario("I"), params,
+    traj = simulate_batch_jit(trial_keys(0, config.trials), group_scenario("I"), params,
                      jnp.asarray(config.max_horizon), config=config)
     return request.param, params, jax.tree.map(np.asarray, traj)
 
@@ -129,7 +129,7 @@ def test_masked_horizon_is_bit_identical_over_a_long_run(group_one):
     Newton polish) into visibly different paths, so this guards the one-compile sweep."""
     obj, params, traj = group_one
     config = ACCEPT.replace(objective=obj, max_horizon=9)
-    grid = run_grid(trial_keys(0, config.trials), stack([group_scenario("I")]),
+    grid = simulate_grid_jit(trial_keys(0, config.trials), stack([group_scenario("I")]),
                     stack([params]), jnp.asarray([6]), config=config)
     for name in ("truth", "estimate", "uav", "actions", "error", "plan_value"):
         np.testing.assert_array_equal(np.asarray(getattr(grid, name))[0], getattr(traj, name),

@@ -1,7 +1,7 @@
 """A NumPy/SciPy reference planner: the same decision, solved the way a user would without JAX.
 
 The paper solves each decision with MATLAB's ``fmincon`` (SQP). This module is the
-equivalent baseline in the Python ecosystem: the SPEC section-7 objectives written
+equivalent baseline in the Python ecosystem: the objectives written
 again, independently, in vectorised NumPy (:func:`ig_value`, :func:`kf_value`), and
 :func:`solve`, a multi-start ``scipy.optimize.minimize(method="SLSQP")`` on the
 action box. It serves two purposes:
@@ -42,7 +42,7 @@ BANK_STARTS = (0.0, 1.0, -1.0, 0.5, -0.5)
 #: Central finite-difference step on the normalised actions (dimensionless).
 FD_STEP = 1e-6
 
-#: Objective senses: True = maximised (SPEC section 7).
+#: Objective senses: True = maximised (docs/theory.md).
 MAXIMIZE = {"ig": True, "kf": False}
 
 #: Geometries drawn by :func:`sample_problems`: ground distance UAV-target [m].
@@ -59,7 +59,7 @@ class ReferenceResult(NamedTuple):
 
     Attributes:
       actions: best actions ``(H, 2)``, rows ``(a [m/s^2], phi [rad])``.
-      value: SPEC value ``J`` of ``actions`` (positive; maximised for ``ig``,
+      value: value ``J`` of ``actions`` (positive; maximised for ``ig``,
         minimised for ``kf``).
       start_values: ``(S,)`` values ``J`` of the starts before optimisation.
       best_start: index of the start the best result came from (order of
@@ -155,7 +155,7 @@ def offsets(actions: np.ndarray, mean: np.ndarray, uav: np.ndarray, p: dict) -> 
 
 
 def fisher(d: np.ndarray, p: dict) -> np.ndarray:
-    """Regularised Fisher information ``F(d)`` (SPEC section 7, eq. 26), ``(..., 2, 2)``.
+    """Regularised Fisher information ``F(d)`` (docs/theory.md, eq. 26), ``(..., 2, 2)``.
 
     ``F = (1/(r^6 sigma_r^2) + 8/r^4) d d^T + w w^T / sigma_phi^2``,
     ``w = (-d_y, d_x) / (|d|^2 + eps^2)``, ``r^2 = |d|^2 + h^2``.
@@ -184,7 +184,7 @@ def ig_value(actions, mean, cov, uav, p: dict) -> np.ndarray:
 
 
 def measurement_cov(d: np.ndarray, p: dict) -> np.ndarray:
-    """``R(d) = J C J^T`` at the noise-free measurement of offset ``d`` (SPEC sections 5, 7).
+    """``R(d) = J C J^T`` at the noise-free measurement of offset ``d`` (docs/theory.md).
 
     ``r = sqrt(|d|^2 + h^2)``, ``b = atan2(d_y, d_x)``, ``rho = sqrt(max(r^2 - h^2, eps^2))``,
     ``C = diag(r^4 sigma_r^2, sigma_phi^2)``,
@@ -239,7 +239,7 @@ VALUE_FNS = {"ig": ig_value, "kf": kf_value}
 
 
 def value(objective: str, actions, mean, cov, uav, params) -> np.ndarray:
-    """SPEC value ``J`` of ``actions (..., H, 2)`` for ``objective`` (``"ig"`` | ``"kf"``)."""
+    """value ``J`` of ``actions (..., H, 2)`` for ``objective`` (``"ig"`` | ``"kf"``)."""
     return _value_fn(objective)(np.asarray(actions, dtype=float), np.asarray(mean, dtype=float),
                                 np.asarray(cov, dtype=float), np.asarray(uav, dtype=float),
                                 numpy_params(params))

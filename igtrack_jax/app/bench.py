@@ -1,4 +1,4 @@
-"""The performance benchmark (``igtrack bench``, SPEC section 9).
+"""The performance benchmark (``igtrack bench``; docs/performance.md).
 
 Everything runs in ONE process, side by side, on the machine at hand, and is
 written to ``bench.json``, ``bench.md`` and ``bench_scaling.png`` (atomically,
@@ -47,7 +47,6 @@ shows a ``tqdm`` progress bar on a terminal (standard error), and prints nothing
 from __future__ import annotations
 
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -58,9 +57,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from igtrack_jax import engine, metrics, planner, reference, scenarios
-from igtrack_jax.config import check_out_dir
-from igtrack_jax.io import json_dumps, write_figure, write_text
+from igtrack_jax import engine, metrics, planner, scenarios
+from igtrack_jax.app import reference
+from igtrack_jax.app.formats import json_dumps, write_figure, write_text
+from igtrack_jax.app.inputs import check_out_dir
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config
 
@@ -205,19 +205,11 @@ def _load_average() -> list[float] | None:
         return None
 
 
-#: Config fields that are sizes or the objective, not planner settings.
-_NOT_PLANNER = ("objective", "max_horizon", "trials", "steps")
-
-
 def planner_info(config: Config) -> dict[str, Any]:
-    """The planner settings of :class:`~igtrack_jax.params.Config` used throughout:
-    every field but the sizes and the objective, the number of starts, the warm start."""
-    import dataclasses
-
-    out = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
-           if f.name not in _NOT_PLANNER}
-    out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in out.items()}
-    out["starts"] = 1 + len(config.bank_starts)
+    """The planner settings used throughout (``config.planner``), the filter, the
+    number of starts and the warm start."""
+    out = {"filter": config.filter, **config.planner.to_dict()}
+    out["starts"] = config.planner.starts
     out["warm_start"] = "zeros in sections 2, 3, 5 (the closed loop uses its shifted plan)"
     return out
 
@@ -282,28 +274,14 @@ def _belief_indices(rng: np.random.Generator, trials: int, steps: int, n: int):
 
 
 def _latency(traj, objective: str, calls: int, rng) -> dict[str, Any]:
-    """Median and p90 of warm :func:`planner.plan` calls on closed-loop beliefs."""
+    """Median and p90 of warm single decisions on closed-loop beliefs
+    (:func:`igtrack_jax.engine.decision_latency`)."""
     params = scenarios.group_params(GROUP)
     config = Config(objective=objective, max_horizon=HORIZON)
     n_trials, n_steps = traj.estimate.shape[:2]
     idx = _belief_indices(rng, n_trials, n_steps, min(calls, n_trials * n_steps))
-    beliefs = [(jnp.asarray(traj.estimate[n, k]), jnp.asarray(traj.estimate_cov[n, k]),
-                jnp.asarray(traj.uav[n, k])) for n, k in idx]
-    warm = jnp.zeros((HORIZON, 2), beliefs[0][0].dtype)
-    horizon = jnp.asarray(HORIZON)
-
-    def call(i):
-        m, P, s = beliefs[i % len(beliefs)]
-        return jax.block_until_ready(planner.plan(m, P, s, params, config=config, warm=warm,
-                                                  horizon=horizon))
-
-    first, times = engine.time_calls(call, calls, LATENCY_WARMUP)
-    return {
-        "calls": int(calls), "distinct_beliefs": len(beliefs),
-        "median_s": statistics.median(times), "p90_s": _percentile(times, 90),
-        "mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
-        "first_call_s": first,
-    }
+    beliefs = [(traj.estimate[n, k], traj.estimate_cov[n, k], traj.uav[n, k]) for n, k in idx]
+    return engine.decision_latency(beliefs, params, config, calls=calls, warmup=LATENCY_WARMUP)
 
 
 def _reference_settings() -> dict[str, Any]:
@@ -328,7 +306,7 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     # JAX: one vmapped call, compiled apart, timed warm (median of `repeats`).
     args = (jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(uav), jnp.asarray(warm),
             jnp.asarray(HORIZON), scenarios.stack([params] * n))
-    compile_s, jax_time, res = _time_calls(planner.plan_many, args, repeats, config=config)
+    compile_s, jax_time, res = engine.time_compiled(planner.decide_many_jit, args, repeats, config)
     J_jax = np.asarray(res.value, dtype=float)
     actions_jax = np.asarray(res.actions, dtype=float)
 
@@ -358,7 +336,7 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     scipy_dps = _ratio(n, many.time_s)
     return {
         "problems": int(n), "sense": "maximise" if maximize else "minimise",
-        "starts": 1 + len(config.bank_starts),
+        "starts": config.planner.starts,
         "jax": {"compile_time_s": compile_s, "time_s": jax_time, "repeats": int(repeats),
                 "decisions_per_s": jax_dps, "mean_value": float(np.mean(J_jax))},
         "scipy": {"time_s": float(many.time_s), "decisions_per_s": scipy_dps,
@@ -417,21 +395,6 @@ def _scaling(sizes: Sizes, cache: dict, bar) -> dict[str, Any]:
     }
 
 
-def _time_calls(fn, args, repeats: int, **static):
-    """``(compile_s, median warm call s, result)`` of a jitted ``fn`` on ``args``
-    (``static``: its static keyword arguments)."""
-    t0 = time.perf_counter()
-    exe = fn.lower(*args, **static).compile()
-    compile_s = time.perf_counter() - t0
-    last = []
-
-    def call(_i):
-        last[:] = [jax.block_until_ready(exe(*args))]
-
-    _, times = engine.time_calls(call, repeats, 0)
-    return compile_s, statistics.median(times), last[0]
-
-
 def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
     """Time of one objective evaluation (value and gradient; value alone), per sequence."""
     params = scenarios.group_params(GROUP)
@@ -449,8 +412,8 @@ def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
         vg = jax.jit(jax.vmap(jax.value_and_grad(fn), in_axes=in_axes))
         v = jax.jit(jax.vmap(fn, in_axes=in_axes))
         args = (actions, mean, cov, uav, horizon, params)
-        c_vg, t_vg, _ = _time_calls(vg, args, repeats)
-        c_v, t_v, _ = _time_calls(v, args, repeats)
+        c_vg, t_vg, _ = engine.time_compiled(vg, args, repeats)
+        c_v, t_v, _ = engine.time_compiled(v, args, repeats)
         out[name] = {
             "value_and_grad": {"compile_time_s": c_vg, "batch_time_s": t_vg,
                                "per_evaluation_s": t_vg / batch},
@@ -484,7 +447,7 @@ def _cost_ratios(eng, lat, evals) -> dict[str, Any]:
     }
 
 
-#: Planner ablations of the breakdown (section 6): name -> Config changes. Each
+#: Planner ablations of the breakdown (section 6): name -> PlannerConfig changes. Each
 #: adds one stage to the previous, so the differences are the stages' costs.
 BREAKDOWN = (
     ("filter, simulation and exact selection of the starts",
@@ -492,8 +455,8 @@ BREAKDOWN = (
     ("+ projected Adam (all starts)", dict(newton_iterations=0)),
     ("+ Newton polish if the objective has one (the default planner)", dict()),
 )
-#: The float32 search (``Config.planner_dtype``), an opt-in speed mode.
-SPEED_MODE = ("default planner, float32 search", dict(planner_dtype="float32"))
+#: The float32 search (``PlannerConfig.dtype``), an opt-in speed mode.
+SPEED_MODE = ("default planner, float32 search", dict(dtype="float32"))
 
 
 def _breakdown(sizes: Sizes, eng: dict, objectives: Sequence[str], speed_mode: bool,
@@ -510,7 +473,8 @@ def _breakdown(sizes: Sizes, eng: dict, objectives: Sequence[str], speed_mode: b
             if not changes and o in eng:  # the default planner: section 1's run
                 t, c = eng[o]["decision_time_s"], eng[o]["compile_time_s"]
             else:
-                config = _engine_config(o, sizes.trials, sizes.steps, HORIZON).replace(**changes)
+                config = _engine_config(o, sizes.trials, sizes.steps, HORIZON)
+                config = config.replace(planner=config.planner.replace(**changes))
                 first = engine.run(scenario, params, config, seed=SEED)
                 warm = engine.run(scenario, params, config, seed=SEED)
                 t, c = warm.decision_time_s, first.compile_time_s
@@ -655,7 +619,7 @@ def _scaling_figure(scaling: dict[str, Any]):
     """Warm wall time vs ``N`` and vs ``H`` (log-log), with the fitted power laws."""
     from matplotlib.figure import Figure
 
-    from igtrack_jax.plots import DPI, OBJECTIVE_COLORS, plain_log_axis
+    from igtrack_jax.app.plots import DPI, OBJECTIVE_COLORS, plain_log_axis
 
     fig = Figure(figsize=(9.0, 3.8), dpi=DPI, layout="constrained")
     axes = fig.subplots(1, 2)

@@ -1,4 +1,4 @@
-"""Atomic file writers for the command line and the studies (SPEC section 9).
+"""File formats and atomic writers of the command line and the studies (``docs/formats.md``).
 
 Every writer serialises its content in memory first, then writes it to a temporary
 file in the destination's directory, ``fsync``\\ s it and renames it over the
@@ -14,7 +14,9 @@ synced before the first rename, so a failure before the renames leaves none of t
 set; a failure during the renames (practically only a vanishing directory) removes
 the files of the set already renamed that did not exist before.
 
-The library's numerical modules never write files; ``cli.py`` and ``studies/`` do.
+The output formats live here too: :func:`run_files` (``igtrack run``'s
+``summary.json`` and ``results.npz``) and :func:`plan_output` (``igtrack plan``'s
+JSON). The numerical core never writes files; the application does.
 """
 
 from __future__ import annotations
@@ -29,6 +31,12 @@ from typing import Any, Mapping
 import numpy as np
 
 __all__ = [
+    "SUMMARY_FILE",
+    "RESULTS_FILE",
+    "RESULT_ARRAYS",
+    "run_summary",
+    "run_files",
+    "plan_output",
     "json_dumps",
     "npz_bytes",
     "figure_bytes",
@@ -184,3 +192,67 @@ def write_figure(path: str | os.PathLike, fig: Any, **savefig_kwargs: Any) -> Pa
     path = Path(path)
     fmt = savefig_kwargs.pop("format", None) or (path.suffix.lstrip(".").lower() or "png")
     return write_bytes(path, figure_bytes(fig, fmt, **savefig_kwargs))
+
+
+# --------------------------------------------------------------------------- formats
+
+#: ``igtrack run``'s files.
+SUMMARY_FILE = "summary.json"
+RESULTS_FILE = "results.npz"
+
+#: The arrays of ``results.npz``: :class:`~igtrack_jax.simulate.Trajectory` fields.
+RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
+
+
+def run_summary(result, settings: Mapping[str, Any], version: str, *,
+                wall_time_s: float) -> dict[str, Any]:
+    """``summary.json`` of a run: ``config`` (the resolved settings),
+    ``avg_tracking_error_m``, ``rmse_per_step_m`` (K,), ``decision_time_s``,
+    ``compile_time_s``, ``wall_time_s``, ``version``.
+
+    Args:
+      result: an :class:`igtrack_jax.RunOutput`.
+      settings: the resolved configuration (a JSON-able mapping).
+      version: the package version.
+      wall_time_s: the command's wall time so far [s].
+    """
+    from igtrack_jax import metrics
+
+    error = np.asarray(result.trajectory.error)
+    return dict(
+        config=dict(settings),
+        avg_tracking_error_m=float(metrics.avg_tracking_error(error)),
+        rmse_per_step_m=[float(x) for x in metrics.rmse_per_step(error)],
+        decision_time_s=float(result.decision_time_s),
+        compile_time_s=float(result.compile_time_s),
+        wall_time_s=float(wall_time_s),
+        version=version,
+    )
+
+
+def run_files(out_dir: str | os.PathLike, result, settings: Mapping[str, Any], version: str, *,
+              wall_time_s: float) -> dict[Path, bytes | str]:
+    """The serialised files of a run, ``{path: content}`` for :func:`write_files`:
+    ``summary.json`` (:func:`run_summary`) and ``results.npz`` (the arrays
+    :data:`RESULT_ARRAYS`, ``(N, K, ...)``)."""
+    out = Path(out_dir)
+    traj = result.trajectory
+    arrays = {name: np.asarray(getattr(traj, name)) for name in RESULT_ARRAYS}
+    summary = run_summary(result, settings, version, wall_time_s=wall_time_s)
+    return {out / SUMMARY_FILE: json_dumps(summary), out / RESULTS_FILE: npz_bytes(**arrays)}
+
+
+def plan_output(problems, solution) -> dict[str, Any]:
+    """``igtrack plan``'s JSON object: ``results`` in input order, each
+    ``{"objective", "horizon", "actions": [[a, phi] x H], "value"}``, then
+    ``time_s`` (the solves) and ``compile_time_s`` [s].
+
+    Args:
+      problems: the :class:`~igtrack_jax.planner.PlanProblem` sequence.
+      solution: its :class:`~igtrack_jax.planner.PlanSolution`.
+    """
+    results = [dict(objective=p.objective, horizon=int(p.horizon),
+                    actions=np.asarray(a).tolist(), value=float(v))
+               for p, a, v in zip(problems, solution.actions, solution.values)]
+    return dict(results=results, time_s=float(solution.time_s),
+                compile_time_s=float(solution.compile_time_s))

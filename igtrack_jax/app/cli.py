@@ -1,17 +1,18 @@
-"""The ``igtrack`` command line (SPEC section 9).
+"""The ``igtrack`` command line (``docs/formats.md``).
 
 Subcommands::
 
     igtrack plan FILE|-            JSON planning problems in, JSON plans out (stdout)
     igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz
-    igtrack table2 [...] --out DIR the paper's Table 2 (delegates to igtrack_jax.experiments)
+    igtrack table2 [...] --out DIR the paper's Table 2 (igtrack_jax.app.table2)
     igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
     igtrack bench [--quick] --out DIR                  the performance comparison
 
 Every subcommand exits 0 on success and 2, with one line
 ``igtrack: error: <field>: <message>`` on standard error, on invalid input (bad
-flags included). All input is validated (:mod:`igtrack_jax.config`) before any
-computation or file write; files are written atomically (:mod:`igtrack_jax.io`).
+flags included). All input is turned into values (:mod:`igtrack_jax.app.inputs`, which applies
+the core's rules) before any computation or file write; files are written
+atomically (:mod:`igtrack_jax.app.formats`).
 The entry point enables float64 (``jax_enable_x64``) before computing anything;
 library modules never change global JAX settings.
 """
@@ -22,20 +23,21 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from igtrack_jax import config as cfgmod
-from igtrack_jax import io
-from igtrack_jax.config import ConfigError
+from igtrack_jax.app import formats
+from igtrack_jax.app import inputs
+from igtrack_jax.app.inputs import ConfigError
+from igtrack_jax.params import MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS, PAPER_TRIALS
+from igtrack_jax.planner import solve_problems
 
 PROG = "igtrack"
 
-#: Defaults of the delegating subcommands (the paper's sizes, SPEC section 1).
-STUDY_DEFAULTS = dict(trials=200, steps=100, seed=0, horizon=6)
+#: Defaults of the study subcommands: the paper's sizes.
+STUDY_DEFAULTS = dict(trials=PAPER_TRIALS, steps=PAPER_STEPS, seed=PAPER_SEED, horizon=PAPER_HORIZON)
 SWEEP_DEFAULT_GROUPS = "I,III"  # the paper's horizon study: linear and circular target
 
 
@@ -58,7 +60,7 @@ def _fail(message: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (values stay strings; :mod:`igtrack_jax.config` checks them,
+    """The argument parser (values stay strings; :mod:`igtrack_jax.app.inputs` checks them,
     so that every error names its field the same way)."""
     parser = _Parser(prog=PROG, description="Information-geometry UAV target tracking "
                      "(JAX Monte Carlo engine).")
@@ -68,10 +70,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
+    for add in (_add_plan, _add_run, _add_table2, _add_sweep, _add_bench):
+        add(sub)
+    return parser
+
+
+# One function per subcommand's arguments (each next to nothing but itself).
+
+
+def _add_plan(sub) -> None:
     p = sub.add_parser("plan", help="solve planning problems (JSON in, JSON out)")
     p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads stdin")
     p.set_defaults(handler=cmd_plan)
 
+
+def _add_run(sub) -> None:
     p = sub.add_parser("run", help="one Monte Carlo batch of the closed loop")
     p.add_argument("--config", metavar="FILE.toml", help="run config (TOML)")
     p.add_argument("--group", metavar="I|II|III|IV")
@@ -84,10 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", required=True)
     p.set_defaults(handler=cmd_run)
 
+
+def _add_table2(sub) -> None:
     p = sub.add_parser("table2", help="the paper's Table 2: four groups, both objectives")
     _study_flags(p, horizon=True)
     p.set_defaults(handler=cmd_table2)
 
+
+def _add_sweep(sub) -> None:
     p = sub.add_parser("sweep", help="the horizon study (paper Figs. 7-8)")
     p.add_argument("--horizons", metavar="1,2,...", required=True)
     _study_flags(p, horizon=False)
@@ -95,12 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objective", metavar="ig|kf", default="ig")
     p.set_defaults(handler=cmd_sweep)
 
+
+def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="the performance comparison")
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--out", metavar="DIR", required=True)
     p.set_defaults(handler=cmd_bench)
-    return parser
 
 
 def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
@@ -116,7 +134,7 @@ def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
 def _int_flag(text: str | None, field: str, default: int | None = None, **bounds) -> int | None:
     if text is None:
         return default
-    return cfgmod.parse_int_text(text, field, **bounds)
+    return inputs.parse_int_text(text, field, **bounds)
 
 
 def _count_flags(args, defaults=None) -> dict[str, int | None]:
@@ -125,70 +143,28 @@ def _count_flags(args, defaults=None) -> dict[str, int | None]:
     out = dict(
         trials=_int_flag(args.trials, "trials", d.get("trials"), minimum=1),
         steps=_int_flag(args.steps, "steps", d.get("steps"), minimum=1),
-        seed=_int_flag(args.seed, "seed", d.get("seed"), minimum=0, maximum=cfgmod.MAX_SEED),
+        seed=_int_flag(args.seed, "seed", d.get("seed"), minimum=0, maximum=MAX_SEED),
     )
     if hasattr(args, "horizon"):
         out["horizon"] = _int_flag(args.horizon, "horizon", d.get("horizon"),
-                                   minimum=1, maximum=cfgmod.MAX_HORIZON)
+                                   minimum=1, maximum=MAX_HORIZON)
     return out
 
 
 def prepare_out_dir(path: str, field: str = "out") -> Path:
     """Create the output directory (and parents) if missing; ConfigError if impossible."""
-    return cfgmod.check_out_dir(path, field)
+    return inputs.check_out_dir(path, field)
 
 
 # --------------------------------------------------------------------------- plan
 
-def solve_problems(problems: Sequence[cfgmod.PlanProblem]) -> dict[str, Any]:
-    """Solve validated problems, one batched compiled call per (objective, horizon).
-
-    Returns the SPEC section 9 output object: ``results`` in input order, each
-    with ``H`` action rows ``[a, phi]`` and the SPEC value ``J``; ``time_s`` the
-    summed solve times and ``compile_time_s`` the summed compile times [s].
-    """
-    from igtrack_jax import engine, planner
-    from igtrack_jax.params import Config
-    from igtrack_jax.scenarios import stack
-
-    batches: dict[tuple[str, int], list[int]] = {}
-    for i, p in enumerate(problems):
-        batches.setdefault((p.objective, p.horizon), []).append(i)
-    results: list[dict | None] = [None] * len(problems)
-    solve_s = compile_s = 0.0
-    for (objective, H), idx in batches.items():
-        batch = [problems[i] for i in idx]
-        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else p.warm_start
-                         for p in batch])
-        args = (
-            jnp.asarray(np.stack([p.target_mean for p in batch]), dtype=jnp.float64),
-            jnp.asarray(np.stack([p.target_cov for p in batch]), dtype=jnp.float64),
-            jnp.asarray(np.stack([p.uav_state for p in batch]), dtype=jnp.float64),
-            jnp.asarray(warm, dtype=jnp.float64),
-            jnp.asarray(H),
-            stack([p.params for p in batch]),
-        )
-        config = Config(objective=objective, max_horizon=H)
-        exe, seconds, compiled_now = engine.compiled(planner.plan_many, args, config)
-        compile_s += seconds if compiled_now else 0.0  # this call's compilation only
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(exe(*args))
-        solve_s += time.perf_counter() - t0
-        actions = np.asarray(out.actions)
-        values = np.asarray(out.value)
-        for j, i in enumerate(idx):
-            results[i] = dict(objective=objective, horizon=H,
-                              actions=actions[j, :H].tolist(), value=float(values[j]))
-    return dict(results=results, time_s=solve_s, compile_time_s=compile_s)
-
-
 def cmd_plan(args, t_start: float) -> int:
     """``igtrack plan FILE|-``: JSON problems in, JSON results on stdout."""
     name = "<stdin>" if args.file == "-" else args.file
-    problems = cfgmod.parse_plan_input(cfgmod.read_text(args.file, name), args.file)
-    output = solve_problems(problems)
+    problems = inputs.parse_plan_input(inputs.read_text(args.file, name), args.file)
+    output = formats.plan_output(problems, solve_problems(problems))
     try:
-        text = io.json_dumps(output, indent=None)
+        text = formats.json_dumps(output, indent=None)
     except ValueError:
         bad = [i for i, r in enumerate(output["results"]) if not np.isfinite(r["value"])
                or not np.all(np.isfinite(r["actions"]))]
@@ -205,7 +181,6 @@ def cmd_plan(args, t_start: float) -> int:
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
-RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
 
 
 def cmd_run(args, t_start: float) -> int:
@@ -213,31 +188,19 @@ def cmd_run(args, t_start: float) -> int:
     from igtrack_jax import __version__, engine, metrics
     from igtrack_jax.scenarios import group_scenario
 
-    file_values = cfgmod.load_run_toml(args.config) if args.config is not None else {}
+    file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
     flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
-    settings = cfgmod.resolve_run(file_values, flags)
+    settings = inputs.resolve_run(file_values, flags)
     out_dir = prepare_out_dir(args.out)
 
     result = engine.run(group_scenario(settings.group), settings.model_params(),
                         settings.config(), seed=settings.seed)
-    traj = result.trajectory
-    error = np.asarray(traj.error)
     # Serialise everything in memory before the first byte hits the disk.
-    arrays = {name: np.asarray(getattr(traj, name)) for name in RESULT_ARRAYS}
-    npz = io.npz_bytes(**arrays)
-    avg = float(metrics.avg_tracking_error(error))
-    summary = dict(
-        config=settings.to_dict(),
-        avg_tracking_error_m=avg,
-        rmse_per_step_m=[float(x) for x in metrics.rmse_per_step(error)],
-        decision_time_s=float(result.decision_time_s),
-        compile_time_s=float(result.compile_time_s),
-        wall_time_s=time.perf_counter() - t_start,
-        version=__version__,
-    )
-    text = io.json_dumps(summary)
-    summary_path, npz_path = out_dir / "summary.json", out_dir / "results.npz"
-    io.write_files({summary_path: text, npz_path: npz})
+    files = formats.run_files(out_dir, result, settings.to_dict(), __version__,
+                              wall_time_s=time.perf_counter() - t_start)
+    formats.write_files(files)
+    summary_path, npz_path = out_dir / formats.SUMMARY_FILE, out_dir / formats.RESULTS_FILE
+    avg = float(metrics.avg_tracking_error(result.trajectory.error))
     if not args.quiet:
         dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
         print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
@@ -247,7 +210,7 @@ def cmd_run(args, t_start: float) -> int:
         print(f"  wrote {summary_path} and {npz_path}")
         print(f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
               f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
-              f"wall {summary['wall_time_s']:.1f} s")
+              f"wall {time.perf_counter() - t_start:.1f} s")
     return 0
 
 
@@ -255,11 +218,11 @@ def cmd_run(args, t_start: float) -> int:
 
 
 def _lazy(module: str, command: str):
-    """Import ``igtrack_jax.<module>`` for a subcommand; ``None`` (after one error line)
+    """Import ``igtrack_jax.app.<module>`` for a subcommand; ``None`` (after one error line)
     when that module is not part of this installation."""
     import importlib
 
-    name = f"igtrack_jax.{module}"
+    name = f"igtrack_jax.app.{module}"
     try:
         return importlib.import_module(name)
     except ModuleNotFoundError as e:
@@ -270,29 +233,29 @@ def _lazy(module: str, command: str):
 
 
 def cmd_table2(args, t_start: float) -> int:
-    """``igtrack table2``: validate, then ``igtrack_jax.experiments.table2``."""
+    """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
-    experiments = _lazy("experiments", "table2")
-    if experiments is None:
+    study = _lazy("table2", "table2")
+    if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    experiments.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
+    study.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
                        seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet)
     _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
 
 def cmd_sweep(args, t_start: float) -> int:
-    """``igtrack sweep``: validate, then ``igtrack_jax.experiments.sweep``."""
-    horizons = cfgmod.parse_horizon_list(args.horizons, "horizons")
+    """``igtrack sweep``: validate, then ``igtrack_jax.app.sweep.sweep``."""
+    horizons = inputs.parse_horizon_list(args.horizons, "horizons")
     counts = _count_flags(args, STUDY_DEFAULTS)
-    groups = cfgmod.parse_group_list(args.groups, "groups")
-    objective = cfgmod.check_objective(args.objective, "objective")
-    experiments = _lazy("experiments", "sweep")
-    if experiments is None:
+    groups = inputs.parse_group_list(args.groups, "groups")
+    objective = inputs.check_objective(args.objective, "objective")
+    study = _lazy("sweep", "sweep")
+    if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    experiments.sweep(out_dir, horizons=horizons, trials=counts["trials"],
+    study.sweep(out_dir, horizons=horizons, trials=counts["trials"],
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet)
     _report(out_dir, "sweep.md", args.quiet, t_start)
@@ -300,7 +263,7 @@ def cmd_sweep(args, t_start: float) -> int:
 
 
 def cmd_bench(args, t_start: float) -> int:
-    """``igtrack bench``: validate, then ``igtrack_jax.bench.run_bench``."""
+    """``igtrack bench``: validate, then ``igtrack_jax.app.bench.run_bench``."""
     bench = _lazy("bench", "bench")
     if bench is None:
         return 1

@@ -1,21 +1,22 @@
 """Parsing and validation of user input: plan problems (JSON), run configs (TOML), flags.
 
-Everything a user can type goes through this module before any computation starts,
-and every rejection is one :class:`ConfigError` whose text is
-``"<field>: <message>"``, the field written as a path into the input
-(``params.sigma_r``, ``problems[2].target_cov``, ``planner.iterations``) or, for a
-file that cannot be read or parsed, the file's name. The command line prints that
-text as its one-line error and exits with status 2 (SPEC section 9).
+Everything a user can type goes through this module before any computation starts:
+it turns text (JSON, TOML, flags) into values, checking names, types and list
+syntax. The domain rules themselves (positive sigmas, ``v_min < v_max``, a
+positive-definite covariance, the horizon's range, the planner's settings) live
+next to the types in :mod:`igtrack_jax.params` and are applied from here, once.
+Every rejection is one :class:`ConfigError` (the core's ``ValidationError``)
+whose text is ``"<field>: <message>"``, the field written as a path into the
+input (``params.sigma_r``, ``problems[2].target_cov``, ``planner.iterations``)
+or, for a file that cannot be read or parsed, the file's name. The command line
+prints that text as its one-line error and exits with status 2.
 
-Rules (SPEC sections 1-4, 9):
+Accepted input (``docs/formats.md``):
 
 * ``params``: only :class:`~igtrack_jax.params.Params` field names; each value a
-  real number (not ``null``, a boolean or a string) and finite; ``dt, altitude, g,
-  sigma_r, sigma_phi, accel_max, bank_max, eps, v_min > 0``; ``q_filter,
-  q_truth >= 0``; ``bank_max < pi/2`` (``tan`` of the bank angle in eq. 1); and,
-  after merging with the defaults, ``v_min < v_max`` (the error names the bound
-  that was set).
-* ``objective`` in :data:`~igtrack_jax.objectives.OBJECTIVES`; ``group`` in
+  real number (not ``null``, a boolean or a string), checked by
+  :func:`~igtrack_jax.params.validate_params` after merging with the group's values.
+* ``objective`` a registered objective; ``group`` in
   :data:`~igtrack_jax.scenarios.GROUPS`.
 * ``horizon`` an integer in ``[1, MAX_HORIZON]``; ``trials, steps >= 1``;
   ``seed`` an integer in ``[0, 2^63 - 1]``.
@@ -34,16 +35,33 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping
 
 import numpy as np
 
+from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
-from igtrack_jax.params import PARAM_FIELDS, Config, Params
+from igtrack_jax.params import (
+    MAX_HORIZON,
+    MAX_SEED,
+    PAPER_SEED,
+    PARAM_FIELDS,
+    Config,
+    Params,
+    PlannerConfig,
+    ValidationError,
+    check_covariance_matrix,
+    check_horizon,
+    check_int,
+    check_number,
+    check_seed,
+    validate_params,
+)
+from igtrack_jax.params import _show
+from igtrack_jax.planner import PlanProblem
 from igtrack_jax.scenarios import GROUPS, group_params
 
 __all__ = [
@@ -53,6 +71,7 @@ __all__ = [
     "RUN_DEFAULTS",
     "PlanProblem",
     "RunSettings",
+    "check_filter",
     "check_group",
     "check_horizon",
     "check_int",
@@ -73,20 +92,10 @@ __all__ = [
     "resolve_run",
 ]
 
-#: Largest accepted planning horizon (steps); the paper sweeps 1..10.
-MAX_HORIZON = 50
-#: Largest accepted integer seed (``jax.random.key`` takes a signed 64-bit integer).
-MAX_SEED = 2**63 - 1
-
-#: Params fields that must be ``> 0`` and ``>= 0``; every Params field is in one.
-POSITIVE_PARAMS = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_min", "v_max",
-                   "accel_max", "bank_max", "eps")
-NONNEGATIVE_PARAMS = ("q_filter", "q_truth")
-assert set(POSITIVE_PARAMS) | set(NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
-
-#: Defaults of ``igtrack run`` (SPEC section 9); the planner settings are Config's.
+#: Defaults of ``igtrack run``: group I and the defaults of :class:`Config`.
 RUN_DEFAULTS: dict[str, Any] = dict(
-    group="I", objective="ig", horizon=6, trials=200, steps=100, seed=0,
+    group="I", objective=Config().objective, horizon=Config().max_horizon,
+    trials=Config().trials, steps=Config().steps, seed=PAPER_SEED,
 )
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
 PLANNER_KEYS = ("iterations", "learning_rate")
@@ -96,22 +105,10 @@ PROBLEM_KEYS = ("objective", "horizon", "uav_state", "target_mean", "target_cov"
 PROBLEM_REQUIRED = ("objective", "horizon", "uav_state", "target_mean", "target_cov")
 
 
-class ConfigError(ValueError):
-    """Invalid user input: ``str(err) == f"{field}: {message}"``.
-
-    Attributes:
-      field: where the problem is, as a path into the input (``params.sigma_r``,
-        ``problems[2].target_cov``) or a file name.
-      message: what is wrong, with the offending value.
-    """
-
-    def __init__(self, field: str, message: str):
-        super().__init__(field, message)
-        self.field = field
-        self.message = message
-
-    def __str__(self) -> str:
-        return f"{self.field}: {self.message}"
+#: Invalid user input; the core's :class:`~igtrack_jax.params.ValidationError`
+#: (``str(err) == f"{field}: {message}"``), so a rule broken in the core and a
+#: value that is not even a number read the same way.
+ConfigError = ValidationError
 
 
 def _join(prefix: str, name: str) -> str:
@@ -119,40 +116,7 @@ def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def _show(value: Any) -> str:
-    """A short JSON-like rendering of an offending value for messages."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 # --------------------------------------------------------------------------- scalars
-
-
-def check_number(value: Any, field: str) -> float:
-    """A finite real number (int or float; not ``None``, bool or str) as ``float``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(field, f"must be a number, got {_show(value)}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ConfigError(field, f"must be finite, got {_show(value)}")
-    return x
-
-
-def check_int(value: Any, field: str, *, minimum: int | None = None,
-              maximum: int | None = None) -> int:
-    """An integer (not bool, not float) within ``[minimum, maximum]``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ConfigError(field, f"must be an integer, got {_show(value)}")
-    n = int(value)
-    if minimum is not None and n < minimum:
-        raise ConfigError(field, f"must be >= {minimum}, got {n}")
-    if maximum is not None and n > maximum:
-        raise ConfigError(field, f"must be <= {maximum}, got {n}")
-    return n
 
 
 def parse_int_text(text: str, field: str, *, minimum: int | None = None,
@@ -178,27 +142,14 @@ def check_objective(value: Any, field: str = "objective") -> str:
     return _check_name(value, field, OBJECTIVES, "objective")
 
 
+def check_filter(value: Any, field: str = "filter") -> str:
+    """A name in :data:`~igtrack_jax.kalman.FILTERS` (``"cmkf"``, ...)."""
+    return _check_name(value, field, FILTERS, "filter")
+
+
 def check_group(value: Any, field: str = "group") -> str:
     """A name in :data:`~igtrack_jax.scenarios.GROUPS` (``"I"`` .. ``"IV"``)."""
     return _check_name(value, field, GROUPS, "group")
-
-
-def check_horizon(value: Any, field: str = "horizon") -> int:
-    """An integer planning horizon in ``[1, MAX_HORIZON]``."""
-    return check_int(value, field, minimum=1, maximum=MAX_HORIZON)
-
-
-def check_seed(value: Any, field: str = "seed") -> int:
-    """An integer seed in ``[0, MAX_SEED]``."""
-    return check_int(value, field, minimum=0, maximum=MAX_SEED)
-
-
-def check_learning_rate(value: Any, field: str = "planner.learning_rate") -> float:
-    """A finite learning rate ``> 0`` (Adam step on the normalised actions)."""
-    x = check_number(value, field)
-    if x <= 0:
-        raise ConfigError(field, f"must be > 0, got {_show(value)}")
-    return x
 
 
 def _split_list(text: str, field: str) -> list[str]:
@@ -244,17 +195,22 @@ def parse_group_list(text: str, field: str = "groups") -> list[str]:
 
 
 def check_params(overrides: Any, *, base: Params | None = None,
-                 field: str = "params") -> dict[str, float]:
+                 field: str = "params", pairs: bool = True) -> dict[str, float]:
     """Validate a mapping of :class:`Params` overrides; returns them as floats.
+
+    Here: known names and real, finite numbers (text -> values). The domain rules
+    (signs, ``bank_max < pi/2``, ``v_min < v_max``) are the core's
+    :func:`~igtrack_jax.params.validate_params`, applied to ``base`` with the
+    overrides.
 
     Args:
       overrides: ``{name: number}`` (a JSON object or TOML table).
-      base: the parameters the overrides apply to (for the ``v_min < v_max`` check
-        on the merged values); group I if omitted.
+      base: the parameters the overrides apply to; group I if omitted.
       field: path prefix for error fields (``problems[0].params``).
+      pairs: also check the rules between fields (``v_min < v_max``).
 
     Raises:
-      ConfigError: naming ``<field>.<name>`` (see the module docstring for the rules).
+      ConfigError: naming ``<field>.<name>``.
     """
     if not isinstance(overrides, Mapping):
         raise ConfigError(field, f"must be an object/table of parameters, got {_show(overrides)}")
@@ -263,22 +219,17 @@ def check_params(overrides: Any, *, base: Params | None = None,
         path = _join(field, str(name))
         if name not in PARAM_FIELDS:
             raise ConfigError(path, f"unknown parameter; expected one of {list(PARAM_FIELDS)}")
-        x = check_number(value, path)
-        if name in POSITIVE_PARAMS and not x > 0:
-            raise ConfigError(path, f"must be > 0, got {_show(value)}")
-        if name in NONNEGATIVE_PARAMS and not x >= 0:
-            raise ConfigError(path, f"must be >= 0, got {_show(value)}")
-        if name == "bank_max" and not x < math.pi / 2:
-            raise ConfigError(path, f"must be < pi/2 (tan(bank) in eq. 1), got {_show(value)}")
-        out[name] = x
+        out[name] = check_number(value, path)
     base = group_params("I") if base is None else base
-    v_min = out.get("v_min", float(base.v_min))
-    v_max = out.get("v_max", float(base.v_max))
-    if not v_min < v_max:
-        if "v_min" in out:
-            raise ConfigError(_join(field, "v_min"),
-                              f"must be < v_max ({v_max:g}), got {v_min:g}")
-        raise ConfigError(_join(field, "v_max"), f"must be > v_min ({v_min:g}), got {v_max:g}")
+    merged = base._replace(**{k: np.float64(v) for k, v in out.items()})
+    try:
+        validate_params(merged, pairs=pairs)
+    except ValidationError as err:
+        # a bad pair is named by the bound that was set
+        if err.field == "v_max" and "v_min" in out:
+            err = ValidationError("v_min", f"must be < v_max ({float(merged.v_max):g}), "
+                                           f"got {out['v_min']:g}")
+        raise err.within(field) from None
     return out
 
 
@@ -324,28 +275,6 @@ def _source_name(source: str | Path) -> str:
 # --------------------------------------------------------------------------- plan problems
 
 
-class PlanProblem(NamedTuple):
-    """One validated planning problem (``igtrack plan``, SPEC section 9).
-
-    Attributes:
-      objective: objective name.
-      horizon: planning horizon ``H`` (steps).
-      uav_state: ``(x, y, v, theta)`` [m, m, m/s, rad], float64 (4,).
-      target_mean: ``(x, y, vx, vy)`` [m, m/s], float64 (4,).
-      target_cov: (4, 4) symmetric positive definite, float64.
-      params: the model parameters (group I with the problem's overrides).
-      warm_start: ``(H, 2)`` actions ``(a, phi)`` to start from, or ``None``.
-    """
-
-    objective: str
-    horizon: int
-    uav_state: np.ndarray
-    target_mean: np.ndarray
-    target_cov: np.ndarray
-    params: Params
-    warm_start: np.ndarray | None
-
-
 def _check_vector(value: Any, field: str, n: int) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise ConfigError(field, f"must be a list of {n} numbers, got {_show(value)}")
@@ -366,29 +295,9 @@ def _check_matrix(value: Any, field: str, rows: int, cols: int) -> np.ndarray:
 
 
 def check_covariance(value: Any, field: str = "target_cov") -> np.ndarray:
-    """A 4x4 finite, symmetric, positive-definite matrix.
-
-    Symmetry tolerance: ``|P - P^T| <= 1e-9 max(1, max|P|)`` elementwise (JSON
-    round-off); the matrix is then symmetrised. Positive definiteness: a Cholesky
-    factorisation succeeds and the smallest eigenvalue is ``> 1e-12 max|P|``.
-    """
-    P = _check_matrix(value, field, 4, 4)
-    scale = max(1.0, float(np.max(np.abs(P))))
-    asym = float(np.max(np.abs(P - P.T)))
-    if asym > 1e-9 * scale:
-        i, j = np.unravel_index(int(np.argmax(np.abs(P - P.T))), P.shape)
-        raise ConfigError(field, f"must be symmetric; [{i}][{j}] = {P[i, j]:g} but "
-                                 f"[{j}][{i}] = {P[j, i]:g}")
-    P = 0.5 * (P + P.T)
-    lam_min = float(np.linalg.eigvalsh(P)[0])
-    try:
-        np.linalg.cholesky(P)
-        ok = lam_min > 1e-12 * float(np.max(np.abs(P)))
-    except np.linalg.LinAlgError:
-        ok = False
-    if not ok:
-        raise ConfigError(field, f"must be positive definite; smallest eigenvalue {lam_min:.6g}")
-    return P
+    """A 4x4 list of lists of numbers that is a covariance
+    (:func:`~igtrack_jax.params.check_covariance_matrix`); returns it symmetrised."""
+    return check_covariance_matrix(_check_matrix(value, field, 4, 4), field)
 
 
 def parse_plan_problem(obj: Any, prefix: str = "") -> PlanProblem:
@@ -468,8 +377,8 @@ class RunSettings:
     steps: int
     seed: int
     params: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    iterations: int = Config().iterations
-    learning_rate: float = Config().learning_rate
+    iterations: int = PlannerConfig().iterations
+    learning_rate: float = PlannerConfig().learning_rate
 
     def model_params(self) -> Params:
         """The group's :class:`Params` with the overrides."""
@@ -479,7 +388,8 @@ class RunSettings:
         """The static :class:`Config` (``max_horizon = horizon``)."""
         return Config(objective=self.objective, max_horizon=self.horizon,
                       trials=self.trials, steps=self.steps,
-                      iterations=self.iterations, learning_rate=self.learning_rate)
+                      planner=PlannerConfig(iterations=self.iterations,
+                                            learning_rate=self.learning_rate))
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration for ``summary.json`` (full params, planner)."""
@@ -488,8 +398,7 @@ class RunSettings:
             group=self.group, objective=self.objective, horizon=self.horizon,
             trials=self.trials, steps=self.steps, seed=self.seed,
             params=params_dict(self.model_params()),
-            planner=dict(iterations=cfg.iterations, learning_rate=cfg.learning_rate,
-                         final_lr_fraction=cfg.final_lr_fraction),
+            planner=cfg.planner.to_dict(),
             filter=cfg.filter,
         )
 
@@ -526,8 +435,9 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
         if key == "params":
             if not isinstance(value, dict):
                 raise ConfigError("params", f"must be a table ([params]), got {_show(value)}")
-            # Per-field checks now; the bounds pair against an infinite base passes.
-            check_params(value, base=Params(v_min=-math.inf, v_max=math.inf), field="params")
+            # Each field now; the pair v_min < v_max when the file sets both (else
+            # resolve_run checks it against the final group's values).
+            check_params(value, field="params", pairs={"v_min", "v_max"} <= set(value))
             out["params"] = {k: float(v) for k, v in value.items()}
         elif key == "planner":
             if not isinstance(value, dict):
@@ -536,12 +446,16 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
             for pk, pv in value.items():
                 field = f"planner.{pk}"
                 if pk == "iterations":
-                    planner[pk] = check_int(pv, field, minimum=1, maximum=100_000)
+                    planner[pk] = check_int(pv, field)
                 elif pk == "learning_rate":
-                    planner[pk] = check_learning_rate(pv, field)
+                    planner[pk] = check_number(pv, field)
                 else:
                     raise ConfigError(field, f"unknown key in {name}; expected some of "
                                              f"{list(PLANNER_KEYS)}")
+            try:
+                PlannerConfig(**planner)  # the planner's rules (PlannerConfig's own)
+            except ValidationError as err:
+                raise ConfigError(err.field, err.message) from None
             out["planner"] = planner
         else:
             out[key] = _check_run_value(key, value, key)

@@ -1,0 +1,169 @@
+"""Shared pieces of the studies (Table 2, the horizon study): constants, summaries,
+headers and the single-decision latency."""
+
+
+import json
+import sys
+from importlib import resources
+from pathlib import Path
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from igtrack_jax import engine, metrics
+from igtrack_jax.app.inputs import (
+    ConfigError,
+    check_int,
+    check_seed,
+    check_out_dir,
+)
+from igtrack_jax.params import Config
+from igtrack_jax.objectives import OBJECTIVES
+from igtrack_jax.planner import resolved_newton_iterations
+
+
+
+#: The two objectives of Table 2, in table order.
+TABLE2_OBJECTIVES = ("ig", "kf")
+
+#: Timed single-planner calls per cell (the median is reported).
+LATENCY_CALLS = 50
+
+#: Untimed single-planner calls before timing (the first one compiles).
+LATENCY_WARMUP = 3
+
+#: Level of the confidence intervals of the average tracking error.
+CONFIDENCE = 0.95
+
+#: Trial whose trajectories are drawn, and whose belief times the single decision.
+FIGURE_TRIAL = 0
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _version() -> str:
+    from igtrack_jax import __version__
+
+    return __version__
+
+
+def machine_info() -> dict[str, Any]:
+    """Where the numbers were measured (:func:`igtrack_jax.engine.machine_info`)."""
+    return engine.machine_info()
+
+
+def paper_table2() -> dict[str, Any]:
+    """The paper's Table 2 as packaged (``igtrack_jax/data/table2.json``)."""
+    text = resources.files("igtrack_jax").joinpath("data", "table2.json").read_text("utf-8")
+    return json.loads(text)
+
+
+def _summary(rows: Sequence[float]) -> dict[str, Any]:
+    rows = [float(r) for r in rows]
+    return {"mean": float(np.mean(rows)), "min": min(rows), "max": max(rows), "rows": rows}
+
+
+def _ci(samples: np.ndarray) -> dict[str, float]:
+    mean, low, high = metrics.mean_confidence_interval(samples, CONFIDENCE)
+    return {"mean": mean, "ci95_low": low, "ci95_high": high}
+
+
+def _config_dict(config: Config) -> dict[str, Any]:
+    return {
+        "objective": config.objective, "filter": config.filter,
+        "max_horizon": config.max_horizon, "trials": config.trials, "steps": config.steps,
+        "iterations": config.planner.iterations, "learning_rate": config.planner.learning_rate,
+        "final_lr_fraction": config.planner.final_lr_fraction, "starts": config.planner.starts,
+        "newton_iterations": resolved_newton_iterations(config),
+        "planner_dtype": config.planner.dtype,
+    }
+
+
+def _planner_dict(config: Config) -> dict[str, Any]:
+    d = _config_dict(config)
+    return {k: d[k] for k in ("filter", "iterations", "learning_rate",
+                              "final_lr_fraction", "starts", "newton_iterations",
+                              "planner_dtype")}
+
+
+def _progress(total: int, desc: str, quiet: bool):
+    # tqdm writes to stderr: show the bar only when that is a terminal.
+    return tqdm(total=total, desc=desc, unit="run", leave=False,
+                disable=bool(quiet) or not sys.stderr.isatty())
+
+
+def _out_dir(out_dir) -> Path:
+    return check_out_dir(out_dir, "out", create=False)
+
+
+def _make_dir(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError("out", f"cannot create {str(path)!r}: {err.strerror or err}") from None
+
+
+def _dtype_name(x: np.ndarray) -> str:
+    return str(np.asarray(x).dtype)
+
+
+def _single_decision_latency(traj, step: int, params, config: Config, horizon: int):
+    """Median wall time [s] of one warm decision on the belief of trial
+    :data:`FIGURE_TRIAL` at ``step``, and the first call's time (compile)
+    (:func:`igtrack_jax.engine.decision_latency`)."""
+    n = FIGURE_TRIAL
+    belief = (traj.estimate[n, step], traj.estimate_cov[n, step], traj.uav[n, step])
+    lat = engine.decision_latency([belief], params, config, calls=LATENCY_CALLS,
+                                  warmup=LATENCY_WARMUP - 1, horizon=horizon)
+    return {
+        "median_s": lat["median_s"],
+        "min_s": lat["min_s"],
+        "max_s": lat["max_s"],
+        "calls": LATENCY_CALLS,
+        "first_call_s": lat["first_call_s"],
+        "belief": {"trial": n, "step": int(step)},
+    }
+
+
+def _ms(seconds: float) -> str:
+    return f"{1e3 * seconds:.3g}"
+
+
+def _m(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> list[str]:
+    s, m = result["settings"], result["machine"]
+    p = s["planner"]
+    lines = [
+        f"# {title}",
+        "",
+        f"- trials N = {s['trials']}, steps K = {s['steps']}, seed = {s['seed']}"
+        + (f", horizon H = {s['horizon']}" if "horizon" in s else ""),
+        *extra,
+        f"- machine: {m['platform']} ({m['processor']}), {m['cpu_count']} CPUs; "
+        f"Python {m['python']}, jax {m['jax_version']}, device {m['device']}",
+        f"- dtype: {s['dtype']}",
+        f"- planner: filter {p['filter']}, {p['starts']} starts x {p['iterations']} "
+        f"projected-Adam iterations (learning rate {p['learning_rate']:g}), then a "
+        f"projected-Newton polish of the best start ("
+        + ", ".join(f"{name}: {o.newton_iterations} iterations" for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
+        + f"); search dtype {p.get('planner_dtype', 'float64')}",
+        f"- igtrack_jax {result['version']}",
+        "",
+    ]
+    return lines
+
+
+def _sep(row: dict[str, Any]) -> str:
+    e = row.get("separate_run_avg_tracking_error_m")
+    return "-" if e is None else _m(e["mean"])
+
+
+def _check_common(trials, steps, seed) -> tuple[int, int, int]:
+    return (check_int(trials, "trials", minimum=1), check_int(steps, "steps", minimum=1),
+            check_seed(seed))

@@ -1,0 +1,264 @@
+"""SWEEP_DOC"""
+
+
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from igtrack_jax import engine, metrics, scenarios
+from igtrack_jax.app import plots
+from igtrack_jax.app.inputs import (
+    ConfigError,
+    check_group,
+    check_horizon,
+    check_int,
+    check_objective,
+)
+from igtrack_jax.app.formats import write_figure, write_json, write_npz, write_text
+from igtrack_jax.params import Config
+
+from igtrack_jax.app.common import (
+    _check_common,
+    CONFIDENCE,
+    _ci,
+    _dtype_name,
+    _header,
+    _m,
+    _make_dir,
+    _ms,
+    _out_dir,
+    _planner_dict,
+    _progress,
+    _sep,
+    _version,
+    machine_info,
+)
+# --------------------------------------------------------------------------- sweep
+
+
+def _check_horizons(horizons) -> list[int]:
+    if isinstance(horizons, (str, bytes)) or not isinstance(horizons, Iterable):
+        raise ConfigError("horizons", f"must be a sequence of integers, got {horizons!r}")
+    hs = list(horizons)
+    if not hs:
+        raise ConfigError("horizons", "must not be empty")
+    out: list[int] = []
+    for i, h in enumerate(hs):
+        try:
+            h = check_horizon(h, "horizons")
+        except ConfigError as err:
+            raise ConfigError("horizons", f"item {i}: {err.message}") from None
+        if h in out:
+            raise ConfigError("horizons", f"item {i}: {h} is repeated")
+        out.append(h)
+    return out
+
+
+def _check_groups(groups) -> list[str]:
+    if isinstance(groups, str):
+        groups = [groups]
+    if not isinstance(groups, Iterable):
+        raise ConfigError("groups", f"must be a sequence of group names, got {groups!r}")
+    gs = list(groups)
+    if not gs:
+        raise ConfigError("groups", "must not be empty")
+    out: list[str] = []
+    for g in gs:
+        g = check_group(g, "groups")
+        if g in out:
+            raise ConfigError("groups", f"{g} is repeated")
+        out.append(g)
+    return out
+
+
+def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int = 200,
+          steps: int = 100, seed: int = 0, groups: Sequence[str] = ("I", "III"),
+          objective: str = "ig", quiet: bool = False,
+          timing_trials: int | None = None) -> dict[str, Any]:
+    """The horizon study (paper Figs. 7-8) into ``out_dir``.
+
+    Per group: one compiled batched call of all horizons and trials for the
+    accuracy (see the module docstring), then one timed run per horizon with
+    ``Config(max_horizon=h)`` for the decision time. Writes atomically into
+    ``out_dir`` (created if missing):
+
+    * ``sweep.json`` -- the returned dict: ``settings``, ``machine``, ``notes``,
+      ``groups[group]`` with ``batched`` (compile/run time of the one call),
+      ``horizons``: a list of {``horizon``, ``avg_tracking_error_m`` {mean,
+      ci95_low, ci95_high}, ``final_rmse_m``, ``rmse_per_step_m`` (K,),
+      ``decision_time_s``, ``compile_time_s``, ``run_time_s``, ``timing_trials``},
+      and ``batched_vs_separate_max_abs_error_diff_m`` (or null), ``files``;
+    * ``sweep.md`` -- a table per group;
+    * ``sweep_errors.npz`` -- ``horizons`` (G,), ``error_<group>`` (G, N, K) [m]
+      from the batched call;
+    * ``sweep_<group>.png`` per group: RMSE per step for each horizon, average
+      error and decision time vs horizon.
+
+    Args:
+      out_dir: output directory.
+      horizons: distinct planning horizons (each >= 1), the grid axis.
+      trials, steps: Monte Carlo trials and steps of the accuracy runs (>= 1).
+      seed: integer seed (the same trial keys at every horizon).
+      groups: group names (default ``("I", "III")``: rectilinear and circular).
+      objective: planning objective (``"ig"`` or ``"kf"``).
+      quiet: hide the progress bar.
+      timing_trials: trials of each timed run (default ``trials``).
+
+    Returns:
+      The dict written to ``sweep.json``.
+
+    Raises:
+      ConfigError: on invalid input (naming the field), before any work.
+    """
+    hs = _check_horizons(horizons)
+    gs = _check_groups(groups)
+    objective = check_objective(objective)
+    trials, steps, seed = _check_common(trials, steps, seed)
+    timing_trials = trials if timing_trials is None else check_int(
+        timing_trials, "timing_trials", minimum=1)
+    out = _out_dir(out_dir)
+    _make_dir(out)
+    t_start = time.perf_counter()
+
+    G = len(hs)
+    h_max = max(hs)
+    batched_config = Config(objective=objective, max_horizon=h_max, trials=trials, steps=steps)
+    results: dict[str, Any] = {}
+    errors: dict[str, np.ndarray] = {}
+    dtype = None
+    with _progress(len(gs) * (1 + G), "sweep", quiet) as bar:
+        for g in gs:
+            scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
+            bar.set_postfix_str(f"group {g}, all horizons (batched)")
+            res = engine.run_grid(scenarios.stack([scenario] * G), scenarios.stack([params] * G),
+                                  np.asarray(hs), batched_config, seed=seed)
+            err = res.trajectory.error  # (G, N, K)
+            dtype = dtype or _dtype_name(err)
+            errors[g] = err
+            bar.update(1)
+            rmse = metrics.rmse_per_step(err)  # (G, K)
+            rows = []
+            diffs = []
+            for i, h in enumerate(hs):
+                bar.set_postfix_str(f"group {g}, timing H={h}")
+                timed = engine.run(scenario, params,
+                                   Config(objective=objective, max_horizon=h,
+                                          trials=timing_trials, steps=steps), seed=seed)
+                separate = None
+                if timing_trials == trials:
+                    diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
+                    separate = _ci(metrics.per_trial_error(timed.trajectory.error))
+                rows.append({
+                    "separate_run_avg_tracking_error_m": separate,
+                    "horizon": h,
+                    "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
+                    "final_rmse_m": float(rmse[i, -1]),
+                    "rmse_per_step_m": rmse[i].tolist(),
+                    "decision_time_s": timed.decision_time_s,
+                    "compile_time_s": timed.compile_time_s,
+                    "run_time_s": timed.run_time_s,
+                    "timing_trials": timing_trials,
+                })
+                bar.update(1)
+            results[g] = {
+                "group": g,
+                "motion": scenarios.GROUPS[g].motion,
+                "batched": {"max_horizon": h_max, "compile_time_s": res.compile_time_s,
+                            "run_time_s": res.run_time_s, "decisions": res.decisions,
+                            "decision_time_s": res.decision_time_s},
+                "horizons": rows,
+                "batched_vs_separate_max_abs_error_diff_m": max(diffs) if diffs else None,
+            }
+
+    notes = [
+        "H = 1 is degenerate (docs/theory.md): the first predicted offset depends on "
+        "no action, so a one-step plan has a constant objective; the planner keeps its "
+        "warm start and the UAV flies straight at its initial speed and heading. "
+        "An H-step plan steers H - 1 reward terms.",
+        f"Accuracy: one compiled batched call per group over all horizons "
+        f"(max_horizon = {h_max}, traced horizon with a mask). Decision time: a separate "
+        f"run per horizon with max_horizon = H ({timing_trials} trials), compilation "
+        "excluded and listed apart.",
+    ]
+    files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [f"sweep_{g}.png" for g in gs]
+    result = {
+        "study": "sweep",
+        "version": _version(),
+        "settings": {
+            "horizons": hs, "trials": trials, "steps": steps, "seed": seed,
+            "groups": gs, "objective": objective, "timing_trials": timing_trials,
+            "dtype": dtype, "planner": _planner_dict(batched_config),
+            "confidence": CONFIDENCE,
+        },
+        "machine": machine_info(),
+        "notes": notes,
+        "groups": results,
+        "files": files,
+    }
+
+    dt = float(scenarios.group_params(gs[0]).dt)
+    for g in gs:
+        rows = results[g]["horizons"]
+        fig = plots.sweep_figure(
+            horizons=hs,
+            rmse=np.asarray([r["rmse_per_step_m"] for r in rows]),
+            avg_error=np.asarray([r["avg_tracking_error_m"]["mean"] for r in rows]),
+            avg_error_low=np.asarray([r["avg_tracking_error_m"]["ci95_low"] for r in rows]),
+            avg_error_high=np.asarray([r["avg_tracking_error_m"]["ci95_high"] for r in rows]),
+            decision_time_s=np.asarray([r["decision_time_s"] for r in rows]),
+            dt=dt,
+            title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
+                  "effect of the planning horizon",
+        )
+        write_figure(out / f"sweep_{g}.png", fig)
+    write_npz(out / "sweep_errors.npz", horizons=np.asarray(hs),
+              **{f"error_{g}": e for g, e in errors.items()})
+    write_text(out / "sweep.md", _sweep_markdown(result))
+    result["wall_time_s"] = time.perf_counter() - t_start
+    write_json(out / "sweep.json", result)
+    return result
+
+
+def _sweep_markdown(result: dict[str, Any]) -> str:
+    s = result["settings"]
+    lines = _header(
+        "Horizon study (paper Figs. 7-8)", result,
+        extra=[f"- objective: {s['objective'].upper()}; horizons: "
+               f"{', '.join(map(str, s['horizons']))}; timed runs: {s['timing_trials']} trials"],
+    )
+    lines += [f"Note: {n}" for n in result["notes"]]
+    lines.append("")
+    for g, r in result["groups"].items():
+        b = r["batched"]
+        diff = r["batched_vs_separate_max_abs_error_diff_m"]
+        lines += [
+            f"## Group {g} ({r['motion']} target)",
+            "",
+            f"Batched accuracy call (all horizons, max_horizon = {b['max_horizon']}): "
+            f"compile {b['compile_time_s']:.1f} s, run {b['run_time_s']:.2f} s"
+            + (f"; largest single |error| difference from the separate runs (same keys): "
+               f"{diff:.2g} m (vectorisation rounding amplified by the closed loop; see the "
+               "module docstring of `igtrack_jax.experiments`). The separate runs' average "
+               "errors are listed beside the batched ones."
+               if diff is not None else ".")
+            + " Compile times are those of each executable; one compiled earlier in the "
+            "process (same shapes and config) is reused, not recompiled.",
+            "",
+            f"| horizon H | avg error [m], mean [{int(100 * s['confidence'])}% CI] "
+            "| separate run, avg error [m] | final-step RMSE [m] "
+            "| decision time per step [ms] | compile [s] |",
+            "|---|---|---|---|---|---|",
+        ]
+        for row in r["horizons"]:
+            e = row["avg_tracking_error_m"]
+            flag = " (degenerate: flies straight)" if row["horizon"] == 1 else ""
+            lines.append(
+                f"| {row['horizon']}{flag} | {_m(e['mean'])} [{_m(e['ci95_low'])}, "
+                f"{_m(e['ci95_high'])}] | {_sep(row)} | {_m(row['final_rmse_m'])} "
+                f"| {_ms(row['decision_time_s'])} | {row['compile_time_s']:.1f} |"
+            )
+        lines += ["", f"Figure: `sweep_{g}.png`.", ""]
+    return "\n".join(lines)
+
