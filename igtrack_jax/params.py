@@ -94,8 +94,9 @@ PLANNER_DTYPES = ("float64", "float32")
 
 
 def default_P0() -> Array:
-    """The default initial belief covariance ``P0 = diag(10^2, 10^2, 5^2, 5^2)``."""
-    return jnp.diag(jnp.array([100.0, 100.0, 25.0, 25.0]))
+    """The default initial belief covariance ``P0 = I`` (the 4x4 identity: 1 m^2 on
+    position, 1 m^2/s^2 on velocity; the paper gives none, see ``docs/deviations.md``)."""
+    return jnp.eye(4)
 
 
 def as_params(**overrides) -> Params:
