@@ -109,7 +109,16 @@ def test_table2_paper_figures_match_packaged_rows(table2_run):
                 got = c["paper"][key]
                 np.testing.assert_allclose(got["mean"], rows.mean(), rtol=1e-12)
                 assert got["min"] == rows.min() and got["max"] == rows.max()
+            # the comparison statistic: the paper's mean +- se of its rows
+            cmp = c["paper_comparison"]
+            rows = np.asarray(paper[g]["avg_tracking_error_m"][o], dtype=float)
+            np.testing.assert_allclose(cmp["paper"]["se"], rows.std(ddof=1) / np.sqrt(10),
+                                       rtol=1e-12)
+            np.testing.assert_allclose(cmp["ours"]["mean"], c["avg_tracking_error_m"]["mean"],
+                                       rtol=1e-12)
+            assert cmp["matched"] == (abs(cmp["difference"]) <= 2 * cmp["combined_se"])
         r = result["ratios"][g]
+        assert result["paper_comparison"]["cells"] == 2 * len(result["cells"])
         np.testing.assert_allclose(
             r["paper"],
             np.mean(paper[g]["decision_time_s"]["ig"]) / np.mean(paper[g]["decision_time_s"]["kf"]),

@@ -13,3 +13,63 @@ import igtrack_jax as ig
 def test_group_presets_carry_identity_P0(group):
     """Every group's initial belief covariance is the 4x4 identity (exactly)."""
     np.testing.assert_array_equal(np.asarray(ig.group_scenario(group).P0), np.eye(4))
+
+
+def test_comparison_statistic_by_hand():
+    """mean, standard error (ddof 1) and the two-SE flag against a hand computation
+    on the packaged paper table (group I, both objectives), rtol 1e-12."""
+    import math
+    import statistics
+
+    from igtrack_jax.app.common import paper_table2
+    from igtrack_jax.app.compare import compare_cell, mean_se
+
+    paper = paper_table2()["groups"]["I"]["avg_tracking_error_m"]
+    for obj, published in (("ig", 1.75), ("kf", 1.29)):
+        rows = paper[obj]
+        m = sum(rows) / len(rows)
+        sd = math.sqrt(sum((r - m) ** 2 for r in rows) / (len(rows) - 1))
+        got = mean_se(rows)
+        assert got["n"] == 10
+        assert got["mean"] == pytest.approx(m, rel=1e-12)
+        assert got["sd"] == pytest.approx(statistics.stdev(rows), rel=1e-12)
+        assert got["se"] == pytest.approx(sd / math.sqrt(10), rel=1e-12)
+        assert round(got["mean"], 2) == published  # the paper's printed averages
+    # Hand-made "ours": 4 trials with a known mean and se.
+    ours = [1.0, 2.0, 3.0, 4.0]  # mean 2.5, sd sqrt(5/3), se sqrt(5/3)/2
+    rows = paper["kf"]
+    c = compare_cell(ours, rows)
+    se_o = math.sqrt(5 / 3) / 2
+    se_p = statistics.stdev(rows) / math.sqrt(10)
+    comb = math.sqrt(se_o**2 + se_p**2)
+    assert c["combined_se"] == pytest.approx(comb, rel=1e-12)
+    assert c["z"] == pytest.approx((2.5 - statistics.fmean(rows)) / comb, rel=1e-12)
+    assert c["matched"] == (abs(2.5 - statistics.fmean(rows)) <= 2 * comb)
+    # a cell exactly at the paper's mean matches; one far away does not
+    m = statistics.fmean(rows)
+    assert compare_cell([m - 0.1, m + 0.1], rows)["matched"]
+    assert not compare_cell([m + 10.0, m + 10.2], rows)["matched"]
+
+
+def test_timing_study_small(tmp_path):
+    """``igtrack timing`` at a tiny size writes its table; the sequential solver's
+    one-at-a-time evaluation gives the same decision as the vectorised one."""
+    from igtrack_jax.app import cli, reference
+
+    out = tmp_path / "timing"
+    assert cli.main(["timing", "--problems", "2", "--repeats", "2", "--quiet",
+                     "--out", str(out)]) == 0
+    import json
+
+    r = json.loads((out / "timing.json").read_text())
+    assert set(r["sequential"]) == {"ig", "kf"}
+    assert len(r["ratio_ig_over_kf"]["sequential"]["values"]) == 2
+    assert r["ratio_ig_over_kf"]["sequential"]["mean"] > 0
+    assert "IG/KF" in (out / "timing.md").read_text()
+    # the sequential mode changes the evaluation order only, not the decision
+    p = ig.group_params("I")
+    m, P, s = np.array([40.0, 10.0, 15.0, 0.0]), np.eye(4), np.array([0.0, 50.0, 30.0, 0.0])
+    a = reference.solve(m, P, s, "kf", 3, p, single_start=True)
+    b = reference.solve(m, P, s, "kf", 3, p, single_start=True, one_at_a_time=True)
+    np.testing.assert_allclose(a.actions, b.actions, rtol=1e-9, atol=1e-12)
+    assert a.nfev == b.nfev

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
-    for add in (_add_plan, _add_run, _add_table2, _add_sweep, _add_bench):
+    for add in (_add_plan, _add_run, _add_table2, _add_sweep, _add_bench, _add_timing):
         add(sub)
     return parser
 
@@ -119,6 +119,16 @@ def _add_bench(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--out", metavar="DIR", required=True)
     p.set_defaults(handler=cmd_bench)
+
+
+def _add_timing(sub) -> None:
+    p = sub.add_parser("timing", help="the paper's IG/KF timing claim, measured sequentially")
+    p.add_argument("--problems", metavar="N", help="decision problems (default 30)")
+    p.add_argument("--repeats", metavar="R", help="repeats of every measurement (default 5)")
+    p.add_argument("--seed", metavar="S")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", metavar="DIR", required=True)
+    p.set_defaults(handler=cmd_timing)
 
 
 def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
@@ -273,6 +283,20 @@ def cmd_bench(args, t_start: float) -> int:
     if not args.quiet and callable(fmt) and isinstance(result, dict):
         print(fmt(result))
     _report(out_dir, None, args.quiet, t_start)
+    return 0
+
+
+def cmd_timing(args, t_start: float) -> int:
+    """``igtrack timing``: validate, then ``igtrack_jax.app.timing.timing``."""
+    problems = _int_flag(args.problems, "problems", 30, minimum=2)
+    repeats = _int_flag(args.repeats, "repeats", 5, minimum=2)
+    seed = _int_flag(args.seed, "seed", PAPER_SEED, minimum=0, maximum=MAX_SEED)
+    study = _lazy("timing", "timing")
+    if study is None:
+        return 1
+    out_dir = prepare_out_dir(args.out)
+    study.timing(out_dir, problems=problems, repeats=repeats, seed=seed, quiet=args.quiet)
+    _report(out_dir, "timing.md", args.quiet, t_start)
     return 0
 
 

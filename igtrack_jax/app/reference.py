@@ -275,7 +275,8 @@ def reference_starts(horizon: int, *, n_random: int = 4, seed: int = 0,
 
 def solve(mean, cov, uav, objective: str, horizon: int, params, *,
           warm: np.ndarray | None = None, n_random: int = 4, seed: int = 0,
-          maxiter: int = 200, ftol: float = 1e-10) -> ReferenceResult:
+          maxiter: int = 200, ftol: float = 1e-10, single_start: bool = False,
+          one_at_a_time: bool = False) -> ReferenceResult:
     """Best action sequence by multi-start SLSQP on the action box (the fmincon analogue).
 
     Args:
@@ -288,6 +289,12 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
       n_random: seeded uniform random starts added to the fixed ones.
       seed: seed of the random starts.
       maxiter, ftol: SLSQP settings (``ftol`` is absolute on ``log J``).
+      single_start: solve from the first start only (the warm start if given,
+        else the zero sequence), as a single-start sequential solver would.
+      one_at_a_time: evaluate the objective on one action sequence per call
+        (the finite-difference gradient's ``2 * 2H`` points in a Python loop),
+        as a sequential implementation would; the default evaluates them in
+        one vectorised NumPy call. Same values either way.
 
     Returns:
       :class:`ReferenceResult` of the best start (the first one on ties). A
@@ -322,15 +329,17 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
         return sign * np.log(np.maximum(J, tiny))
 
     def fun_and_grad(x_flat):
-        # one vectorised call: x, then x +/- h e_j for every coordinate j
+        # x, then x +/- h e_j for every coordinate j (one vectorised call, or a loop)
         E = FD_STEP * np.eye(n_dim)
         X = np.concatenate([x_flat[None], x_flat + E, x_flat - E])
-        L = loss(J_of(X))
+        L = loss(np.array([J_of(x[None])[0] for x in X]) if one_at_a_time else J_of(X))
         grad = (L[1:n_dim + 1] - L[n_dim + 1:]) / (2.0 * FD_STEP)
         return float(L[0]), grad
 
     warm_n = None if warm is None else np.asarray(warm, dtype=float) / scale
     x0s = reference_starts(horizon, n_random=n_random, seed=seed, warm=warm_n)
+    if single_start:
+        x0s = x0s[:1]
     J0 = J_of(x0s.reshape(len(x0s), n_dim))
     bounds = [(-1.0, 1.0)] * n_dim
 

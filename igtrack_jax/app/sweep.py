@@ -1,5 +1,37 @@
-"""SWEEP_DOC"""
+"""The horizon study (paper Figs. 7-8): :func:`sweep`.
 
+Application layer: it runs the engine, writes JSON, Markdown, NumPy and PNG files
+(atomically, through :mod:`igtrack_jax.app.formats`) and shows a ``tqdm`` progress
+bar on a terminal; it prints nothing else. ``igtrack sweep --horizons`` calls it.
+
+**Horizon study** (paper Figs. 7-8): for each group (default: rectilinear I and
+circular III), the accuracy at *all* horizons and trials comes from ONE
+compiled, batched call: ``Config(max_horizon=max(horizons))``, the group's
+scenario and params stacked ``len(horizons)`` times
+(:func:`igtrack_jax.scenarios.stack`) and :func:`igtrack_jax.engine.run_grid`
+with the horizons as the grid axis. The plan arrays have the static length
+``max(horizons)`` and the actual horizon is a traced integer with a mask
+(a masked traced horizon), so the whole sweep compiles once per group. A batched run
+cannot time one horizon, so the decision time per horizon comes from separate
+runs, one :func:`igtrack_jax.engine.run` per horizon with
+``Config(max_horizon=h)`` (``timing_trials`` trials), compile time apart. When
+``timing_trials == trials`` those runs repeat the batched ones with the same
+trial keys; their average error is recorded beside the batched one, and the
+largest difference of their error arrays as a self-check
+(``batched_vs_separate_max_abs_error_diff_m``). At small sizes the two agree to
+rounding (the tests require 1e-9 m); at full size XLA vectorises a 2000-trial
+grid differently from a 200-trial run, the filter's arithmetic then differs in
+the last bits (about 1e-13 m at the first step), and the chaotic closed loop
+amplifies that in a few trials: single paths may differ by metres while the
+averages agree within their confidence intervals.
+
+Note (docs/theory.md, planning objectives): ``H = 1`` is degenerate. The first predicted offset
+depends on no action, so a one-step plan has a constant objective and the
+planner returns its warm start: the UAV keeps its initial heading and speed
+(flies straight). An ``H``-step plan steers ``H - 1`` reward terms.
+"""
+
+from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence

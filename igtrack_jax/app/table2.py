@@ -1,5 +1,35 @@
-"""TABLE2_DOC"""
+"""The Table 2 study (paper Table 2, Figs. 1-6): :func:`table2`.
 
+Application layer: it runs the engine, writes JSON, Markdown, NumPy and PNG files
+(atomically, through :mod:`igtrack_jax.app.formats`) and shows a ``tqdm`` progress
+bar on a terminal; it prints nothing else. ``igtrack table2`` calls it.
+
+**Table 2** (paper Table 2, Figs. 1-6): the four groups (docs/theory.md) x the
+two objectives ``ig`` and ``kf`` (docs/theory.md). Each of the eight cells is
+one compiled, batched call of :func:`igtrack_jax.engine.run` (all trials at
+once), so every cell has its own measured decision time; compilation is timed
+apart. Per cell we record
+
+* the average tracking error (docs/theory.md) with a 95% confidence interval
+  over the trials (the per-trial time averages are the samples),
+* the RMSE per step,
+* the decision time per step *amortised over the batch* (the batched run's
+  wall time divided by its ``N*K`` decisions; ``RunOutput.decision_time_s``),
+* the latency of a *single warm decision*: :func:`igtrack_jax.engine.decision_latency`
+  on one belief of the run (trial 0, step ``K // 2``), called
+  :data:`LATENCY_CALLS` times after :data:`LATENCY_WARMUP` warm-up calls, each
+  timed with ``block_until_ready``; the median is reported. The planner runs a
+  fixed number of iterations, so the latency does not depend on the belief or
+  the warm start (zeros here),
+* the compile times (closed loop and single planner),
+
+beside the paper's Table 2 figures of the same cell (mean and range of its ten
+rows, from the packaged ``igtrack_jax/data/table2.json``). The paper's decision
+times come from MATLAB fmincon on one belief at a time; the comparable figure
+is our single-decision latency, the amortised one shows what batching buys.
+"""
+
+from __future__ import annotations
 
 import time
 from pathlib import Path
@@ -9,6 +39,7 @@ import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
 from igtrack_jax.app import plots
+from igtrack_jax.app.compare import MATCH_SE, compare_cell, count_matched
 from igtrack_jax.app.inputs import (
     check_horizon,
 )
@@ -103,6 +134,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
                     "motion": scenarios.GROUPS[g].motion,
                     "objective": obj,
                     "avg_tracking_error_m": _ci(metrics.per_trial_error(traj.error)),
+                    "paper_comparison": compare_cell(metrics.per_trial_error(traj.error),
+                                                     pg["avg_tracking_error_m"][obj]),
                     "rmse_per_step_m": metrics.rmse_per_step(traj.error).tolist(),
                     "final_rmse_m": float(metrics.rmse_per_step(traj.error)[-1]),
                     "decision_time_s": res.decision_time_s,
@@ -146,6 +179,14 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         "machine": machine_info(),
         "cells": cells,
         "ratios": ratios,
+        "paper_comparison": {
+            **count_matched(c["paper_comparison"] for row in cells.values()
+                            for c in row.values()),
+            "rule": f"|ours - paper| <= {MATCH_SE:g} sqrt(se_ours^2 + se_paper^2)",
+            "assumption": "the paper's ten rows of a cell are independent repetitions of "
+                          "the same experiment: its mean has the standard error "
+                          "std(rows, ddof=1) / sqrt(10)",
+        },
         "paper_source": paper_table2()["source"],
         "files": files,
     }
@@ -193,30 +234,39 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "divided by its N*K decisions (compilation excluded); *single* is the median "
         f"of {s['latency']['calls']} warm single-decision planner calls "
         f"(belief of trial {s['latency']['belief']['trial']}, step "
-        f"{s['latency']['belief']['step']}). The paper's figures (MATLAB R2016b, "
-        "fmincon) are the mean of its ten rows with their [min, max]. Compile: the "
-        "compile time of the closed loop's executable; the group parameters are traced, "
-        "so the four groups share one executable per objective (compiled once, for "
-        "the first group, and reused).",
+        f"{s['latency']['belief']['step']}). Compile: the compile time of the closed "
+        "loop's executable; the group parameters are traced, so the four groups share "
+        "one executable per objective (compiled once, for the first group, and reused).",
         "",
-        "| group | objective | error [m]: ours, mean [95% CI] | error [m]: paper, mean [range] "
-        "| decision time [ms]: ours, batched (amortised) | ours, single decision "
-        "| paper, mean [range] | compile [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "Comparison with the paper: each paper cell is the mean of its ten rows with the "
+        "standard error of those rows (`std(rows, ddof=1) / sqrt(10)`), which assumes "
+        "the rows are independent repetitions of the same experiment; ours is the mean "
+        "of the per-trial errors with its standard error. A cell *matches* "
+        f"(yes) when `|ours - paper| <= {MATCH_SE:g} sqrt(se_ours^2 + se_paper^2)`; `z` is "
+        "the difference in combined standard errors. *sd* columns: the spread of our "
+        "single trials and of the paper's rows. The paper's decision times (MATLAB "
+        "R2016b, fmincon) are the mean of its rows.",
+        "",
+        "| group | objective | error [m]: ours, mean +- se | paper, mean +- se | z "
+        "| matched | sd: our trials | sd: paper rows "
+        "| decision time [ms]: ours, batched | ours, single | paper | compile [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g, row in result["cells"].items():
         for o, c in row.items():
-            e, pe, pt = c["avg_tracking_error_m"], c["paper"]["avg_tracking_error_m"], \
-                c["paper"]["decision_time_s"]
+            cmp, pt = c["paper_comparison"], c["paper"]["decision_time_s"]
+            ours, paper = cmp["ours"], cmp["paper"]
             lat = c["single_decision_latency_s"]["median_s"]
             lines.append(
                 f"| {g} ({c['motion']}) | {o.upper()} "
-                f"| {_m(e['mean'])} [{_m(e['ci95_low'])}, {_m(e['ci95_high'])}] "
-                f"| {_m(pe['mean'])} [{_m(pe['min'])}, {_m(pe['max'])}] "
-                f"| {_ms(c['decision_time_s'])} | {_ms(lat)} "
-                f"| {_ms(pt['mean'])} [{_ms(pt['min'])}, {_ms(pt['max'])}] "
+                f"| {_m(ours['mean'])} +- {_m(ours['se'])} "
+                f"| {_m(paper['mean'])} +- {_m(paper['se'])} | {cmp['z']:+.1f} "
+                f"| {'yes' if cmp['matched'] else 'no'} | {_m(ours['sd'])} | {_m(paper['sd'])} "
+                f"| {_ms(c['decision_time_s'])} | {_ms(lat)} | {_ms(pt['mean'])} "
                 f"| {c['compile_time_s']:.1f} |"
             )
+    pc = result["paper_comparison"]
+    lines += ["", f"Matched cells: **{pc['matched']} of {pc['cells']}**."]
     lines += [
         "",
         "IG/KF ratio of the decision time (the paper reports about 0.5):",
