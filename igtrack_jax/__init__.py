@@ -12,6 +12,9 @@ Main entry points:
 * :func:`run` -- all trials of one configuration in one compiled call
   (:class:`RunOutput`); :func:`run_grid` -- a stacked grid of configurations
   (:func:`stack`).
+* :func:`sweep_grid` -- the Cartesian product of Params fields, scenario knobs,
+  groups and horizons, chunked and sharded (:mod:`igtrack_jax.grid`);
+  :func:`run_chunked` -- one configuration in bounded memory.
 * :func:`plan` -- one decision; :func:`solve_problems` -- many, batched.
 * :func:`group_params`, :func:`group_scenario` -- the paper's four groups.
 * the metrics (:func:`avg_tracking_error`, :func:`rmse_per_step`, ...).
@@ -22,11 +25,22 @@ Main entry points:
 from importlib.metadata import PackageNotFoundError, version as _version
 
 from igtrack_jax.engine import RunOutput, run, run_grid
+from igtrack_jax.grid import (
+    GRID_FIELDS,
+    ChunkedRun,
+    Grid,
+    SweepResult,
+    make_grid,
+    run_chunked,
+    run_sweep,
+    sweep_grid,
+)
 from igtrack_jax.kalman import FILTERS, Filter, get_filter, register_filter
 from igtrack_jax.metrics import (
     avg_tracking_error,
     mean_confidence_interval,
     per_trial_error,
+    position_nees,
     rmse_per_step,
 )
 from igtrack_jax.objectives import OBJECTIVES, Objective, get_objective, register_objective
@@ -42,7 +56,15 @@ from igtrack_jax.params import (
     validate_scenario,
 )
 from igtrack_jax.planner import PlanProblem, PlanResult, PlanSolution, plan, solve_problems
-from igtrack_jax.scenarios import GROUPS, group_params, group_scenario, motion_scenario, stack
+from igtrack_jax.scenarios import (
+    GROUPS,
+    SCENARIO_KNOBS,
+    apply_knobs,
+    group_params,
+    group_scenario,
+    motion_scenario,
+    stack,
+)
 from igtrack_jax.simulate import Trajectory, trial_keys
 
 try:
@@ -53,6 +75,9 @@ except PackageNotFoundError:  # running from a source tree
 __all__ = [
     # running
     "run", "run_grid", "RunOutput", "Trajectory", "trial_keys",
+    # grid sweeps, chunked and sharded runs
+    "make_grid", "run_sweep", "sweep_grid", "Grid", "SweepResult", "GRID_FIELDS",
+    "run_chunked", "ChunkedRun", "SCENARIO_KNOBS", "apply_knobs",
     # planning
     "plan", "solve_problems", "PlanProblem", "PlanResult", "PlanSolution",
     # types and their rules
@@ -62,6 +87,7 @@ __all__ = [
     "GROUPS", "group_params", "group_scenario", "motion_scenario", "stack",
     # metrics
     "avg_tracking_error", "rmse_per_step", "per_trial_error", "mean_confidence_interval",
+    "position_nees",
     # registries
     "OBJECTIVES", "Objective", "register_objective", "get_objective",
     "FILTERS", "Filter", "register_filter", "get_filter",

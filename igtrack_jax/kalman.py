@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from igtrack_jax.dynamics import process_noise, transition_matrix
 from igtrack_jax.params import Params
@@ -22,7 +23,10 @@ Array = jnp.ndarray
 #: (the bearing of an exactly overhead target is undefined).
 DIRECTION_GUARD_M = 1e-6
 
-H_POS = jnp.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # eq. (8)
+#: Position selector ``H = [I 0]`` (eq. 8). A NumPy constant, so that importing the
+#: package creates no JAX array (and starts no backend: ``jax.distributed.initialize``
+#: must run before that).
+H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 
 def symmetrize(P: Array) -> Array:
@@ -148,7 +152,7 @@ def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, A
     """
     K = gain(cov, R)
     mean_new = mean + K @ (z - mean[:2])
-    IKH = jnp.eye(4, dtype=cov.dtype) - K @ H_POS
+    IKH = jnp.eye(4, dtype=cov.dtype) - K @ jnp.asarray(H_POS, dtype=cov.dtype)
     # Joseph form: stays symmetric positive definite under rounding.
     cov_new = IKH @ cov @ IKH.T + K @ R @ K.T
     return mean_new, symmetrize(cov_new)

@@ -36,3 +36,19 @@ def mean_confidence_interval(samples: np.ndarray, level: float = 0.95) -> tuple[
     z = NormalDist().inv_cdf(0.5 + level / 2)
     half = z * float(np.std(x, ddof=1)) / np.sqrt(x.size)
     return m, m - half, m + half
+
+
+def position_nees(estimate, estimate_cov, truth):
+    """Position NEES ``e^T P_pos^-1 e`` with ``e = estimate[:2] - truth[:2]`` and
+    ``P_pos = estimate_cov[:2, :2]``; ``(..., 4), (..., 4, 4), (..., 4) -> (...)``.
+
+    Written with arithmetic only (the closed-form 2x2 inverse of the symmetrised
+    block), so the same function serves NumPy arrays after a run and JAX arrays
+    inside a jitted reduction. A consistent filter gives a mean of about 2.
+    """
+    e0 = estimate[..., 0] - truth[..., 0]
+    e1 = estimate[..., 1] - truth[..., 1]
+    a = estimate_cov[..., 0, 0]
+    d = estimate_cov[..., 1, 1]
+    b = 0.5 * (estimate_cov[..., 0, 1] + estimate_cov[..., 1, 0])
+    return (d * e0 * e0 - 2.0 * b * e0 * e1 + a * e1 * e1) / (a * d - b * b)

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from igtrack_jax.params import Params, Scenario, as_params, default_P0
 
@@ -79,3 +80,131 @@ def _lookup(group: str) -> Group:
         raise ValueError(
             f"group: unknown group {group!r}; expected one of {sorted(GROUPS)}"
         ) from None
+
+
+# --------------------------------------------------------------------------- scenario knobs
+#
+# A knob is a named number that changes a Scenario: a pure function
+# ``(scenario, value) -> scenario`` written with jnp only (so it also works on traced
+# values), and a rule on its values. The grid API (igtrack_jax.grid) sweeps knobs beside
+# the numeric Params fields.
+
+
+def set_p0_pos(scenario: Scenario, value) -> Scenario:
+    """Position block of ``P0`` set to ``value * I2`` [m^2] (the rest of ``P0`` kept)."""
+    v = jnp.asarray(value, dtype=scenario.P0.dtype)
+    return scenario._replace(P0=scenario.P0.at[:2, :2].set(v * jnp.eye(2, dtype=v.dtype)))
+
+
+def set_p0_vel(scenario: Scenario, value) -> Scenario:
+    """Velocity block of ``P0`` set to ``value * I2`` [m^2/s^2] (the rest kept)."""
+    v = jnp.asarray(value, dtype=scenario.P0.dtype)
+    return scenario._replace(P0=scenario.P0.at[2:, 2:].set(v * jnp.eye(2, dtype=v.dtype)))
+
+
+def set_p0_scale(scenario: Scenario, value) -> Scenario:
+    """``P0 = value * P0`` (dimensionless); on a preset, ``value`` times the default ``P0``."""
+    return scenario._replace(P0=jnp.asarray(value, dtype=scenario.P0.dtype) * scenario.P0)
+
+
+def set_uav_heading(scenario: Scenario, value) -> Scenario:
+    """Initial UAV heading ``theta_0`` [rad] (from the x axis, counter-clockwise)."""
+    return scenario._replace(uav0=scenario.uav0.at[3].set(value))
+
+
+def set_uav_speed(scenario: Scenario, value) -> Scenario:
+    """Initial UAV airspeed ``v_0`` [m/s] (eq. 1 clips it into ``[v_min, v_max]`` from
+    the first action on)."""
+    return scenario._replace(uav0=scenario.uav0.at[2].set(value))
+
+
+def _circular_velocity(scenario: Scenario):
+    """Velocity of a point on the circle: ``omega x (p - center)`` [m/s]."""
+    off = scenario.target0[:2] - scenario.center
+    return scenario.omega * jnp.stack([-off[1], off[0]])
+
+
+def set_target_speed(scenario: Scenario, value) -> Scenario:
+    """Target speed [m/s].
+
+    Rectilinear truth: the initial velocity is rescaled to ``value`` along its
+    direction (``+x`` if it was zero). Circular truth: ``omega`` is rescaled so that
+    ``|omega| R = value`` (``R`` the radius of the start point about the centre, sign
+    of ``omega`` kept) and the initial velocity is set to ``omega x (p - center)``.
+    """
+    v = jnp.asarray(value, dtype=scenario.target0.dtype)
+    vel = scenario.target0[2:]
+    norm = jnp.linalg.norm(vel)
+    unit = jnp.where(norm > 0, vel / jnp.where(norm > 0, norm, 1.0),
+                     jnp.array([1.0, 0.0], dtype=vel.dtype))
+    radius = jnp.linalg.norm(scenario.target0[:2] - scenario.center)
+    sign = jnp.where(scenario.omega < 0, -1.0, 1.0)
+    circ = scenario.circular > 0.5
+    omega = jnp.where(circ, sign * v / radius, scenario.omega)
+    out = scenario._replace(omega=omega)
+    new_vel = jnp.where(circ, _circular_velocity(out), v * unit)
+    return out._replace(target0=scenario.target0.at[2:].set(new_vel))
+
+
+def set_circle_direction(scenario: Scenario, value) -> Scenario:
+    """Turn direction of the circular truth: ``+1`` counter-clockwise, ``-1`` clockwise.
+
+    Sets ``omega = value * |omega|`` and the initial velocity to
+    ``omega x (p - center)``, i.e. flips both for ``-1`` from a counter-clockwise
+    preset. No effect on a rectilinear truth.
+    """
+    d = jnp.asarray(value, dtype=scenario.target0.dtype)
+    circ = scenario.circular > 0.5
+    out = scenario._replace(omega=jnp.where(circ, d * jnp.abs(scenario.omega), scenario.omega))
+    vel = jnp.where(circ, _circular_velocity(out), scenario.target0[2:])
+    return out._replace(target0=scenario.target0.at[2:].set(vel))
+
+
+class Knob(NamedTuple):
+    """A named scenario number: ``apply(scenario, value) -> scenario``, its unit, and
+    its rule (``rule`` text; ``valid(values) -> bool array`` on a NumPy array)."""
+
+    name: str
+    apply: Callable
+    unit: str
+    rule: str
+    valid: Callable
+
+
+def _positive(x):
+    return x > 0
+
+
+def _nonnegative(x):
+    return x >= 0
+
+
+def _finite(x):
+    return np.isfinite(x)
+
+
+def _direction(x):
+    return (x == 1.0) | (x == -1.0)
+
+
+#: The scenario knobs, in the order they are applied to a grid point (``p0_scale``
+#: before the blocks it scales, ``target_speed`` before ``circle_direction``).
+SCENARIO_KNOBS: dict[str, Knob] = {
+    k.name: k for k in (
+        Knob("p0_scale", set_p0_scale, "1", "> 0", _positive),
+        Knob("p0_pos", set_p0_pos, "m^2", "> 0", _positive),
+        Knob("p0_vel", set_p0_vel, "m^2/s^2", "> 0", _positive),
+        Knob("uav_heading", set_uav_heading, "rad", "finite", _finite),
+        Knob("uav_speed", set_uav_speed, "m/s", "> 0", _positive),
+        Knob("target_speed", set_target_speed, "m/s", ">= 0", _nonnegative),
+        Knob("circle_direction", set_circle_direction, "1", "+1 or -1", _direction),
+    )
+}
+
+
+def apply_knobs(scenario: Scenario, values: dict) -> Scenario:
+    """Apply ``{knob: value}`` to ``scenario`` in :data:`SCENARIO_KNOBS` order."""
+    for name, knob in SCENARIO_KNOBS.items():
+        if name in values:
+            scenario = knob.apply(scenario, values[name])
+    return scenario

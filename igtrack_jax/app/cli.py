@@ -6,6 +6,7 @@ Subcommands::
     igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz
     igtrack table2 [...] --out DIR the paper's Table 2 (igtrack_jax.app.table2)
     igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
+    igtrack sweep --grid NAME=V1,V2 [--grid ...] [...] --out DIR   a grid sweep
     igtrack bench [--quick] --out DIR                  the performance comparison
 
 Every subcommand exits 0 on success and 2, with one line
@@ -95,6 +96,7 @@ def _add_run(sub) -> None:
     p.add_argument("--seed", metavar="S")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--out", metavar="DIR", required=True)
+    _scaling_flags(p)
     p.set_defaults(handler=cmd_run)
 
 
@@ -105,12 +107,30 @@ def _add_table2(sub) -> None:
 
 
 def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="the horizon study (paper Figs. 7-8)")
-    p.add_argument("--horizons", metavar="1,2,...", required=True)
+    p = sub.add_parser("sweep", help="the horizon study (paper Figs. 7-8), or a grid sweep "
+                       "with --grid")
+    p.add_argument("--horizons", metavar="1,2,...")
     _study_flags(p, horizon=False)
-    p.add_argument("--groups", metavar="I,III", default=SWEEP_DEFAULT_GROUPS)
-    p.add_argument("--objective", metavar="ig|kf", default="ig")
+    p.add_argument("--groups", metavar="I,III")
+    p.add_argument("--objective", metavar="ig|kf")
+    p.add_argument("--grid", metavar="NAME=V1,V2,...", action="append",
+                   help="a swept Params field or scenario knob (repeat for a product)")
+    p.add_argument("--objectives", metavar="ig,kf", help="grid sweep: objectives (default ig)")
+    _scaling_flags(p)
     p.set_defaults(handler=cmd_sweep)
+
+
+def _scaling_flags(p: argparse.ArgumentParser) -> None:
+    """Bounded memory, several devices, several processes (``run`` and ``sweep --grid``)."""
+    p.add_argument("--chunk-size", metavar="C", help="(point, trial) pairs per compiled call")
+    p.add_argument("--metrics-only", action="store_true",
+                   help="keep per-trial and per-step summaries only, no per-step arrays")
+    p.add_argument("--devices", metavar="N", help="local devices per process (default all)")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator")
+    p.add_argument("--num-processes", metavar="N")
+    p.add_argument("--process-id", metavar="I")
+    p.add_argument("--distributed", action="store_true",
+                   help="join jax.distributed with settings detected from the cluster")
 
 
 def _add_bench(sub) -> None:
@@ -188,6 +208,10 @@ def cmd_run(args, t_start: float) -> int:
     from igtrack_jax import __version__, engine, metrics
     from igtrack_jax.scenarios import group_scenario
 
+    scaling = _scaling_args(args)
+    if scaling is not None:
+        return _cmd_run_scaled(args, scaling, t_start)
+
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
     flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
@@ -246,11 +270,25 @@ def cmd_table2(args, t_start: float) -> int:
 
 
 def cmd_sweep(args, t_start: float) -> int:
-    """``igtrack sweep``: validate, then ``igtrack_jax.app.sweep.sweep``."""
+    """``igtrack sweep``: validate, then ``igtrack_jax.app.sweep.sweep`` (or, with
+    ``--grid``, the grid study)."""
+    if args.grid:
+        return _cmd_grid_sweep(args, t_start)
+    if args.horizons is None:
+        raise ConfigError("--horizons", "is required (the horizon study), or give "
+                                        "--grid NAME=V1,V2,... (a grid sweep)")
+    for flag in ("objectives", "chunk_size", "devices", "coordinator", "num_processes",
+                 "process_id"):
+        if getattr(args, flag) is not None:
+            raise ConfigError("--" + flag.replace("_", "-"), "needs --grid (the horizon "
+                                                           "study does not take it)")
+    if args.metrics_only or args.distributed:
+        raise ConfigError("--metrics-only" if args.metrics_only else "--distributed",
+                          "needs --grid (the horizon study does not take it)")
     horizons = inputs.parse_horizon_list(args.horizons, "horizons")
     counts = _count_flags(args, STUDY_DEFAULTS)
-    groups = inputs.parse_group_list(args.groups, "groups")
-    objective = inputs.check_objective(args.objective, "objective")
+    groups = inputs.parse_group_list(args.groups or SWEEP_DEFAULT_GROUPS, "groups")
+    objective = inputs.check_objective(args.objective or "ig", "objective")
     study = _lazy("sweep", "sweep")
     if study is None:
         return 1
@@ -259,6 +297,109 @@ def cmd_sweep(args, t_start: float) -> int:
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet)
     _report(out_dir, "sweep.md", args.quiet, t_start)
+    return 0
+
+
+# --------------------------------------------------------------------------- scaling, grid sweep
+
+
+def _scaling_args(args) -> dict | None:
+    """Join ``jax.distributed`` if asked (first: before any JAX computation), then the
+    scaling settings; ``None`` when a plain run does (one process, one local device,
+    no chunking or metrics-only flag)."""
+    from igtrack_jax import parallel
+
+    dist = inputs.resolve_distributed(args.coordinator, args.num_processes, args.process_id,
+                                      args.distributed)
+    chunk = _int_flag(args.chunk_size, "chunk_size", minimum=1)
+    devices = _int_flag(args.devices, "devices", minimum=1)
+    if dist is not None:
+        parallel.initialize(dist["coordinator"], dist["num_processes"], dist["process_id"])
+    if devices is not None and devices > jax.local_device_count():
+        raise ConfigError("devices", f"must be <= {jax.local_device_count()} (the local "
+                                     f"devices of this process), got {devices}")
+    if (dist is None and chunk is None and devices is None and not args.metrics_only
+            and jax.local_device_count() == 1):
+        return None
+    return dict(chunk_size=chunk, devices=devices, metrics_only=bool(args.metrics_only),
+                distributed=dist is not None)
+
+
+def _out_for_writer(path: str):
+    """The output directory: created on process 0, only checked on the others."""
+    from igtrack_jax import parallel
+
+    if parallel.is_writer():
+        return prepare_out_dir(path)
+    return inputs.check_out_dir(path, "out", create=False)
+
+
+def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
+    """``igtrack run`` chunked, sharded, metrics-only or in several processes."""
+    from igtrack_jax import __version__, grid, parallel
+    from igtrack_jax.app import grid_sweep
+    from igtrack_jax.scenarios import group_scenario
+
+    file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
+    flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
+    settings = inputs.resolve_run(file_values, flags)
+    out_dir = _out_for_writer(args.out)
+    res = grid.run_chunked(group_scenario(settings.group), settings.model_params(),
+                           settings.config(), seed=settings.seed, **{
+                               k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")})
+    if not parallel.is_writer():
+        return 0
+    wall = time.perf_counter() - t_start
+    if scaling["metrics_only"]:
+        files = grid_sweep.metrics_run_files(out_dir, res, settings.to_dict(), __version__,
+                                             wall_time_s=wall)
+    else:
+        files = formats.run_files(out_dir, res.as_run_output(), settings.to_dict(),
+                                  __version__, wall_time_s=wall)
+    formats.write_files(files)
+    if not args.quiet:
+        c = res.chunk
+        print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
+              f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
+              f"{_plural(settings.steps, 'step')}, seed {settings.seed}; {c['calls']} chunk(s) "
+              f"of {c['trials_per_chunk']} trials on {c['devices']} device(s) in "
+              f"{c['processes']} process(es)")
+        print(f"  wrote {', '.join(str(p) for p in files)}")
+        print(f"  average tracking error {res.avg_tracking_error_m:.3f} m; "
+              f"{1e3 * res.decision_time_s:.3f} ms per decision; compile "
+              f"{res.compile_time_s:.1f} s; wall {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+def _cmd_grid_sweep(args, t_start: float) -> int:
+    """``igtrack sweep --grid ...``: parse, validate the grid, run, write (process 0)."""
+    from igtrack_jax import parallel
+    from igtrack_jax.grid import make_grid
+
+    specs = inputs.parse_grid_specs(args.grid)
+    counts = _count_flags(args, STUDY_DEFAULTS)
+    groups = inputs.parse_group_list(args.groups or "I", "groups")
+    horizons = inputs.parse_horizon_list(args.horizons or str(PAPER_HORIZON), "horizons")
+    objectives = inputs.parse_name_list(args.objectives or args.objective or "ig",
+                                        "objectives", inputs.check_objective)
+    scaling = _scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
+    grid = make_grid(specs, groups=groups, horizons=horizons)
+    study = _lazy("grid_sweep", "sweep")
+    if study is None:
+        return 1
+    out_dir = _out_for_writer(args.out)
+    res = study.grid_sweep(out_dir, grid, objectives=objectives, trials=counts["trials"],
+                           steps=counts["steps"], seed=counts["seed"],
+                           chunk_size=scaling["chunk_size"], devices=scaling["devices"],
+                           metrics_only=scaling["metrics_only"], quiet=args.quiet)
+    if parallel.is_writer() and not args.quiet:
+        for row in res.rows():
+            coords = ", ".join(f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
+                               for n in res.names)
+            print(f"{coords}: error {row['mean_error_m']:.3f} m "
+                  f"[{row['ci95_low_m']:.3f}, {row['ci95_high_m']:.3f}], final RMSE "
+                  f"{row['final_rmse_m']:.3f} m, NEES {row['mean_nees']:.2f}")
+        _report(out_dir, None, args.quiet, t_start)
     return 0
 
 

@@ -81,14 +81,19 @@ __all__ = [
     "check_seed",
     "load_run_toml",
     "packaged_config_path",
+    "parse_coordinator",
+    "parse_grid_spec",
+    "parse_grid_specs",
     "parse_group_list",
     "parse_horizon_list",
     "parse_int_text",
+    "parse_name_list",
     "parse_plan_input",
     "parse_plan_problem",
     "parse_run_toml",
     "read_text",
     "resolve_params",
+    "resolve_distributed",
     "resolve_run",
 ]
 
@@ -517,3 +522,83 @@ def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
             raise ConfigError(field, f"cannot create directory {str(path)!r}: "
                                      f"{err.strerror or err}") from None
     return path
+
+
+# --------------------------------------------------------------------------- grid sweeps, scaling
+
+
+def parse_grid_spec(text: str, field: str = "grid") -> tuple[str, list[float]]:
+    """``"sigma_r=1e-4,8e-4"`` -> ``("sigma_r", [1e-4, 8e-4])`` (text -> values only).
+
+    The name must be non-empty and every item a finite decimal number; whether the
+    name is a grid field and the values are in its range is the core's rule
+    (:func:`igtrack_jax.grid.make_grid`). Errors name the field (``sigma_r``), or
+    ``grid`` when there is no name.
+    """
+    if not isinstance(text, str) or "=" not in text:
+        raise ConfigError(field, f"must read NAME=V1,V2,..., got {text!r}")
+    name, _, values = text.partition("=")
+    name = name.strip()
+    if not name:
+        raise ConfigError(field, f"the field name is missing in {text!r}")
+    if not values.strip():
+        raise ConfigError(name, f"needs at least one value, got an empty list in {text!r}")
+    out = []
+    for item in _split_list(values, name):
+        try:
+            x = float(item)
+        except ValueError:
+            raise ConfigError(name, f"{item!r} is not a number (in {text!r})") from None
+        out.append(check_number(x, name))
+    return name, out
+
+
+def parse_grid_specs(texts) -> list[tuple[str, list[float]]]:
+    """Every ``--grid`` flag, in order (:func:`parse_grid_spec`); a name given twice
+    is rejected by the core."""
+    return [parse_grid_spec(t) for t in (texts or [])]
+
+
+def parse_name_list(text: str, field: str, check) -> list[str]:
+    """``"ig,kf"`` -> ``["ig", "kf"]``: distinct names, each checked by ``check(name, field)``."""
+    out: list[str] = []
+    for item in _split_list(text, field):
+        check(item, field)
+        if item in out:
+            raise ConfigError(field, f"{item} is repeated (in {text!r})")
+        out.append(item)
+    return out
+
+
+def parse_coordinator(text: str, field: str = "coordinator") -> str:
+    """``"HOST:PORT"`` (the port an integer in ``[1, 65535]``), returned stripped."""
+    if not isinstance(text, str) or ":" not in text:
+        raise ConfigError(field, f"must read HOST:PORT, got {text!r}")
+    host, _, port = text.strip().rpartition(":")
+    if not host:
+        raise ConfigError(field, f"the host is missing in {text!r}")
+    parse_int_text(port, field, minimum=1, maximum=65535)
+    return text.strip()
+
+
+def resolve_distributed(coordinator: str | None, num_processes: str | None,
+                        process_id: str | None, auto: bool = False) -> dict | None:
+    """The ``jax.distributed`` settings of ``--coordinator/--num-processes/--process-id``
+    (all three, or none) or ``--distributed`` (detect them from the cluster's
+    environment); ``None`` for a single process.
+
+    Returns:
+      ``{"coordinator", "num_processes", "process_id"}`` (``None`` values: detect).
+    """
+    given = [x is not None for x in (coordinator, num_processes, process_id)]
+    if not any(given):
+        return {"coordinator": None, "num_processes": None, "process_id": None} if auto else None
+    if not all(given):
+        missing = [n for n, g in zip(("--coordinator", "--num-processes", "--process-id"), given)
+                   if not g][0]
+        raise ConfigError(missing, "is required with --coordinator, --num-processes and "
+                                   "--process-id (give all three, or --distributed alone)")
+    n = parse_int_text(num_processes, "num_processes", minimum=1)
+    return {"coordinator": parse_coordinator(coordinator),
+            "num_processes": n,
+            "process_id": parse_int_text(process_id, "process_id", minimum=0, maximum=n - 1)}

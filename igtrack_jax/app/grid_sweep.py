@@ -1,0 +1,162 @@
+"""The grid study behind ``igtrack sweep --grid ...`` and the files of a scaled
+``igtrack run`` (``--metrics-only``, ``--chunk-size``, ``--devices``, several processes).
+
+``igtrack sweep --grid NAME=V1,V2 [--grid ...] [--groups I,III] [--objectives ig,kf]
+[--horizons 4,6] --trials N --steps K --out DIR`` runs
+:func:`igtrack_jax.grid.run_sweep` and writes, as one atomic set
+(:func:`igtrack_jax.app.formats.write_files`):
+
+* ``sweep.json``: ``study``, ``version``, ``settings``, ``machine``, ``calls`` (per
+  objective and filter: compile and run time, decisions, chunking, devices,
+  processes), ``names`` (the coordinate columns) and ``rows``: one per grid point and
+  objective, its coordinates then ``mean_error_m``, ``ci95_low_m``, ``ci95_high_m``
+  (95% normal interval over trials of the per-trial time-averaged error),
+  ``final_rmse_m``, ``mean_nees`` (position NEES), ``decision_time_s``;
+* ``sweep.csv``: the same rows (header line, one line per row);
+* ``sweep.npz``: ``coord_<name>`` (P,) per coordinate, the scalar metrics (P,),
+  ``rmse_per_step_m`` and ``nees_per_step`` (P, K), ``trial_mean_error_m``,
+  ``trial_final_error_m``, ``trial_mean_nees`` (P, N) and, unless ``--metrics-only``,
+  the trajectory arrays of ``results.npz`` with a leading grid axis (P, N, K, ...);
+* ``sweep.png``: mean error with its 95% interval against each swept field.
+
+In several processes only process 0 writes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from igtrack_jax import grid as grid_mod
+from igtrack_jax import parallel
+from igtrack_jax.app import formats
+from igtrack_jax.app.common import _version, machine_info
+
+SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.npz", "sweep.png"
+
+#: ``igtrack run --metrics-only``'s archive (instead of ``results.npz``).
+SUMMARIES_FILE = "summaries.npz"
+
+
+def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), trials: int,
+               steps: int, seed: int, chunk_size: int | None = None, metrics_only: bool = False,
+               devices: int | None = None, quiet: bool = False) -> grid_mod.SweepResult:
+    """Run ``grid`` and write the four files into ``out_dir`` (process 0 only)."""
+    t0 = time.perf_counter()
+    res = grid_mod.run_sweep(grid, objectives=objectives, filters=filters, trials=trials,
+                             steps=steps, seed=seed, chunk_size=chunk_size,
+                             metrics_only=metrics_only, devices=devices)
+    if parallel.is_writer():
+        formats.write_files(sweep_files(Path(out_dir), res, grid,
+                                        wall_time_s=time.perf_counter() - t0))
+    return res
+
+
+def _csv_text(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def sweep_files(out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *,
+                wall_time_s: float) -> dict[Path, bytes | str]:
+    """The serialised ``sweep.json``, ``sweep.csv``, ``sweep.npz`` and ``sweep.png``."""
+    rows = res.rows()
+    doc = {
+        "study": "grid_sweep", "version": _version(),
+        "settings": {**res.settings, "swept": list(grid.swept),
+                     "groups": sorted({c["group"] for c in grid.coords}),
+                     "horizons": sorted({int(h) for h in grid.horizons}),
+                     "points": len(rows)},
+        "machine": machine_info(), "calls": list(res.calls), "names": list(res.names),
+        "rows": rows, "wall_time_s": wall_time_s,
+        "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG],
+    }
+    arrays: dict[str, Any] = {f"coord_{n}": np.asarray([c[n] for c in res.coords])
+                              for n in res.names}
+    for name in res.METRICS + ("rmse_per_step_m", "nees_per_step", "trial_mean_error_m",
+                               "trial_final_error_m", "trial_mean_nees"):
+        arrays[name] = getattr(res, name)
+    if res.trajectory is not None:
+        for name in formats.RESULT_ARRAYS:
+            arrays[name] = getattr(res.trajectory, name)
+    return {out / SWEEP_JSON: formats.json_dumps(doc), out / SWEEP_CSV: _csv_text(rows),
+            out / SWEEP_NPZ: formats.npz_bytes(**arrays),
+            out / SWEEP_PNG: sweep_figure_bytes(res, grid)}
+
+
+def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
+    """PNG: one panel per swept field (the horizon too when several), mean error with
+    its 95% interval against the field, one line per setting of the other coordinates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axes_names = list(grid.swept) + (["horizon"] if len(set(grid.horizons.tolist())) > 1 else [])
+    if not axes_names:
+        axes_names = ["horizon"]
+    varying = [n for n in res.names if len({c[n] for c in res.coords}) > 1]
+    fig, axs = plt.subplots(1, len(axes_names), figsize=(5.0 * len(axes_names), 3.8),
+                            squeeze=False)
+    for ax, x_name in zip(axs[0], axes_names):
+        others = [n for n in varying if n != x_name]
+        series: dict[tuple, list[int]] = {}
+        for i, c in enumerate(res.coords):
+            series.setdefault(tuple(c[n] for n in others), []).append(i)
+        for key, idx in series.items():
+            idx = sorted(idx, key=lambda i: res.coords[i][x_name])
+            x = np.asarray([res.coords[i][x_name] for i in idx], dtype=float)
+            y = res.mean_error_m[idx]
+            err = np.vstack([y - res.ci95_low_m[idx], res.ci95_high_m[idx] - y])
+            label = ", ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
+                              for n, v in zip(others, key)) or None
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
+        ax.set_xlabel(x_name)
+        ax.set_ylabel("mean tracking error [m] (95% CI)")
+        if x_name in ("sigma_r", "p0_scale", "p0_pos", "p0_vel", "q_filter", "q_truth"):
+            ax.set_xscale("log")
+        ax.grid(True, alpha=0.3)
+        if len(series) > 1:
+            ax.legend(fontsize=7, loc="best")
+    s = res.settings
+    fig.suptitle(f"Grid sweep: {len(res.coords)} points x {s['trials']} trials x "
+                 f"{s['steps']} steps", fontsize=10)
+    fig.tight_layout()
+    data = formats.figure_bytes(fig, "png", dpi=90)
+    plt.close(fig)
+    return data
+
+
+# --------------------------------------------------------------------------- scaled runs
+
+
+def metrics_run_files(out: Path, res: grid_mod.ChunkedRun, settings: dict, version: str, *,
+                      wall_time_s: float) -> dict[Path, bytes | str]:
+    """``igtrack run --metrics-only``: ``summary.json`` (the keys of a normal run, from
+    the summaries, plus ``final_rmse_m``, ``mean_nees``, ``nees_per_step``, ``chunk``)
+    and ``summaries.npz``: ``trial_mean_error_m``, ``trial_final_error_m``,
+    ``trial_mean_nees`` (N,), ``rmse_per_step_m``, ``nees_per_step`` (K,)."""
+    summary = dict(
+        config=dict(settings), avg_tracking_error_m=res.avg_tracking_error_m,
+        rmse_per_step_m=[float(x) for x in res.rmse_per_step_m],
+        decision_time_s=float(res.decision_time_s), compile_time_s=float(res.compile_time_s),
+        wall_time_s=float(wall_time_s), version=version,
+        final_rmse_m=float(res.rmse_per_step_m[-1]),
+        mean_nees=float(np.mean(res.trial_mean_nees)),
+        nees_per_step=[float(x) for x in res.nees_per_step],
+        metrics_only=True, chunk=dict(res.chunk), files=[formats.SUMMARY_FILE, SUMMARIES_FILE],
+    )
+    arrays = {name: getattr(res, name) for name in (
+        "trial_mean_error_m", "trial_final_error_m", "trial_mean_nees", "rmse_per_step_m",
+        "nees_per_step")}
+    return {out / formats.SUMMARY_FILE: formats.json_dumps(summary),
+            out / SUMMARIES_FILE: formats.npz_bytes(**arrays)}

@@ -1,0 +1,630 @@
+"""Grid sweeps: the Cartesian product of Params fields, scenario knobs, groups and
+horizons, x the trials, in bounded-memory chunks sharded over devices and processes.
+
+One call, :func:`sweep_grid` (or :func:`make_grid` then :func:`run_sweep`), runs
+
+    objectives x filters x groups x field_1 values x ... x field_m values x horizons
+
+grid points, each with the same ``trials`` trial keys (common random numbers), and
+returns a labelled :class:`SweepResult`: the coordinates of every point, per-point
+metrics and arrays with a leading grid axis.
+
+**What is swept, what broadcasts.** A grid field is either a numeric
+:class:`~igtrack_jax.params.Params` field (``sigma_r``, ``altitude``, ...; it overrides
+the group's value) or a scenario knob of :data:`~igtrack_jax.scenarios.SCENARIO_KNOBS`
+(``p0_pos``, ``p0_vel``, ``p0_scale``, ``uav_heading``, ``uav_speed``,
+``target_speed``, ``circle_direction``). The points are stacked on the host; a leaf of
+``Scenario``/``Params`` that differs between points gets the grid axis, every other
+leaf is passed once, unbatched, and ``vmap``'s ``in_axes`` pytrees (``0`` for the swept
+leaves, ``None`` for the rest) broadcast it. The horizon is batched only when several
+are swept (with ``Config.max_horizon = max(horizons)`` and a traced, masked horizon;
+docs/architecture.md).
+
+**Objectives and filters: separate compiled calls.** ``Config`` is static, and an
+objective or a filter is *code*, not data: ``ig`` and ``kf`` build different graphs
+(and different Newton polish lengths, also static). Each (objective, filter) pair is
+therefore one compiled, vmapped program over all its grid points. The alternative,
+``lax.switch`` on a traced objective index, would put every objective in one program,
+but under ``vmap`` a batched switch index lowers to a ``select`` that *evaluates every
+branch* for every point: the cost of all objectives at each point, plus the larger of
+their static sizes, for no gain in compile time (both branches are compiled anyway).
+Separate calls cost one compilation each and nothing at run time.
+
+**Chunks (bounded memory).** The (point, trial) pairs run in chunks of at most
+``chunk_size`` pairs (default :func:`default_chunk_size`: per-step arrays of a chunk
+under :data:`CHUNK_BYTES`), balanced so that every chunk has the same shape and one
+compiled executable serves them all. A chunk's trial keys are slices of
+``trial_keys(seed, trials)``, so results do not depend on the chunk size (to
+rounding: docs/architecture.md explains why different batch shapes agree to about
+1e-13 m and a chaotic closed loop can amplify that). Each chunk is reduced on the
+device to per-trial summaries (time-averaged error, final error, mean position NEES)
+and per-step sums (squared error, NEES); with ``metrics_only=True`` only these leave
+the device, so host memory grows with ``trials`` (a few floats each), not with
+``trials x steps``.
+
+**Devices and processes.** The trial axis of every chunk is sharded over a
+:mod:`igtrack_jax.parallel` mesh: the local devices, or, after
+:func:`igtrack_jax.parallel.initialize`, every process's devices. A chunk's trial
+count is padded to a multiple of the device count with repeats of key 0 whose
+results are dropped (masked out of the sums).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from igtrack_jax import engine, parallel
+from igtrack_jax.metrics import mean_confidence_interval, position_nees
+from igtrack_jax.params import (
+    PAPER_HORIZON,
+    PAPER_SEED,
+    PAPER_STEPS,
+    PAPER_TRIALS,
+    PARAM_FIELDS,
+    Config,
+    Params,
+    PlannerConfig,
+    Scenario,
+    ValidationError,
+    _show,
+    check_horizon,
+    check_int,
+    check_number,
+    check_seed,
+    validate_config,
+    validate_params,
+    validate_scenario,
+)
+from igtrack_jax.scenarios import GROUPS, SCENARIO_KNOBS, apply_knobs, group_params, group_scenario, stack
+from igtrack_jax.simulate import Trajectory, simulate_batch, trial_keys
+
+__all__ = [
+    "CHUNK_BYTES", "GRID_FIELDS", "Grid", "SweepResult", "ChunkedRun", "TrialSummaries",
+    "make_grid", "run_sweep", "sweep_grid", "run_chunked", "default_chunk_size",
+]
+
+#: Names a grid may sweep: the Params fields, then the scenario knobs.
+GRID_FIELDS = tuple(PARAM_FIELDS) + tuple(SCENARIO_KNOBS)
+
+#: Target size of a chunk's per-step arrays [bytes] (the default chunk size).
+CHUNK_BYTES = 256 * 2**20
+
+#: Float64 numbers per trial and step in a Trajectory (truth 4, estimate 4, cov 16,
+#: uav 4, actions 2, measurements 2, error 1, plan value 1).
+_FLOATS_PER_STEP = 34
+
+#: Levels of the confidence interval of the mean error.
+CONFIDENCE = 0.95
+
+
+def default_chunk_size(steps: int, itemsize: int = 8) -> int:
+    """(Point, trial) pairs per chunk so that the chunk's per-step arrays stay under
+    :data:`CHUNK_BYTES` (about 9,800 at 100 steps in float64)."""
+    return max(1, CHUNK_BYTES // (int(steps) * _FLOATS_PER_STEP * itemsize))
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+class Grid(NamedTuple):
+    """A validated grid of points (without objectives, filters and trials).
+
+    Attributes:
+      names: coordinate names in order: ``"group"``, the swept fields as given,
+        ``"horizon"``.
+      coords: one ``{name: value}`` per point (group a string, horizon an int,
+        fields floats), in :func:`itertools.product` order (the last name fastest).
+      swept: the swept Params fields and knobs, as given.
+      scenarios: the points' :class:`Scenario`, NumPy leaves with leading axis P.
+      params: the points' :class:`Params`, leading axis P.
+      horizons: (P,) integer horizons.
+    """
+
+    names: tuple
+    coords: tuple
+    swept: tuple
+    scenarios: Scenario
+    params: Params
+    horizons: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return len(self.coords)
+
+
+def _pairs(fields) -> list[tuple[str, list]]:
+    if fields is None:
+        return []
+    if isinstance(fields, Mapping):
+        return [(k, v) for k, v in fields.items()]
+    if isinstance(fields, (str, bytes)) or not isinstance(fields, Iterable):
+        raise ValidationError("grid", f"must map field names to value lists, got {_show(fields)}")
+    out = []
+    for item in fields:
+        if not (isinstance(item, (tuple, list)) and len(item) == 2):
+            raise ValidationError("grid", f"each entry must be a (name, values) pair, got {_show(item)}")
+        out.append((item[0], item[1]))
+    return out
+
+
+def _check_values(name: str, values) -> list[float]:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        values = [values]
+    vals = [check_number(v, name) for v in values]
+    if not vals:
+        raise ValidationError(name, "needs at least one value, got an empty list")
+    for i, v in enumerate(vals):
+        if v in vals[:i]:
+            raise ValidationError(name, f"value {v:g} is repeated")
+    knob = SCENARIO_KNOBS.get(name)
+    if knob is not None:
+        arr = np.asarray(vals)
+        bad = ~np.asarray(knob.valid(arr), dtype=bool)
+        if np.any(bad):
+            raise ValidationError(name, f"must be {knob.rule}, got {float(arr[bad][0]):g}")
+    return vals
+
+
+def _check_list(values, field: str, check) -> list:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        values = [values]
+    out = []
+    for v in values:
+        v = check(v)
+        if v in out:
+            raise ValidationError(field, f"{v} is repeated")
+        out.append(v)
+    if not out:
+        raise ValidationError(field, "must not be empty")
+    return out
+
+
+def _check_group(g) -> str:
+    if g not in GROUPS:
+        raise ValidationError("groups", f"unknown group {g!r}; expected names from {sorted(GROUPS)}")
+    return g
+
+
+_SCENARIO_FIELD_KNOBS = {"P0": ("p0_scale", "p0_pos", "p0_vel"),
+                         "uav0": ("uav_heading", "uav_speed"),
+                         "target0": ("target_speed", "circle_direction"),
+                         "omega": ("target_speed", "circle_direction")}
+
+
+def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
+              horizons: Sequence[int] = (PAPER_HORIZON,)) -> Grid:
+    """Validate a grid spec and stack its points.
+
+    Args:
+      fields: ``{name: values}`` or a sequence of ``(name, values)`` pairs; each name a
+        numeric Params field or a scenario knob (:data:`GRID_FIELDS`), at most once,
+        with a non-empty list of distinct finite numbers. ``None``: no field swept.
+      groups: group names (their Params and Scenario are the base of each point; a
+        swept Params field overrides the group's value).
+      horizons: planning horizons in ``[1, MAX_HORIZON]``.
+
+    Returns:
+      The :class:`Grid`, P = groups x values... x horizons points.
+
+    Raises:
+      ValidationError: naming the field: an unknown or repeated name, an empty or
+        non-numeric list, a value outside the field's valid range
+        (:func:`~igtrack_jax.params.validate_params` and
+        :func:`~igtrack_jax.params.validate_scenario` on the stacked grid, and each
+        knob's own rule).
+    """
+    spec: list[tuple[str, list[float]]] = []
+    for name, values in _pairs(fields):
+        if not isinstance(name, str) or name not in GRID_FIELDS:
+            raise ValidationError(str(name), f"unknown grid field; expected a Params field "
+                                             f"{list(PARAM_FIELDS)} or a scenario knob "
+                                             f"{list(SCENARIO_KNOBS)}")
+        if name in [n for n, _ in spec]:
+            raise ValidationError(name, "is given twice; give each grid field once")
+        spec.append((name, _check_values(name, values)))
+    gs = _check_list(groups, "groups", _check_group)
+    hs = _check_list(horizons, "horizons", lambda h: check_horizon(h, "horizons"))
+    names = ("group",) + tuple(n for n, _ in spec) + ("horizon",)
+    coords, scs, ps, hz = [], [], [], []
+    base = {g: (group_scenario(g), group_params(g)) for g in gs}
+    for combo in itertools.product(gs, *[v for _, v in spec], hs):
+        g, values, h = combo[0], dict(zip([n for n, _ in spec], combo[1:-1])), combo[-1]
+        coords.append({"group": g, **values, "horizon": int(h)})
+        sc, p = base[g]
+        knobs = {k: v for k, v in values.items() if k in SCENARIO_KNOBS}
+        overrides = {k: v for k, v in values.items() if k in PARAM_FIELDS}
+        scs.append(apply_knobs(sc, knobs) if knobs else sc)
+        ps.append(p._replace(**{k: jnp.asarray(v, dtype=p.dt.dtype) for k, v in overrides.items()}))
+        hz.append(int(h))
+    scenarios = jax.tree.map(np.asarray, stack(scs))
+    params = jax.tree.map(np.asarray, stack(ps))
+    swept = tuple(n for n, _ in spec)
+    try:
+        validate_params(params)
+    except ValidationError as err:
+        if err.field == "v_max" and "v_min" in swept and "v_max" not in swept:
+            raise ValidationError("v_min", f"must be < v_max ({float(np.min(params.v_max)):g}), "
+                                           f"got {float(np.max(params.v_min)):g}") from None
+        raise
+    try:
+        validate_scenario(scenarios)
+    except ValidationError as err:
+        base_field = err.field.split("[")[0]
+        knobs = [k for k in _SCENARIO_FIELD_KNOBS.get(base_field, ()) if k in swept]
+        raise ValidationError(",".join(knobs) or err.field, str(err)) from None
+    return Grid(names, tuple(coords), swept, scenarios, params, np.asarray(hz))
+
+
+# --------------------------------------------------------------------------- one compiled chunk
+
+
+class TrialSummaries(NamedTuple):
+    """Per-chunk reductions (leading axis: the chunk's points).
+
+    ``trial_mean_error`` (G, N): ``mean_k error``; ``trial_final_error`` (G, N);
+    ``trial_mean_nees`` (G, N): ``mean_k NEES_k``; ``sq_error_sum`` (G, K):
+    ``sum_n mask_n error^2``; ``nees_sum`` (G, K): ``sum_n mask_n NEES``.
+    """
+
+    trial_mean_error: Any
+    trial_final_error: Any
+    trial_mean_nees: Any
+    sq_error_sum: Any
+    nees_sum: Any
+
+
+class _Spec(NamedTuple):
+    """The static part of a chunk call (hashable: part of the executable's cache key)."""
+
+    config: Config
+    sc_axes: Scenario
+    p_axes: Params
+    h_axis: int | None
+    keep: bool
+    devices: tuple
+
+
+def _summaries(traj: Trajectory, mask) -> TrialSummaries:
+    nees = position_nees(traj.estimate, traj.estimate_cov, traj.truth)  # (G, N, K)
+    w = mask[None, :, None]
+    return TrialSummaries(
+        trial_mean_error=jnp.mean(traj.error, axis=-1),
+        trial_final_error=traj.error[..., -1],
+        trial_mean_nees=jnp.mean(nees, axis=-1),
+        sq_error_sum=jnp.sum(w * traj.error**2, axis=1),
+        nees_sum=jnp.sum(w * nees, axis=1),
+    )
+
+
+def _chunk(key_data, mask, scenarios, params, horizons, config: _Spec):
+    """One chunk: ``vmap`` over the chunk's points (swept leaves only) of
+    :func:`~igtrack_jax.simulate.simulate_batch` over its trial keys, then the
+    reductions. ``config`` is the static :class:`_Spec`."""
+    spec = config
+    keys = jax.random.wrap_key_data(key_data)
+
+    def point(sc, p, h):
+        return simulate_batch(keys, sc, p, h, spec.config)
+
+    traj = jax.vmap(point, in_axes=(spec.sc_axes, spec.p_axes, spec.h_axis))(
+        scenarios, params, horizons)
+    return (traj if spec.keep else None), _summaries(traj, mask)
+
+
+_chunk_jit = jax.jit(_chunk, static_argnames=("config",))
+
+
+def _varying(tree) -> tuple:
+    """Per leaf: 0 when it differs between points (leading axis), else None."""
+    return type(tree)(*[0 if not np.all(np.asarray(x) == np.asarray(x)[:1]) else None
+                        for x in tree])
+
+
+def _chunk_shape(P: int, N: int, chunk_size: int) -> tuple[int, int]:
+    """(trials per chunk, points per chunk), balanced, with product <= chunk_size
+    (or one trial x one point when chunk_size < 1 pair)."""
+    if chunk_size >= N:
+        gp = min(P, chunk_size // N)
+        gp = -(-P // -(-P // gp))
+        return N, gp
+    n_chunks = -(-N // chunk_size)
+    return -(-N // n_chunks), 1
+
+
+def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config: Config, *,
+              seed: int, chunk_size: int | None, metrics_only: bool,
+              devices: int | None) -> dict:
+    """All points x trials of one config, chunk by chunk; host NumPy results."""
+    P, N, K = len(horizons), config.trials, config.steps
+    chunk = default_chunk_size(K) if chunk_size is None else check_int(chunk_size, "chunk_size", 1)
+    try:
+        m = parallel.mesh(devices)
+    except ValueError as e:
+        raise ValidationError("devices", str(e).split(": ", 1)[-1]) from None
+    D = int(m.devices.size)
+    nt, gp = _chunk_shape(P, N, chunk)
+    nt_pad = -(-nt // D) * D
+    keys = np.asarray(jax.random.key_data(trial_keys(seed, N)))
+    sc_axes, p_axes = _varying(scenarios), _varying(params)
+    many_h = not np.all(horizons == horizons[0])
+    h_axis = 0 if many_h or all(a is None for a in (*sc_axes, *p_axes)) else None
+    spec = _Spec(config, sc_axes, p_axes, h_axis, not metrics_only,
+                 tuple(int(d.id) for d in m.devices.flat))
+    rep, shd = parallel.replicated(m), parallel.sharded(m)
+    dtype = np.asarray(scenarios.target0).dtype
+
+    def pick(tree, axes, idx):
+        return type(tree)(*[parallel.put(np.asarray(x)[idx] if a == 0 else np.asarray(x)[0], rep)
+                            for x, a in zip(tree, axes)])
+
+    out = dict(trial_mean_error=np.zeros((P, N), dtype), trial_final_error=np.zeros((P, N), dtype),
+               trial_mean_nees=np.zeros((P, N), dtype), sq_error_sum=np.zeros((P, K), dtype),
+               nees_sum=np.zeros((P, K), dtype))
+    traj_host = None
+    run_s, compile_s, compiled_now, calls = 0.0, 0.0, False, 0
+    for p0 in range(0, P, gp):
+        real_p = min(gp, P - p0)
+        idx = np.minimum(np.arange(p0, p0 + gp), P - 1)
+        sc_c, p_c = pick(scenarios, sc_axes, idx), pick(params, p_axes, idx)
+        h_c = parallel.put(horizons[idx] if h_axis == 0 else horizons[0], rep)
+        for t0 in range(0, N, nt):
+            real_t = min(nt, N - t0)
+            sel = np.arange(t0, t0 + nt_pad)
+            sel[real_t:] = 0
+            mask = (np.arange(nt_pad) < real_t).astype(dtype)
+            args = (parallel.put(keys[sel], shd), parallel.put(mask, shd), sc_c, p_c, h_c)
+            exe, c_s, now = engine.compiled(_chunk_jit, args, spec)
+            if calls == 0:
+                compile_s, compiled_now = c_s, now
+            t = time.perf_counter()
+            res = jax.block_until_ready(exe(*args))
+            run_s += time.perf_counter() - t
+            calls += 1
+            traj, st = parallel.gather(res)
+            ps, ts = slice(p0, p0 + real_p), slice(t0, t0 + real_t)
+            for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees"):
+                out[name][ps, ts] = getattr(st, name)[:real_p, :real_t]
+            out["sq_error_sum"][ps] += st.sq_error_sum[:real_p]
+            out["nees_sum"][ps] += st.nees_sum[:real_p]
+            if traj is not None:
+                if traj_host is None:
+                    traj_host = Trajectory(*[np.zeros((P, N) + x.shape[2:], x.dtype) for x in traj])
+                for dst, src in zip(traj_host, traj):
+                    dst[ps, ts] = src[:real_p, :real_t]
+            del traj, st, res
+    out.update(trajectory=traj_host, compile_time_s=compile_s, compiled_now=compiled_now,
+               run_time_s=run_s, decisions=P * N * K,
+               chunk=dict(chunk_size=chunk, trials_per_chunk=nt, padded_trials_per_chunk=nt_pad,
+                          points_per_chunk=gp, calls=calls, **parallel.info(m)))
+    return out
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+class SweepResult(NamedTuple):
+    """A finished grid sweep: coordinates, per-point metrics, arrays (leading axis P).
+
+    P = objectives x filters x grid points; ``coords[i]`` labels point ``i``.
+
+    Attributes:
+      names: coordinate names (``objective``, ``filter``, ``group``, the swept fields,
+        ``horizon``).
+      coords: one dict per point.
+      mean_error_m, ci95_low_m, ci95_high_m: (P,) mean over trials of the per-trial
+        time-averaged error, and its normal 95% interval [m].
+      final_rmse_m: (P,) RMSE over trials at the last step [m].
+      mean_nees: (P,) mean over trials and steps of the position NEES
+        ``e^T P_pos^-1 e`` (2 for a consistent filter).
+      decision_time_s: (P,) wall time of the point's compiled call(s) divided by their
+        decisions (equal for every point of one objective and filter) [s].
+      rmse_per_step_m, nees_per_step: (P, K).
+      trial_mean_error_m, trial_final_error_m, trial_mean_nees: (P, N).
+      trajectory: :class:`~igtrack_jax.simulate.Trajectory` with arrays (P, N, K, ...),
+        or ``None`` in metrics-only mode.
+      calls: per (objective, filter): compile and run times, decisions, chunking,
+        devices and processes.
+      settings: trials, steps, seed, max_horizon, metrics_only.
+    """
+
+    names: tuple
+    coords: tuple
+    mean_error_m: np.ndarray
+    ci95_low_m: np.ndarray
+    ci95_high_m: np.ndarray
+    final_rmse_m: np.ndarray
+    mean_nees: np.ndarray
+    decision_time_s: np.ndarray
+    rmse_per_step_m: np.ndarray
+    nees_per_step: np.ndarray
+    trial_mean_error_m: np.ndarray
+    trial_final_error_m: np.ndarray
+    trial_mean_nees: np.ndarray
+    trajectory: Trajectory | None
+    calls: tuple
+    settings: dict
+
+    METRICS = ("mean_error_m", "ci95_low_m", "ci95_high_m", "final_rmse_m", "mean_nees",
+               "decision_time_s")
+
+    def rows(self) -> list[dict]:
+        """One dict per point: its coordinates, then the scalar metrics."""
+        return [{**c, **{m: float(getattr(self, m)[i]) for m in self.METRICS}}
+                for i, c in enumerate(self.coords)]
+
+    def columns(self) -> dict[str, list]:
+        """The rows as columns ``{name: [value per point]}``."""
+        rows = self.rows()
+        return {k: [r[k] for r in rows] for k in (rows[0] if rows else {})}
+
+
+def _check_names(values, field: str, registry) -> list[str]:
+    def one(v):
+        if v not in registry:
+            raise ValidationError(field, f"unknown name {v!r}; expected one of {registry.names()}")
+        return v
+    return _check_list(values, field, one)
+
+
+def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Sequence[str] = ("cmkf",),
+              trials: int = PAPER_TRIALS, steps: int = PAPER_STEPS, seed: int = PAPER_SEED,
+              planner: PlannerConfig | None = None, chunk_size: int | None = None,
+              metrics_only: bool = False, devices: int | None = None) -> SweepResult:
+    """Run a :class:`Grid` for every objective and filter (one compiled program each,
+    see the module docstring), chunked and sharded.
+
+    Args:
+      grid: from :func:`make_grid`.
+      objectives, filters: registered names.
+      trials, steps, seed: Monte Carlo sizes and the seed of the shared trial keys.
+      planner: planner settings (default :class:`PlannerConfig`).
+      chunk_size: (point, trial) pairs per compiled call (default
+        :func:`default_chunk_size`).
+      metrics_only: keep only the summaries (``trajectory = None``).
+      devices: local devices per process to shard the trials over (default all).
+
+    Raises:
+      ValidationError: naming the field, before any work.
+    """
+    from igtrack_jax.kalman import FILTERS
+    from igtrack_jax.objectives import OBJECTIVES
+
+    objs = _check_names(objectives, "objectives", OBJECTIVES)
+    fils = _check_names(filters, "filters", FILTERS)
+    trials, steps = check_int(trials, "trials", 1), check_int(steps, "steps", 1)
+    seed = check_seed(seed)
+    if chunk_size is not None:
+        check_int(chunk_size, "chunk_size", 1)
+    planner = PlannerConfig() if planner is None else planner
+    h_max = int(np.max(grid.horizons))
+    configs = [(o, f, validate_config(Config(objective=o, filter=f, max_horizon=h_max,
+                                             trials=trials, steps=steps, planner=planner)))
+               for o in objs for f in fils]
+    parts, coords, calls = [], [], []
+    for o, f, cfg in configs:
+        r = _evaluate(grid.scenarios, grid.params, grid.horizons, cfg, seed=seed,
+                      chunk_size=chunk_size, metrics_only=metrics_only, devices=devices)
+        parts.append(r)
+        coords += [{"objective": o, "filter": f, **c} for c in grid.coords]
+        calls.append({"objective": o, "filter": f, "compile_time_s": r["compile_time_s"],
+                      "compiled_now": r["compiled_now"], "run_time_s": r["run_time_s"],
+                      "decisions": r["decisions"],
+                      "decision_time_s": r["run_time_s"] / max(r["decisions"], 1), **r["chunk"]})
+
+    def cat(name):
+        return np.concatenate([r[name] for r in parts])
+
+    tme = cat("trial_mean_error")
+    ci = np.array([mean_confidence_interval(x, CONFIDENCE) for x in tme]).reshape(-1, 3)
+    rmse = np.sqrt(cat("sq_error_sum") / trials)
+    nees_step = cat("nees_sum") / trials
+    dts = np.concatenate([np.full(grid.size, c["decision_time_s"]) for c in calls])
+    traj = None
+    if not metrics_only:
+        traj = Trajectory(*[np.concatenate(xs) for xs in zip(*[r["trajectory"] for r in parts])])
+    return SweepResult(
+        names=("objective", "filter") + tuple(grid.names), coords=tuple(coords),
+        mean_error_m=ci[:, 0], ci95_low_m=ci[:, 1], ci95_high_m=ci[:, 2],
+        final_rmse_m=rmse[:, -1], mean_nees=cat("trial_mean_nees").mean(axis=1),
+        decision_time_s=dts, rmse_per_step_m=rmse, nees_per_step=nees_step,
+        trial_mean_error_m=tme, trial_final_error_m=cat("trial_final_error"),
+        trial_mean_nees=cat("trial_mean_nees"), trajectory=traj, calls=tuple(calls),
+        settings=dict(trials=trials, steps=steps, seed=seed, max_horizon=h_max,
+                      metrics_only=bool(metrics_only), chunk_size=chunk_size,
+                      confidence=CONFIDENCE, planner=planner.to_dict()),
+    )
+
+
+def sweep_grid(fields=None, *, groups: Sequence[str] = ("I",),
+               horizons: Sequence[int] = (PAPER_HORIZON,), **kwargs) -> SweepResult:
+    """:func:`make_grid` then :func:`run_sweep` (``kwargs``: its keyword arguments).
+
+    Example::
+
+        res = ig.sweep_grid({"sigma_r": [1e-4, 8e-4], "altitude": [100, 150, 200]},
+                            groups=["I"], objectives=["ig", "kf"], trials=200, steps=100)
+        for row in res.rows(): print(row)
+    """
+    return run_sweep(make_grid(fields, groups=groups, horizons=horizons), **kwargs)
+
+
+# --------------------------------------------------------------------------- one configuration
+
+
+class ChunkedRun(NamedTuple):
+    """One configuration run in chunks (:func:`run_chunked`).
+
+    ``trajectory`` (N, K, ...) or ``None`` (metrics-only); per trial (N,):
+    ``trial_mean_error_m``, ``trial_final_error_m``, ``trial_mean_nees``; per step
+    (K,): ``rmse_per_step_m``, ``nees_per_step``; timings as
+    :class:`~igtrack_jax.engine.RunOutput`; ``chunk``: chunking, devices, processes.
+    """
+
+    trajectory: Trajectory | None
+    trial_mean_error_m: np.ndarray
+    trial_final_error_m: np.ndarray
+    trial_mean_nees: np.ndarray
+    rmse_per_step_m: np.ndarray
+    nees_per_step: np.ndarray
+    compile_time_s: float
+    run_time_s: float
+    decisions: int
+    compiled_now: bool
+    chunk: dict
+
+    @property
+    def decision_time_s(self) -> float:
+        return self.run_time_s / max(self.decisions, 1)
+
+    @property
+    def avg_tracking_error_m(self) -> float:
+        return float(np.mean(self.trial_mean_error_m))
+
+    def as_run_output(self) -> engine.RunOutput:
+        """The :class:`~igtrack_jax.engine.RunOutput` (needs the trajectory)."""
+        if self.trajectory is None:
+            raise ValueError("a metrics-only run has no trajectory")
+        return engine.RunOutput(self.trajectory, self.compile_time_s, self.run_time_s,
+                                self.decisions, self.compiled_now)
+
+
+def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
+                horizon: int | None = None, chunk_size: int | None = None,
+                metrics_only: bool = False, devices: int | None = None) -> ChunkedRun:
+    """:func:`igtrack_jax.run` in bounded memory: the same trials (same keys), in
+    chunks of at most ``chunk_size`` trials, sharded over ``devices`` local devices
+    per process (and every process after :func:`igtrack_jax.parallel.initialize`).
+
+    Raises:
+      ValidationError: naming the bad field, before any work.
+    """
+    validate_config(config)
+    validate_scenario(scenario)
+    validate_params(params)
+    check_seed(seed)
+    if chunk_size is not None:
+        check_int(chunk_size, "chunk_size", 1)
+    h = config.max_horizon if horizon is None else check_horizon(horizon)
+    if h > config.max_horizon:
+        raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), got {h}")
+    sc = jax.tree.map(lambda x: np.asarray(x)[None], scenario)
+    p = jax.tree.map(lambda x: np.asarray(x, dtype=np.asarray(scenario.target0).dtype)[None],
+                     params)
+    r = _evaluate(sc, p, np.asarray([h]), config, seed=seed, chunk_size=chunk_size,
+                  metrics_only=metrics_only, devices=devices)
+    N = config.trials
+    traj = None if r["trajectory"] is None else Trajectory(*[x[0] for x in r["trajectory"]])
+    return ChunkedRun(
+        trajectory=traj, trial_mean_error_m=r["trial_mean_error"][0],
+        trial_final_error_m=r["trial_final_error"][0], trial_mean_nees=r["trial_mean_nees"][0],
+        rmse_per_step_m=np.sqrt(r["sq_error_sum"][0] / N), nees_per_step=r["nees_sum"][0] / N,
+        compile_time_s=r["compile_time_s"], run_time_s=r["run_time_s"],
+        decisions=r["decisions"], compiled_now=r["compiled_now"], chunk=r["chunk"])
