@@ -96,17 +96,16 @@ def sweep_files(out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *,
 def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
     """PNG: one panel per swept field (the horizon too when several), mean error with
     its 95% interval against the field, one line per setting of the other coordinates."""
-    import matplotlib
+    from matplotlib.figure import Figure  # lazily: only this figure needs matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from igtrack_jax.app.plots import DPI, plain_log_axis
 
     axes_names = list(grid.swept) + (["horizon"] if len(set(grid.horizons.tolist())) > 1 else [])
     if not axes_names:
         axes_names = ["horizon"]
     varying = [n for n in res.names if len({c[n] for c in res.coords}) > 1]
-    fig, axs = plt.subplots(1, len(axes_names), figsize=(5.0 * len(axes_names), 3.8),
-                            squeeze=False)
+    fig = Figure(figsize=(5.0 * len(axes_names), 3.8))
+    axs = fig.subplots(1, len(axes_names), squeeze=False)
     for ax, x_name in zip(axs[0], axes_names):
         others = [n for n in varying if n != x_name]
         series: dict[tuple, list[int]] = {}
@@ -124,6 +123,7 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
         ax.set_ylabel("mean tracking error [m] (95% CI)")
         if x_name in ("sigma_r", "p0_scale", "p0_pos", "p0_vel", "q_filter", "q_truth"):
             ax.set_xscale("log")
+            plain_log_axis(ax.xaxis)
         ax.grid(True, alpha=0.3)
         if len(series) > 1:
             ax.legend(fontsize=7, loc="best")
@@ -131,9 +131,7 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
     fig.suptitle(f"Grid sweep: {len(res.coords)} points x {s['trials']} trials x "
                  f"{s['steps']} steps", fontsize=10)
     fig.tight_layout()
-    data = formats.figure_bytes(fig, "png", dpi=90)
-    plt.close(fig)
-    return data
+    return formats.figure_bytes(fig, "png", dpi=DPI)
 
 
 # --------------------------------------------------------------------------- scaled runs
