@@ -84,7 +84,7 @@ from igtrack_jax.params import (
     validate_scenario,
 )
 from igtrack_jax.scenarios import GROUPS, SCENARIO_KNOBS, apply_knobs, group_params, group_scenario, stack
-from igtrack_jax.simulate import Trajectory, simulate_batch, trial_keys
+from igtrack_jax.simulate import Trajectory, simulate_batch, simulate_trial, trial_keys
 
 __all__ = [
     "CHUNK_BYTES", "GRID_FIELDS", "Grid", "SweepResult", "ChunkedRun", "TrialSummaries",
@@ -105,9 +105,21 @@ _FLOATS_PER_STEP = 34
 CONFIDENCE = 0.95
 
 
-def default_chunk_size(steps: int, itemsize: int = 8) -> int:
-    """(Point, trial) pairs per chunk so that the chunk's per-step arrays stay under
-    :data:`CHUNK_BYTES` (about 9,800 at 100 steps in float64)."""
+#: Most (point, trial) pairs of a default metrics-only chunk: beyond this the
+#: planner's per-trial working set, not the per-step arrays, sets the memory.
+METRICS_CHUNK_MAX = 2048
+
+
+def default_chunk_size(steps: int, metrics_only: bool = False, itemsize: int = 8) -> int:
+    """(Point, trial) pairs per chunk.
+
+    Full mode: the chunk's per-step arrays (34 numbers per trial and step) stay under
+    :data:`CHUNK_BYTES` (9,868 pairs at 100 steps in float64). Metrics-only mode
+    stacks 2 numbers per trial and step, so the planner's working set per trial
+    dominates: the same bound with 2 numbers, at most :data:`METRICS_CHUNK_MAX`.
+    """
+    if metrics_only:
+        return max(1, min(METRICS_CHUNK_MAX, CHUNK_BYTES // (int(steps) * 2 * itemsize)))
     return max(1, CHUNK_BYTES // (int(steps) * _FLOATS_PER_STEP * itemsize))
 
 
@@ -292,31 +304,43 @@ class _Spec(NamedTuple):
     devices: tuple
 
 
-def _summaries(traj: Trajectory, mask) -> TrialSummaries:
-    nees = position_nees(traj.estimate, traj.estimate_cov, traj.truth)  # (G, N, K)
+def _step_metrics(rec: Trajectory):
+    """What a metrics-only step keeps: its error [m] and position NEES."""
+    return rec.error, position_nees(rec.estimate, rec.estimate_cov, rec.truth)
+
+
+def _summaries(error, nees, mask) -> TrialSummaries:
+    """Reductions of (G, N, K) errors and NEES; ``mask`` (N,) drops padded trials."""
     w = mask[None, :, None]
     return TrialSummaries(
-        trial_mean_error=jnp.mean(traj.error, axis=-1),
-        trial_final_error=traj.error[..., -1],
+        trial_mean_error=jnp.mean(error, axis=-1),
+        trial_final_error=error[..., -1],
         trial_mean_nees=jnp.mean(nees, axis=-1),
-        sq_error_sum=jnp.sum(w * traj.error**2, axis=1),
+        sq_error_sum=jnp.sum(w * error**2, axis=1),
         nees_sum=jnp.sum(w * nees, axis=1),
     )
 
 
 def _chunk(key_data, mask, scenarios, params, horizons, config: _Spec):
-    """One chunk: ``vmap`` over the chunk's points (swept leaves only) of
-    :func:`~igtrack_jax.simulate.simulate_batch` over its trial keys, then the
-    reductions. ``config`` is the static :class:`_Spec`."""
+    """One chunk: ``vmap`` over the chunk's points (swept leaves only) of the trials
+    (:func:`~igtrack_jax.simulate.simulate_trial` under ``vmap`` over the chunk's
+    keys), then the reductions. ``config`` is the static :class:`_Spec`. Metrics-only
+    chunks stack only each step's error and NEES (``record=``), not the trajectory."""
     spec = config
     keys = jax.random.wrap_key_data(key_data)
 
     def point(sc, p, h):
-        return simulate_batch(keys, sc, p, h, spec.config)
+        if spec.keep:
+            return simulate_batch(keys, sc, p, h, spec.config)
+        return jax.vmap(lambda k: simulate_trial(k, sc, p, h, spec.config,
+                                                 record=_step_metrics))(keys)
 
-    traj = jax.vmap(point, in_axes=(spec.sc_axes, spec.p_axes, spec.h_axis))(
+    out = jax.vmap(point, in_axes=(spec.sc_axes, spec.p_axes, spec.h_axis))(
         scenarios, params, horizons)
-    return (traj if spec.keep else None), _summaries(traj, mask)
+    if spec.keep:
+        nees = position_nees(out.estimate, out.estimate_cov, out.truth)
+        return out, _summaries(out.error, nees, mask)
+    return None, _summaries(out[0], out[1], mask)
 
 
 _chunk_jit = jax.jit(_chunk, static_argnames=("config",))
@@ -344,7 +368,8 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
               devices: int | None) -> dict:
     """All points x trials of one config, chunk by chunk; host NumPy results."""
     P, N, K = len(horizons), config.trials, config.steps
-    chunk = default_chunk_size(K) if chunk_size is None else check_int(chunk_size, "chunk_size", 1)
+    chunk = (default_chunk_size(K, metrics_only) if chunk_size is None
+             else check_int(chunk_size, "chunk_size", 1))
     try:
         m = parallel.mesh(devices)
     except ValueError as e:

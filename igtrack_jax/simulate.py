@@ -70,7 +70,8 @@ def initial_state(key: Array, scenario: Scenario, config: Config) -> LoopState:
 
 
 def simulate_trial(
-    key: Array, scenario: Scenario, params: Params, horizon: Array, config: Config
+    key: Array, scenario: Scenario, params: Params, horizon: Array, config: Config,
+    record=None,
 ) -> Trajectory:
     """One Monte Carlo trial of ``config.steps`` steps (docs/theory.md).
 
@@ -79,6 +80,11 @@ def simulate_trial(
       scenario, params: the group (traced).
       horizon: active planning horizon, integer ``1..config.max_horizon`` (traced).
       config: static settings.
+      record: optional ``Trajectory -> pytree`` applied to each step's record before
+        the scan stacks it (default: the whole :class:`Trajectory`). Keeping a few
+        numbers per step (``igtrack_jax.grid``'s metrics-only mode) leaves the other
+        per-step arrays unstacked, so the memory of a long batch is that of the kept
+        numbers.
     """
     filt = get_filter(config.filter)
     init_key, steps_key = jax.random.split(key)
@@ -101,7 +107,7 @@ def simulate_trial(
         mean_p, cov_p = filt.predict(mean, cov, params)
         nxt = LoopState(uav_next, truth_next, mean_p, cov_p, shift_plan(res.actions, horizon))
         rec = Trajectory(state.truth, mean, cov, state.uav, u0, z, err, res.value)
-        return nxt, rec
+        return nxt, (rec if record is None else record(rec))
 
     _, traj = jax.lax.scan(step, initial_state(init_key, scenario, config), step_keys)
     return traj

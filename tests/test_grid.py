@@ -99,6 +99,12 @@ def test_chunked_metrics_only_equals_unchunked(grid, swept):
     np.testing.assert_allclose(swept.rmse_per_step_m, ig.rmse_per_step(t.error), atol=1e-12)
 
 
+def test_default_chunk_sizes():
+    assert grid_mod.default_chunk_size(100) == 9868
+    assert grid_mod.default_chunk_size(100, metrics_only=True) == grid_mod.METRICS_CHUNK_MAX
+    assert grid_mod.default_chunk_size(10**9) == 1
+
+
 def test_chunk_shapes_are_balanced():
     assert grid_mod._chunk_shape(1, 200_000, 98_689) == (66_667, 1)
     assert grid_mod._chunk_shape(12, 200, 1000) == (200, 4)
