@@ -22,6 +22,7 @@ Main entry points:
 from importlib.metadata import PackageNotFoundError, version as _version
 
 from igtrack_jax.engine import RunOutput, run, run_grid
+from igtrack_jax.finite import NonFinite, NonFiniteError, check_finite, first_nonfinite
 from igtrack_jax.kalman import FILTERS, Filter, get_filter, register_filter
 from igtrack_jax.metrics import (
     avg_tracking_error,
@@ -53,6 +54,8 @@ except PackageNotFoundError:  # running from a source tree
 __all__ = [
     # running
     "run", "run_grid", "RunOutput", "Trajectory", "trial_keys",
+    # numerical failures
+    "NonFinite", "NonFiniteError", "first_nonfinite", "check_finite",
     # planning
     "plan", "solve_problems", "PlanProblem", "PlanResult", "PlanSolution",
     # types and their rules

@@ -1,7 +1,10 @@
 """The host side of the core: compile a configuration once (AOT), run it, time it.
 
 The public entry points :func:`run` and :func:`run_grid` check their inputs
-(:mod:`igtrack_jax.params`'s validators) before any work.
+(:mod:`igtrack_jax.params`'s validators) before any work, and their outputs
+after it: a non-finite number anywhere in the finished trajectory raises
+:class:`~igtrack_jax.finite.NonFiniteError` naming the trial, the step and the
+field where it first appeared (:func:`igtrack_jax.finite.first_nonfinite`).
 
 Compile time is measured apart from run time by lowering and compiling the jitted
 closed loop explicitly (``jax.jit(...).lower(...).compile()``); the compiled
@@ -17,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from igtrack_jax.finite import check_finite
 from igtrack_jax.params import (
     Config,
     Params,
@@ -153,10 +157,11 @@ def call_compiled(fn, args, config: Config | None = None):
     return out, Timing(compile_s, time.perf_counter() - t0, now)
 
 
-def _run(fn, args, config, decisions) -> RunOutput:
+def _run(fn, args, config, decisions, context: str) -> RunOutput:
     out, t = call_compiled(fn, args, config)
-    return RunOutput(jax.tree.map(np.asarray, out), t.compile_time_s, t.run_time_s,
-                     decisions, t.compiled_now)
+    traj = jax.tree.map(np.asarray, out)
+    check_finite(traj, context)  # loud: a NaN or inf never leaves the engine
+    return RunOutput(traj, t.compile_time_s, t.run_time_s, decisions, t.compiled_now)
 
 
 def _leading(tree) -> int:
@@ -183,6 +188,8 @@ def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
 
     Raises:
       ValidationError: (a ``ValueError``) naming the bad field, before any work.
+      NonFiniteError: (a ``FloatingPointError``) if the trajectory holds a NaN
+        or an infinity, naming the first trial, step and field.
     """
     validate_config(config)
     validate_scenario(scenario)
@@ -193,7 +200,8 @@ def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
         raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), got {h}")
     keys = trial_keys(seed, config.trials)
     args = (keys, scenario, params, jnp.asarray(h))
-    return _run(simulate_batch_jit, args, config, config.trials * config.steps)
+    return _run(simulate_batch_jit, args, config, config.trials * config.steps,
+                f"objective {config.objective}, H = {h}, seed {seed}")
 
 
 def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
@@ -205,6 +213,8 @@ def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
 
     Raises:
       ValidationError: naming the bad field, before any work.
+      NonFiniteError: if the trajectory holds a NaN or an infinity (the grid
+        point, trial, step and field of the first one).
     """
     validate_config(config)
     validate_scenario(scenarios)
@@ -221,7 +231,8 @@ def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
         raise ValidationError("horizons", f"must have the grid's length {G}, got {horizons.shape[0]}")
     keys = trial_keys(seed, config.trials)
     args = (keys, scenarios, params, jnp.asarray(horizons))
-    return _run(simulate_grid_jit, args, config, G * config.trials * config.steps)
+    return _run(simulate_grid_jit, args, config, G * config.trials * config.steps,
+                f"objective {config.objective}, horizons {horizons.tolist()}, seed {seed}")
 
 
 def time_compiled(fn, args, repeats: int, config: Config | None = None):
