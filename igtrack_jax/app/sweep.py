@@ -1,10 +1,12 @@
 """SWEEP_DOC"""
 
 
+import json
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
@@ -16,7 +18,10 @@ from igtrack_jax.app.inputs import (
     check_int,
     check_objective,
 )
-from igtrack_jax.app.formats import write_figure, write_json, write_npz, write_text
+from igtrack_jax.app.checkpoint import Unit, UnitStore
+from igtrack_jax.app.formats import figure_bytes, json_dumps, npz_bytes, write_files
+from igtrack_jax.app.inputs import params_dict
+from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import Config
 
 from igtrack_jax.app.common import (
@@ -76,7 +81,8 @@ def _check_groups(groups) -> list[str]:
 def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int = 200,
           steps: int = 100, seed: int = 0, groups: Sequence[str] = ("I", "III"),
           objective: str = "ig", quiet: bool = False,
-          timing_trials: int | None = None) -> dict[str, Any]:
+          timing_trials: int | None = None, resume: bool = False,
+          overwrite: bool = False) -> dict[str, Any]:
     """The horizon study (paper Figs. 7-8) into ``out_dir``.
 
     Per group: one compiled batched call of all horizons and trials for the
@@ -105,12 +111,22 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
       objective: planning objective (``"ig"`` or ``"kf"``).
       quiet: hide the progress bar.
       timing_trials: trials of each timed run (default ``trials``).
+      resume: reuse the valid saved groups of an interrupted run with the same
+        settings (recompute missing or corrupt ones).
+      overwrite: discard the saved groups of an earlier unfinished run.
+
+    Each finished group (its batched call and its timed runs) is saved in
+    ``out_dir/.units/`` as it completes (:mod:`igtrack_jax.app.checkpoint`); the
+    final files are written together at the end and ``.units/`` is then removed.
 
     Returns:
       The dict written to ``sweep.json``.
 
     Raises:
-      ConfigError: on invalid input (naming the field), before any work.
+      ConfigError: on invalid input (naming the field), before any work; also
+        when ``out_dir`` holds an unfinished run and neither ``resume`` nor
+        ``overwrite`` is set, or when ``resume`` finds different saved settings.
+      NonFiniteError: a run produced a NaN or an infinity (nothing is saved).
     """
     hs = _check_horizons(horizons)
     gs = _check_groups(groups)
@@ -128,49 +144,26 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     results: dict[str, Any] = {}
     errors: dict[str, np.ndarray] = {}
     dtype = None
+    common = {"horizons": hs, "trials": trials, "steps": steps, "seed": seed,
+              "objective": objective, "timing_trials": timing_trials,
+              "planner": _planner_dict(batched_config), "x64": bool(jax.config.jax_enable_x64)}
+    store = UnitStore(out, "sweep", {**common, "groups": gs}, _version(),
+                      resume=resume, overwrite=overwrite)
     with _progress(len(gs) * (1 + G), "sweep", quiet) as bar:
         for g in gs:
             scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
-            bar.set_postfix_str(f"group {g}, all horizons (batched)")
-            res = engine.run_grid(scenarios.stack([scenario] * G), scenarios.stack([params] * G),
-                                  np.asarray(hs), batched_config, seed=seed)
-            err = res.trajectory.error  # (G, N, K)
+            unit_settings = {**common, "group": g, "params": params_dict(params)}
+            unit = store.load(unit_settings)
+            if unit is None:
+                unit = _sweep_group(g, scenario, params, hs, batched_config, objective,
+                                    timing_trials, trials, steps, seed, bar)
+                store.save(unit_settings, unit.arrays, unit.meta)
+            else:
+                bar.update(1 + G)
+            err = unit.arrays["error"]  # (G, N, K)
             dtype = dtype or _dtype_name(err)
             errors[g] = err
-            bar.update(1)
-            rmse = metrics.rmse_per_step(err)  # (G, K)
-            rows = []
-            diffs = []
-            for i, h in enumerate(hs):
-                bar.set_postfix_str(f"group {g}, timing H={h}")
-                timed = engine.run(scenario, params,
-                                   Config(objective=objective, max_horizon=h,
-                                          trials=timing_trials, steps=steps), seed=seed)
-                separate = None
-                if timing_trials == trials:
-                    diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
-                    separate = _ci(metrics.per_trial_error(timed.trajectory.error))
-                rows.append({
-                    "separate_run_avg_tracking_error_m": separate,
-                    "horizon": h,
-                    "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
-                    "final_rmse_m": float(rmse[i, -1]),
-                    "rmse_per_step_m": rmse[i].tolist(),
-                    "decision_time_s": timed.decision_time_s,
-                    "compile_time_s": timed.compile_time_s,
-                    "run_time_s": timed.run_time_s,
-                    "timing_trials": timing_trials,
-                })
-                bar.update(1)
-            results[g] = {
-                "group": g,
-                "motion": scenarios.GROUPS[g].motion,
-                "batched": {"max_horizon": h_max, "compile_time_s": res.compile_time_s,
-                            "run_time_s": res.run_time_s, "decisions": res.decisions,
-                            "decision_time_s": res.decision_time_s},
-                "horizons": rows,
-                "batched_vs_separate_max_abs_error_diff_m": max(diffs) if diffs else None,
-            }
+            results[g] = unit.meta
 
     notes = [
         "H = 1 is degenerate (docs/theory.md): the first predicted offset depends on "
@@ -199,6 +192,7 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     }
 
     dt = float(scenarios.group_params(gs[0]).dt)
+    contents = {}  # every final file serialised first, renamed into place as one set
     for g in gs:
         rows = results[g]["horizons"]
         fig = plots.sweep_figure(
@@ -212,13 +206,71 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
                   "effect of the planning horizon",
         )
-        write_figure(out / f"sweep_{g}.png", fig)
-    write_npz(out / "sweep_errors.npz", horizons=np.asarray(hs),
-              **{f"error_{g}": e for g, e in errors.items()})
-    write_text(out / "sweep.md", _sweep_markdown(result))
+        contents[out / f"sweep_{g}.png"] = figure_bytes(fig, "png")
+    contents[out / "sweep_errors.npz"] = npz_bytes(
+        horizons=np.asarray(hs), **{f"error_{g}": e for g, e in errors.items()})
+    contents[out / "sweep.md"] = _sweep_markdown(result)
     result["wall_time_s"] = time.perf_counter() - t_start
-    write_json(out / "sweep.json", result)
+    contents[out / "sweep.json"] = json_dumps(result)
+    write_files(contents)
+    store.finish()
     return result
+
+
+def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str,
+                 timing_trials: int, trials: int, steps: int, seed: int, bar) -> Unit:
+    """One group of the sweep as a saved unit: the batched call over all horizons
+    (arrays: ``error`` (G, N, K)) and one timed run per horizon (meta: the group's
+    JSON)."""
+    G = len(hs)
+    bar.set_postfix_str(f"group {g}, all horizons (batched)")
+    try:
+        res = engine.run_grid(scenarios.stack([scenario] * G), scenarios.stack([params] * G),
+                              np.asarray(hs), batched_config, seed=seed)
+    except NonFiniteError as e:
+        raise NonFiniteError(e.where, f"sweep group {g}, objective {objective}, horizon "
+                                      f"{hs[e.where.grid]} (batched call)") from None
+    err = res.trajectory.error  # (G, N, K)
+    bar.update(1)
+    rmse = metrics.rmse_per_step(err)  # (G, K)
+    rows = []
+    diffs = []
+    for i, h in enumerate(hs):
+        bar.set_postfix_str(f"group {g}, timing H={h}")
+        try:
+            timed = engine.run(scenario, params,
+                               Config(objective=objective, max_horizon=h,
+                                      trials=timing_trials, steps=steps), seed=seed)
+        except NonFiniteError as e:
+            raise NonFiniteError(e.where, f"sweep group {g}, objective {objective}, "
+                                          f"H = {h} (timed run)") from None
+        separate = None
+        if timing_trials == trials:
+            diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
+            separate = _ci(metrics.per_trial_error(timed.trajectory.error))
+        rows.append({
+            "separate_run_avg_tracking_error_m": separate,
+            "horizon": h,
+            "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
+            "final_rmse_m": float(rmse[i, -1]),
+            "rmse_per_step_m": rmse[i].tolist(),
+            "decision_time_s": timed.decision_time_s,
+            "compile_time_s": timed.compile_time_s,
+            "run_time_s": timed.run_time_s,
+            "timing_trials": timing_trials,
+        })
+        bar.update(1)
+    meta = {
+        "group": g,
+        "motion": scenarios.GROUPS[g].motion,
+        "batched": {"max_horizon": max(hs), "compile_time_s": res.compile_time_s,
+                    "run_time_s": res.run_time_s, "decisions": res.decisions,
+                    "decision_time_s": res.decision_time_s},
+        "horizons": rows,
+        "batched_vs_separate_max_abs_error_diff_m": max(diffs) if diffs else None,
+    }
+    # through JSON now, so a fresh group and a loaded one are equal
+    return Unit({"error": err}, json.loads(json_dumps(meta)))
 
 
 def _sweep_markdown(result: dict[str, Any]) -> str:

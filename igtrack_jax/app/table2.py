@@ -1,10 +1,12 @@
 """TABLE2_DOC"""
 
 
+import json
 import time
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
@@ -12,7 +14,10 @@ from igtrack_jax.app import plots
 from igtrack_jax.app.inputs import (
     check_horizon,
 )
-from igtrack_jax.app.formats import write_figure, write_json, write_npz, write_text
+from igtrack_jax.app.checkpoint import Unit, UnitStore
+from igtrack_jax.app.formats import figure_bytes, json_dumps, npz_bytes, write_files
+from igtrack_jax.app.inputs import params_dict
+from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import Config
 
 from igtrack_jax.app.common import (
@@ -41,7 +46,8 @@ from igtrack_jax.app.common import (
 
 
 def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
-           horizon: int = 6, quiet: bool = False) -> dict[str, Any]:
+           horizon: int = 6, quiet: bool = False, resume: bool = False,
+           overwrite: bool = False) -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
     Runs the four groups x ``ig``/``kf`` (eight compiled batched runs of
@@ -62,18 +68,28 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     * ``trajectories_rectilinear.png``, ``trajectories_circular.png`` (Figs. 1, 4),
       ``rmse_per_step.png`` (Figs. 2a-6a), ``decision_time.png`` (the b panels).
 
+    Each finished cell is saved in ``out_dir/.units/`` as it completes
+    (:mod:`igtrack_jax.app.checkpoint`); the final files are written together
+    at the end (one atomic set) and ``.units/`` is then removed.
+
     Args:
       out_dir: output directory.
       trials, steps: Monte Carlo trials ``N`` and closed-loop steps ``K`` (>= 1).
       seed: integer seed of the trial keys.
       horizon: planning horizon ``H`` (>= 1).
       quiet: hide the progress bar (it is hidden anyway when stderr is no terminal).
+      resume: reuse the valid saved cells of an interrupted run with the same
+        settings (recompute missing or corrupt ones).
+      overwrite: discard the saved cells of an earlier unfinished run.
 
     Returns:
       The dict written to ``table2.json``.
 
     Raises:
-      ConfigError: on invalid input (naming the field), before any work.
+      ConfigError: on invalid input (naming the field), before any work; also
+        when ``out_dir`` holds an unfinished run and neither ``resume`` nor
+        ``overwrite`` is set, or when ``resume`` finds different saved settings.
+      NonFiniteError: a cell produced a NaN or an infinity (nothing is saved).
     """
     trials, steps, seed = _check_common(trials, steps, seed)
     horizon = check_horizon(horizon)
@@ -84,38 +100,29 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     t_start = time.perf_counter()
 
     cells: dict[str, dict[str, Any]] = {g: {} for g in groups}
-    trajs: dict[tuple[str, str], Any] = {}
+    trajs: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     dtype = None
     base = Config(max_horizon=horizon, trials=trials, steps=steps)
+    common = {"trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
+              "planner": _planner_dict(base), "x64": bool(jax.config.jax_enable_x64)}
+    store = UnitStore(out, "table2", {**common, "groups": groups,
+                                      "objectives": list(TABLE2_OBJECTIVES)},
+                      _version(), resume=resume, overwrite=overwrite)
     with _progress(len(groups) * len(TABLE2_OBJECTIVES), "table2", quiet) as bar:
         for g in groups:
             scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
             for obj in TABLE2_OBJECTIVES:
                 bar.set_postfix_str(f"group {g} {obj}")
-                config = base.replace(objective=obj)
-                res = engine.run(scenario, params, config, seed=seed)
-                traj = res.trajectory
-                dtype = dtype or _dtype_name(traj.error)
-                latency = _single_decision_latency(traj, steps // 2, params, config, horizon)
-                pg = paper[g]
-                cells[g][obj] = {
-                    "group": g,
-                    "motion": scenarios.GROUPS[g].motion,
-                    "objective": obj,
-                    "avg_tracking_error_m": _ci(metrics.per_trial_error(traj.error)),
-                    "rmse_per_step_m": metrics.rmse_per_step(traj.error).tolist(),
-                    "final_rmse_m": float(metrics.rmse_per_step(traj.error)[-1]),
-                    "decision_time_s": res.decision_time_s,
-                    "single_decision_latency_s": latency,
-                    "compile_time_s": res.compile_time_s,
-                    "run_time_s": res.run_time_s,
-                    "decisions": res.decisions,
-                    "paper": {
-                        "avg_tracking_error_m": _summary(pg["avg_tracking_error_m"][obj]),
-                        "decision_time_s": _summary(pg["decision_time_s"][obj]),
-                    },
-                }
-                trajs[(g, obj)] = traj
+                unit_settings = {**common, "group": g, "objective": obj,
+                                 "params": params_dict(params)}
+                unit = store.load(unit_settings)
+                if unit is None:
+                    unit = _table2_cell(g, obj, scenario, params, base, seed, horizon,
+                                        paper[g])
+                    store.save(unit_settings, unit.arrays, unit.meta)
+                cells[g][obj] = unit.meta
+                trajs[(g, obj)] = unit.arrays
+                dtype = dtype or _dtype_name(unit.arrays["error"])
                 bar.update(1)
 
     ratios = {}
@@ -151,36 +158,76 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     }
 
     dt = float(scenarios.group_params("I").dt)
-    _write_table2_figures(out, trajs, cells, dt)
-    write_npz(out / "table2_errors.npz",
-              **{f"error_{g}_{o}": t.error for (g, o), t in trajs.items()})
-    write_text(out / "table2.md", _table2_markdown(result))
+    # Every final file is serialised first and renamed into place as one set.
+    contents = _table2_figures(out, trajs, cells, dt)
+    contents[out / "table2_errors.npz"] = npz_bytes(
+        **{f"error_{g}_{o}": t["error"] for (g, o), t in trajs.items()})
+    contents[out / "table2.md"] = _table2_markdown(result)
     result["wall_time_s"] = time.perf_counter() - t_start
-    write_json(out / "table2.json", result)
+    contents[out / "table2.json"] = json_dumps(result)
+    write_files(contents)
+    store.finish()
     return result
 
 
-def _paths(traj) -> dict[str, np.ndarray]:
+def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int,
+                 pg) -> Unit:
+    """One cell: the batched run and the single-decision latency, as a saved unit
+    (arrays: ``error`` (N, K) and trial :data:`FIGURE_TRIAL`'s ``uav``, ``truth``,
+    ``estimate`` (K, 4); meta: the cell's JSON)."""
+    config = base.replace(objective=obj)
+    try:
+        res = engine.run(scenario, params, config, seed=seed)
+    except NonFiniteError as err:
+        raise NonFiniteError(err.where, f"table2 cell group {g}, objective {obj}, "
+                                        f"H = {horizon}") from None
+    traj = res.trajectory
+    latency = _single_decision_latency(traj, base.steps // 2, params, config, horizon)
+    meta = {
+        "group": g,
+        "motion": scenarios.GROUPS[g].motion,
+        "objective": obj,
+        "avg_tracking_error_m": _ci(metrics.per_trial_error(traj.error)),
+        "rmse_per_step_m": metrics.rmse_per_step(traj.error).tolist(),
+        "final_rmse_m": float(metrics.rmse_per_step(traj.error)[-1]),
+        "decision_time_s": res.decision_time_s,
+        "single_decision_latency_s": latency,
+        "compile_time_s": res.compile_time_s,
+        "run_time_s": res.run_time_s,
+        "decisions": res.decisions,
+        "paper": {
+            "avg_tracking_error_m": _summary(pg["avg_tracking_error_m"][obj]),
+            "decision_time_s": _summary(pg["decision_time_s"][obj]),
+        },
+    }
+    # the meta goes through JSON now, so a fresh cell and a loaded one are equal
+    meta = json.loads(json_dumps(meta))
     n = FIGURE_TRIAL
-    return {"uav": traj.uav[n], "truth": traj.truth[n], "estimate": traj.estimate[n]}
+    arrays = {"error": traj.error, "uav": traj.uav[n], "truth": traj.truth[n],
+              "estimate": traj.estimate[n]}
+    return Unit(arrays, meta)
 
 
-def _write_table2_figures(out: Path, trajs, cells, dt: float) -> None:
+def _table2_figures(out: Path, trajs, cells, dt: float) -> dict[Path, bytes]:
+    contents = {}
     for name, g in (("rectilinear", "I"), ("circular", "III")):
         fig = plots.trajectory_figure(
-            {o: _paths(trajs[(g, o)]) for o in TABLE2_OBJECTIVES},
+            {o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate")}
+             for o in TABLE2_OBJECTIVES},
             title=f"Group {g} ({name} target), trial {FIGURE_TRIAL}",
         )
-        write_figure(out / f"trajectories_{name}.png", fig)
+        contents[out / f"trajectories_{name}.png"] = figure_bytes(fig, "png")
     rmse = {g: {o: np.asarray(cells[g][o]["rmse_per_step_m"]) for o in TABLE2_OBJECTIVES}
             for g in cells}
     titles = {g: f"Group {g} ({scenarios.GROUPS[g].motion})" for g in cells}
-    write_figure(out / "rmse_per_step.png", plots.rmse_figure(rmse, dt=dt, titles=titles))
+    contents[out / "rmse_per_step.png"] = figure_bytes(
+        plots.rmse_figure(rmse, dt=dt, titles=titles), "png")
     times = {g: {o: {"amortised": c["decision_time_s"],
                      "latency": c["single_decision_latency_s"]["median_s"],
                      "paper": c["paper"]["decision_time_s"]["mean"]}
                  for o, c in cells[g].items()} for g in cells}
-    write_figure(out / "decision_time.png", plots.decision_time_figure(times))
+    contents[out / "decision_time.png"] = figure_bytes(plots.decision_time_figure(times), "png")
+    return contents
 
 
 def _table2_markdown(result: dict[str, Any]) -> str:
