@@ -155,10 +155,13 @@ def _show(value: Any) -> str:
         return "null"
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) > 0:
-        text = np.array2string(np.asarray(value), threshold=6, precision=6)
-    else:
-        text = repr(value.item() if hasattr(value, "item") and np.ndim(value) == 0 else value)
+    try:
+        if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) > 0:
+            text = np.array2string(np.asarray(value), threshold=6, precision=6)
+        else:
+            text = repr(value.item() if hasattr(value, "item") and np.ndim(value) == 0 else value)
+    except (ValueError, RecursionError):  # a huge integer, a deeply nested list
+        text = f"<{type(value).__name__}>"
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -195,7 +198,10 @@ def check_seed(value: Any, field: str = "seed") -> int:
 def check_number(value: Any, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValidationError(field, f"must be a number, got {_show(value)}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond the float range (JSON/TOML allow them)
+        raise ValidationError(field, f"must be finite, got {_show(value)}") from None
     if not math.isfinite(x):
         raise ValidationError(field, f"must be finite, got {_show(value)}")
     return x

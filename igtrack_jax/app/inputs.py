@@ -75,6 +75,7 @@ __all__ = [
     "check_group",
     "check_horizon",
     "check_int",
+    "check_memory",
     "check_number",
     "check_objective",
     "check_params",
@@ -249,23 +250,42 @@ def params_dict(params: Params) -> dict[str, float]:
 # --------------------------------------------------------------------------- files
 
 
-def read_text(path: str | Path, field: str | None = None) -> str:
-    """The text of a file (``"-"`` reads standard input); unreadable -> ConfigError."""
+#: Largest input file (plan JSON, run TOML, standard input) read, in bytes.
+MAX_INPUT_BYTES = 16 * 2**20
+
+
+def read_text(path: str | Path, field: str | None = None, *,
+              limit: int = MAX_INPUT_BYTES) -> str:
+    """The UTF-8 text of a file (``"-"`` reads standard input), at most ``limit`` bytes.
+
+    Raises:
+      ConfigError: naming the file (``<stdin>`` for ``"-"``) if it is missing, a
+        directory, unreadable, larger than ``limit`` or not UTF-8.
+    """
     import sys
 
-    if str(path) == "-":
-        return sys.stdin.read()
-    name = field or str(path)
+    name = field or ("<stdin>" if str(path) == "-" else str(path))
     try:
-        return Path(path).read_text(encoding="utf-8")
+        if str(path) == "-":
+            stream = getattr(sys.stdin, "buffer", sys.stdin)
+            data = stream.read(limit + 1)
+        else:
+            with open(path, "rb") as fh:
+                data = fh.read(limit + 1)
     except FileNotFoundError:
         raise ConfigError(name, "no such file") from None
     except IsADirectoryError:
         raise ConfigError(name, "is a directory, expected a file") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(name, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
         raise ConfigError(name, f"cannot read: {e.strerror or e}") from None
+    if len(data) > limit:
+        raise ConfigError(name, f"is larger than the input limit of {limit} bytes")
+    if isinstance(data, str):  # a text stream without a buffer (tests)
+        return data
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(name, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
 
 
 def _source_name(source: str | Path) -> str:
@@ -327,6 +347,19 @@ def parse_plan_problem(obj: Any, prefix: str = "") -> PlanProblem:
     return PlanProblem(objective, horizon, uav, mean, cov, params, warm)
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _no_duplicate_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
 def parse_plan_input(text: str, source: str | Path = "-") -> list[PlanProblem]:
     """Parse ``igtrack plan`` input: one problem, or ``{"problems": [...]}``.
 
@@ -339,9 +372,15 @@ def parse_plan_input(text: str, source: str | Path = "-") -> list[PlanProblem]:
     """
     name = _source_name(source)
     try:
-        obj = json.loads(text)
+        obj = json.loads(text, object_pairs_hook=_no_duplicate_keys)
     except json.JSONDecodeError as e:
         raise ConfigError(name, f"invalid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+    except _DuplicateKey as e:
+        raise ConfigError(name, f"invalid JSON: key {e.args[0]!r} appears twice in one object") from None
+    except RecursionError:
+        raise ConfigError(name, "invalid JSON: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer with more digits than Python converts
+        raise ConfigError(name, f"invalid JSON: {' '.join(str(e).split())[:120]}") from None
     if not isinstance(obj, dict):
         raise ConfigError(name, f"must hold a JSON object (one problem or "
                                 f'{{"problems": [...]}}), got {type(obj).__name__}')
@@ -428,6 +467,10 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(name, f"invalid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(name, "invalid TOML: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer with more digits than Python converts
+        raise ConfigError(name, f"invalid TOML: {' '.join(str(e).split())[:120]}") from None
     out: dict[str, Any] = {}
     for key, value in data.items():
         if key not in RUN_KEYS:
@@ -516,4 +559,69 @@ def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
         except OSError as err:
             raise ConfigError(field, f"cannot create directory {str(path)!r}: "
                                      f"{err.strerror or err}") from None
+        # permission bits do not stop root, and a read-only file system shows no
+        # bits at all: try to create (and at once remove) a file there
+        import tempfile
+
+        try:
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        except OSError as err:
+            raise ConfigError(field, f"cannot write in {str(path)!r}: "
+                                     f"{err.strerror or err}") from None
     return path
+
+
+# --------------------------------------------------------------------------- memory
+
+#: Floats per trial and step of a trajectory's per-step arrays: truth 4, estimate 4,
+#: estimate_cov 16, uav 4, actions 2, measurements 2, error 1, plan_value 1.
+STEP_FLOATS = 4 + 4 + 16 + 4 + 2 + 2 + 1 + 1
+
+
+def available_memory_bytes() -> int | None:
+    """Memory available to a new allocation [bytes]: ``MemAvailable`` of
+    ``/proc/meminfo`` where there is one, else ``os.sysconf``'s available physical
+    pages; ``None`` if neither is known."""
+    import os
+
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
+def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials",
+                 available: int | None = None) -> int:
+    """Refuse sizes whose per-step arrays cannot fit in memory.
+
+    The estimate is ``grid * trials * steps * STEP_FLOATS * 8`` bytes (float64),
+    a lower bound of what the run holds at once (the output arrays alone).
+
+    Returns:
+      The estimate [bytes].
+
+    Raises:
+      ConfigError: naming ``field`` when the estimate exceeds ``available``
+        (default :func:`available_memory_bytes`).
+    """
+    need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
+    avail = available_memory_bytes() if available is None else available
+    if avail is not None and need > avail:
+        size = f"{grid} x {trials} x {steps}" if grid != 1 else f"{trials} x {steps}"
+        dims = "G*N*K" if grid != 1 else "N*K"
+        raise ConfigError(field, f"{size} trial-steps need an estimated {_gib(need)} for the "
+                                 f"per-step arrays ({dims}*{STEP_FLOATS}*8 bytes), more than "
+                                 f"the {_gib(avail)} of memory available")
+    return need
