@@ -10,7 +10,9 @@ Subcommands::
 
 Every subcommand exits 0 on success and 2, with one line
 ``igtrack: error: <field>: <message>`` on standard error, on invalid input (bad
-flags included). All input is turned into values (:mod:`igtrack_jax.app.inputs`, which applies
+flags included); 3 when a non-finite number appeared in a run (the line names
+the configuration, the trial, the step and the field); 130 / 143 after SIGINT /
+SIGTERM (one line: what was saved, how to resume; ``docs/reliability.md``). All input is turned into values (:mod:`igtrack_jax.app.inputs`, which applies
 the core's rules) before any computation or file write; files are written
 atomically (:mod:`igtrack_jax.app.formats`).
 The entry point enables float64 (``jax_enable_x64``) before computing anything;
@@ -30,7 +32,9 @@ import numpy as np
 
 from igtrack_jax.app import formats
 from igtrack_jax.app import inputs
+from igtrack_jax.app import signals
 from igtrack_jax.app.inputs import ConfigError
+from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS, PAPER_TRIALS
 from igtrack_jax.planner import solve_problems
 
@@ -129,6 +133,10 @@ def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
         p.add_argument("--horizon", metavar="H")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--out", metavar="DIR", required=True)
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the finished units saved in DIR by an interrupted run")
+    p.add_argument("--overwrite", action="store_true",
+                   help="discard the units saved in DIR by an unfinished run")
 
 
 def _int_flag(text: str | None, field: str, default: int | None = None, **bounds) -> int | None:
@@ -169,7 +177,7 @@ def cmd_plan(args, t_start: float) -> int:
         bad = [i for i, r in enumerate(output["results"]) if not np.isfinite(r["value"])
                or not np.all(np.isfinite(r["actions"]))]
         _fail(f"plan: non-finite result for problem(s) {bad}")
-        return 1
+        return 3
     sys.stdout.write(text)
     sys.stdout.flush()
     return 0
@@ -191,10 +199,16 @@ def cmd_run(args, t_start: float) -> int:
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
     flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
+    inputs.check_memory(settings.trials, settings.steps)
     out_dir = prepare_out_dir(args.out)
 
-    result = engine.run(group_scenario(settings.group), settings.model_params(),
-                        settings.config(), seed=settings.seed)
+    try:
+        result = engine.run(group_scenario(settings.group), settings.model_params(),
+                            settings.config(), seed=settings.seed)
+    except NonFiniteError as e:
+        raise NonFiniteError(e.where, f"run (group {settings.group}, objective "
+                                      f"{settings.objective}, H = {settings.horizon}, "
+                                      f"seed {settings.seed})") from None
     # Serialise everything in memory before the first byte hits the disk.
     files = formats.run_files(out_dir, result, settings.to_dict(), __version__,
                               wall_time_s=time.perf_counter() - t_start)
@@ -235,12 +249,15 @@ def _lazy(module: str, command: str):
 def cmd_table2(args, t_start: float) -> int:
     """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
+    _resume_flags(args)
+    inputs.check_memory(counts["trials"], counts["steps"])
     study = _lazy("table2", "table2")
     if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
     study.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
-                       seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet)
+                       seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet,
+                       resume=args.resume, overwrite=args.overwrite)
     _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
@@ -251,15 +268,23 @@ def cmd_sweep(args, t_start: float) -> int:
     counts = _count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(args.groups, "groups")
     objective = inputs.check_objective(args.objective, "objective")
+    _resume_flags(args)
+    inputs.check_memory(counts["trials"], counts["steps"], grid=len(horizons))
     study = _lazy("sweep", "sweep")
     if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
     study.sweep(out_dir, horizons=horizons, trials=counts["trials"],
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
-                      objective=objective, quiet=args.quiet)
+                      objective=objective, quiet=args.quiet,
+                      resume=args.resume, overwrite=args.overwrite)
     _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
+
+
+def _resume_flags(args) -> None:
+    if args.resume and args.overwrite:
+        raise ConfigError("resume", "--resume and --overwrite exclude each other")
 
 
 def cmd_bench(args, t_start: float) -> int:
@@ -296,24 +321,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``igtrack`` console script; returns the exit status.
 
     0 on success; 2 with one line ``igtrack: error: <field>: <message>`` on
-    invalid input (argument errors included); 1 when a delegated module is missing
-    or a plan has a non-finite result.
+    invalid input (argument errors included); 3 when a run or a plan produced a
+    non-finite number; 130 / 143 after SIGINT / SIGTERM; 1 when a delegated
+    module is missing.
     """
     t_start = time.perf_counter()
     jax.config.update("jax_enable_x64", True)
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+        args = parser.parse_args(argv)
     except _UsageError as e:
         _fail(str(e))
         return 2
     except SystemExit as e:  # --help, --version
         return int(e.code or 0) if not isinstance(e.code, str) else 2
     try:
-        return args.handler(args, t_start)
+        with signals.interrupts_raise():
+            return args.handler(args, t_start)
     except ConfigError as e:
         _fail(str(e))
         return 2
+    except NonFiniteError as e:
+        _fail(str(e))
+        return 3
+    except (signals.Interrupted, KeyboardInterrupt) as e:
+        from igtrack_jax.app.checkpoint import saved_units
+
+        resumable = args.command in ("table2", "sweep")
+        out = getattr(args, "out", None)
+        print(signals.interrupt_line(PROG, argv, e, out, saved_units(out) if out else 0,
+                                     resumable), file=sys.stderr)
+        return e.status if isinstance(e, signals.Interrupted) else 130
 
 
 if __name__ == "__main__":
