@@ -35,6 +35,7 @@ from igtrack_jax.grid import (
     run_sweep,
     sweep_grid,
 )
+from igtrack_jax.finite import NonFinite, NonFiniteError, check_finite, first_nonfinite
 from igtrack_jax.kalman import FILTERS, Filter, get_filter, register_filter
 from igtrack_jax.metrics import (
     avg_tracking_error,
@@ -78,6 +79,8 @@ __all__ = [
     # grid sweeps, chunked and sharded runs
     "make_grid", "run_sweep", "sweep_grid", "Grid", "SweepResult", "GRID_FIELDS",
     "run_chunked", "ChunkedRun", "SCENARIO_KNOBS", "apply_knobs",
+    # numerical failures
+    "NonFinite", "NonFiniteError", "first_nonfinite", "check_finite",
     # planning
     "plan", "solve_problems", "PlanProblem", "PlanResult", "PlanSolution",
     # types and their rules
