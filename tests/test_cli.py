@@ -41,9 +41,11 @@ from igtrack_jax.scenarios import group_params
 P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
 TINY = ["--trials", "2", "--steps", "3", "--horizon", "2"]
 SUMMARY_KEYS = {"config", "avg_tracking_error_m", "rmse_per_step_m", "decision_time_s",
-                "compile_time_s", "wall_time_s", "version"}
+                "compile_time_s", "wall_time_s", "version", "jax_version", "machine",
+                "planner", "files", "arrays"}
 RESULT_SHAPES = dict(truth=(2, 3, 4), estimate=(2, 3, 4), estimate_cov=(2, 3, 4, 4),
-                     uav=(2, 3, 4), actions=(2, 3, 2), measurements=(2, 3, 2), error=(2, 3))
+                     uav=(2, 3, 4), actions=(2, 3, 2), measurements=(2, 3, 2), error=(2, 3),
+                     plan_value=(2, 3))
 
 
 def problem(**changes):
@@ -185,10 +187,11 @@ def test_subprocess_bad_input_exits_2():
 
 
 def load_run(out_dir: Path):
-    assert sorted(p.name for p in out_dir.iterdir()) == ["results.npz", "summary.json"]
+    assert sorted(p.name for p in out_dir.iterdir()) == ["results.npz", "summary.json",
+                                                          "trials.csv"]
     summary = json.loads((out_dir / "summary.json").read_text())
     with np.load(out_dir / "results.npz") as z:
-        arrays = {k: z[k] for k in z.files}
+        arrays = {k: z[k] for k in z.files if k != "schema"}   # schema: the labels (JSON)
     return summary, arrays
 
 

@@ -3,7 +3,8 @@
 Subcommands::
 
     igtrack plan FILE|-            JSON planning problems in, JSON plans out (stdout)
-    igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz
+    igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz, trials.csv
+    igtrack plot RUN_DIR [--out DIR] [--trial N]       a run's figures (PNG and PDF)
     igtrack table2 [...] --out DIR the paper's Table 2 (igtrack_jax.app.table2)
     igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
     igtrack bench [--quick] --out DIR                  the performance comparison
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
-    for add in (_add_plan, _add_run, _add_table2, _add_sweep, _add_bench):
+    for add in (_add_plan, _add_run, _add_plot, _add_table2, _add_sweep, _add_bench):
         add(sub)
     return parser
 
@@ -96,6 +97,19 @@ def _add_run(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--out", metavar="DIR", required=True)
     p.set_defaults(handler=cmd_run)
+
+
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="draw a run's figures (PNG and PDF)",
+                       description="Draw the figures of a run written by 'igtrack run': "
+                       "RMSE per step with its 95%% band, one trial's trajectory with "
+                       "covariance ellipses, the actions over time, and the position NEES "
+                       "with its chi-square 95%% band; each as PNG and PDF.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
+    p.add_argument("--out", metavar="DIR", help="where to write the figures (default RUN_DIR)")
+    p.add_argument("--trial", metavar="N", help="the trial drawn (default 0)")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(handler=cmd_plot)
 
 
 def _add_table2(sub) -> None:
@@ -184,21 +198,34 @@ def _plural(n: int, word: str) -> str:
 
 
 def cmd_run(args, t_start: float) -> int:
-    """``igtrack run``: resolve the config, run the batch, write summary.json and results.npz."""
+    """``igtrack run``: resolve the config, run the batch, write summary.json,
+    results.npz and trials.csv. On a terminal (and without ``--quiet``) it says
+    on standard error what it is doing, with the elapsed time."""
     from igtrack_jax import __version__, engine, metrics
+    from igtrack_jax.app.runs import compile_run
+    from igtrack_jax.app.status import Status
     from igtrack_jax.scenarios import group_scenario
 
-    file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-    flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
-    settings = inputs.resolve_run(file_values, flags)
-    out_dir = prepare_out_dir(args.out)
-
-    result = engine.run(group_scenario(settings.group), settings.model_params(),
-                        settings.config(), seed=settings.seed)
-    # Serialise everything in memory before the first byte hits the disk.
-    files = formats.run_files(out_dir, result, settings.to_dict(), __version__,
-                              wall_time_s=time.perf_counter() - t_start)
-    formats.write_files(files)
+    status = Status.for_terminal(args.quiet, prefix="igtrack run")
+    with status.phase("resolving the configuration"):
+        file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
+        flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
+        settings = inputs.resolve_run(file_values, flags)
+        out_dir = prepare_out_dir(args.out)
+        scenario, params, config = (group_scenario(settings.group), settings.model_params(),
+                                    settings.config())
+    size = (f"{_plural(settings.trials, 'trial')} x {_plural(settings.steps, 'step')} "
+            f"(group {settings.group}, {settings.objective}, H = {settings.horizon})")
+    if status.enabled:  # compile apart, so that the two phases show separately
+        with status.phase(f"compiling {size}"):
+            compile_run(scenario, params, config, seed=settings.seed)
+    with status.phase(f"running {size}"):
+        result = engine.run(scenario, params, config, seed=settings.seed)
+    with status.phase(f"writing {out_dir}"):
+        # Serialise everything in memory before the first byte hits the disk.
+        files = formats.run_files(out_dir, result, settings.to_dict(), __version__,
+                                  wall_time_s=time.perf_counter() - t_start)
+        formats.write_files(files)
     summary_path, npz_path = out_dir / formats.SUMMARY_FILE, out_dir / formats.RESULTS_FILE
     avg = float(metrics.avg_tracking_error(result.trajectory.error))
     if not args.quiet:
@@ -207,10 +234,38 @@ def cmd_run(args, t_start: float) -> int:
               f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
               f"{_plural(settings.steps, 'step')}, "
               f"seed {settings.seed}")
-        print(f"  wrote {summary_path} and {npz_path}")
+        print(f"  wrote {summary_path}, {npz_path} and {out_dir / formats.TRIALS_FILE}")
         print(f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
               f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
               f"wall {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+# --------------------------------------------------------------------------- plot
+
+
+def cmd_plot(args, t_start: float) -> int:
+    """``igtrack plot RUN_DIR``: read a run (:func:`igtrack_jax.app.runs.load_run`) and
+    write its figures (:func:`igtrack_jax.app.plots.run_figures`) as PNG and PDF."""
+    from igtrack_jax.app.runs import load_run
+
+    run = load_run(args.run_dir)
+    trial = _int_flag(args.trial, "trial", 0, minimum=0, maximum=run.trials - 1)
+    out_dir = prepare_out_dir(args.out if args.out is not None else args.run_dir)
+    from igtrack_jax.app import plots  # matplotlib, only now
+
+    cfg = run.summary.get("config", {})
+    params = cfg.get("params", {})
+    figures = plots.run_figures(run.arrays, dt=run.dt, trial=trial,
+                                objective=str(cfg.get("objective", "")),
+                                group=str(cfg.get("group", "")),
+                                accel_max=params.get("accel_max"), bank_max=params.get("bank_max"))
+    written = []
+    for stem, fig in figures.items():
+        written += plots.save_figure(fig, out_dir / stem)
+    if not args.quiet:
+        print(f"igtrack plot: wrote {', '.join(p.name for p in written)} to {out_dir} "
+              f"in {time.perf_counter() - t_start:.1f} s")
     return 0
 
 

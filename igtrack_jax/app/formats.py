@@ -15,8 +15,10 @@ set; a failure during the renames (practically only a vanishing directory) remov
 the files of the set already renamed that did not exist before.
 
 The output formats live here too: :func:`run_files` (``igtrack run``'s
-``summary.json`` and ``results.npz``) and :func:`plan_output` (``igtrack plan``'s
-JSON). The numerical core never writes files; the application does.
+``summary.json``, ``results.npz`` and ``trials.csv``, with the labels of every array
+in :func:`result_schema`) and :func:`plan_output` (``igtrack plan``'s JSON). The
+numerical core never writes files; the application does. A run is read back, with
+its labels, by :func:`igtrack_jax.app.runs.load_run`.
 """
 
 from __future__ import annotations
@@ -33,7 +35,13 @@ import numpy as np
 __all__ = [
     "SUMMARY_FILE",
     "RESULTS_FILE",
+    "TRIALS_FILE",
     "RESULT_ARRAYS",
+    "SCHEMA_ENTRY",
+    "result_schema",
+    "position_nees",
+    "trials_table",
+    "trials_csv",
     "run_summary",
     "run_files",
     "plan_output",
@@ -199,24 +207,166 @@ def write_figure(path: str | os.PathLike, fig: Any, **savefig_kwargs: Any) -> Pa
 #: ``igtrack run``'s files.
 SUMMARY_FILE = "summary.json"
 RESULTS_FILE = "results.npz"
+TRIALS_FILE = "trials.csv"
 
-#: The arrays of ``results.npz``: :class:`~igtrack_jax.simulate.Trajectory` fields.
-RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
+#: The arrays of ``results.npz``: every :class:`~igtrack_jax.simulate.Trajectory` field.
+RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements",
+                 "error", "plan_value")
+
+#: The ``results.npz`` entry holding :func:`result_schema` as JSON text (a 0-d string array).
+SCHEMA_ENTRY = "schema"
+
+_TARGET = (["x", "y", "vx", "vy"], ["m", "m", "m/s", "m/s"])
+_COV_UNITS = [["m^2", "m^2", "m^2/s", "m^2/s"], ["m^2", "m^2", "m^2/s", "m^2/s"],
+              ["m^2/s", "m^2/s", "m^2/s^2", "m^2/s^2"], ["m^2/s", "m^2/s", "m^2/s^2", "m^2/s^2"]]
+
+#: Unit of ``plan_value`` per built-in objective.
+PLAN_VALUE_UNITS = {"ig": "1/m^4", "kf": "m^2 + m^2/s^2"}
+
+
+def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
+    """The labels of the ``results.npz`` arrays: ``{array: entry}``.
+
+    Each entry has ``dims`` (the dimension names, leading ``trial, step``),
+    ``components`` (``{dim: [names]}`` for each labelled dimension), ``units``
+    (a string for a scalar per step; a list beside the components; for
+    ``estimate_cov`` a 4x4 nested list) and ``description``.
+
+    Args:
+      objective: the run's objective, for the unit of ``plan_value``
+        (:data:`PLAN_VALUE_UNITS`; ``"objective-defined"`` for a registered one).
+
+    Returns:
+      A JSON-able dict, stored as ``summary.json``'s ``arrays`` and as the
+      ``schema`` entry of ``results.npz``.
+    """
+    target, target_units = _TARGET
+    value_unit = PLAN_VALUE_UNITS.get(objective, "objective-defined")
+    return {
+        "truth": dict(dims=["trial", "step", "state"], components={"state": target},
+                      units=target_units, description="true target state at step k"),
+        "estimate": dict(dims=["trial", "step", "state"], components={"state": target},
+                         units=target_units,
+                         description="posterior belief mean after the update at step k"),
+        "estimate_cov": dict(dims=["trial", "step", "state_row", "state_col"],
+                             components={"state_row": target, "state_col": target},
+                             units=_COV_UNITS,
+                             description="posterior belief covariance at step k"),
+        "uav": dict(dims=["trial", "step", "uav_state"],
+                    components={"uav_state": ["x", "y", "v", "theta"]},
+                    units=["m", "m", "m/s", "rad"],
+                    description="UAV state the radar measured from at step k"),
+        "actions": dict(dims=["trial", "step", "action"], components={"action": ["a", "phi"]},
+                        units=["m/s^2", "rad"],
+                        description="action applied at step k (acceleration, bank angle)"),
+        "measurements": dict(dims=["trial", "step", "measurement"],
+                             components={"measurement": ["r_m", "b_m"]}, units=["m", "rad"],
+                             description="slant range and bearing measured at step k"),
+        "error": dict(dims=["trial", "step"], components={}, units="m",
+                      description="tracking error |estimate[:2] - truth[:2]| at step k"),
+        "plan_value": dict(dims=["trial", "step"], components={}, units=value_unit,
+                           description="objective value J of the decision at step k "
+                                       "(ig: sum of det G_i, maximised; kf: sum of tr P_i, "
+                                       "minimised)"),
+    }
+
+
+def position_nees(estimate: np.ndarray, estimate_cov: np.ndarray,
+                  truth: np.ndarray) -> np.ndarray:
+    """Position NEES ``e^T P_pos^-1 e`` per trial and step.
+
+    ``e = estimate[..., :2] - truth[..., :2]`` is the position error and ``P_pos``
+    the 2x2 position block of ``estimate_cov``. For a consistent filter it is
+    chi-square distributed with 2 degrees of freedom (mean 2).
+
+    Args:
+      estimate: posterior means, shape (..., 4).
+      estimate_cov: posterior covariances, shape (..., 4, 4).
+      truth: true states, shape (..., 4).
+
+    Returns:
+      The NEES, shape (...) (dimensionless).
+    """
+    e = np.asarray(estimate)[..., :2] - np.asarray(truth)[..., :2]
+    P = np.asarray(estimate_cov)[..., :2, :2]
+    sol = np.linalg.solve(P, e[..., None])[..., 0]
+    return np.sum(e * sol, axis=-1)
+
+
+def trials_table(arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-trial summary of a run's arrays (the columns of ``trials.csv``).
+
+    Args:
+      arrays: at least ``error`` (N, K), ``estimate``, ``estimate_cov`` and ``truth``.
+
+    Returns:
+      ``{"trial", "mean_error_m", "final_error_m", "mean_position_nees"}``, each (N,).
+    """
+    error = np.asarray(arrays["error"])
+    nees = position_nees(arrays["estimate"], arrays["estimate_cov"], arrays["truth"])
+    return {
+        "trial": np.arange(error.shape[0]),
+        "mean_error_m": error.mean(axis=-1),
+        "final_error_m": error[:, -1],
+        "mean_position_nees": nees.mean(axis=-1),
+    }
+
+
+def trials_csv(arrays: Mapping[str, np.ndarray]) -> str:
+    """``trials.csv``: a header line, then one line per trial of :func:`trials_table`
+    (numbers in ``repr`` precision, so they read back exactly)."""
+    table = trials_table(arrays)
+    lines = [",".join(table)]
+    for i in range(table["trial"].size):
+        lines.append(",".join([str(int(table["trial"][i]))]
+                              + [repr(float(table[c][i])) for c in list(table)[1:]]))
+    return "\n".join(lines) + "\n"
+
+
+def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The full planner settings of a run: the configured values, the resolved
+    Newton iterations, the number of starts and the filter."""
+    from igtrack_jax.objectives import get_objective
+
+    planner = dict(settings.get("planner") or {})
+    configured = planner.get("newton_iterations")
+    objective = settings.get("objective")
+    if configured is None and objective is not None:
+        resolved = get_objective(objective).newton_iterations
+    else:
+        resolved = configured
+    planner.update(
+        newton_iterations_setting=configured,
+        newton_iterations=resolved,
+        starts=1 + len(planner.get("bank_starts", ())),
+        warm_start="the previous plan shifted by one step",
+        filter=settings.get("filter"),
+    )
+    return planner
 
 
 def run_summary(result, settings: Mapping[str, Any], version: str, *,
                 wall_time_s: float) -> dict[str, Any]:
-    """``summary.json`` of a run: ``config`` (the resolved settings),
-    ``avg_tracking_error_m``, ``rmse_per_step_m`` (K,), ``decision_time_s``,
-    ``compile_time_s``, ``wall_time_s``, ``version``.
+    """``summary.json`` of a run.
+
+    Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``,
+    ``rmse_per_step_m`` (K,), ``decision_time_s``, ``compile_time_s``,
+    ``wall_time_s``, ``version``, ``jax_version``, ``machine``
+    (:func:`igtrack_jax.engine.machine_info`), ``planner`` (the full planner
+    settings, resolved), ``files`` and ``arrays`` (:func:`result_schema`).
 
     Args:
       result: an :class:`igtrack_jax.RunOutput`.
       settings: the resolved configuration (a JSON-able mapping).
       version: the package version.
       wall_time_s: the command's wall time so far [s].
+
+    Returns:
+      The JSON-able summary.
     """
-    from igtrack_jax import metrics
+    import jax
+
+    from igtrack_jax import engine, metrics
 
     error = np.asarray(result.trajectory.error)
     return dict(
@@ -227,19 +377,38 @@ def run_summary(result, settings: Mapping[str, Any], version: str, *,
         compile_time_s=float(result.compile_time_s),
         wall_time_s=float(wall_time_s),
         version=version,
+        jax_version=jax.__version__,
+        machine=engine.machine_info(),
+        planner=_planner_settings(settings),
+        files=[SUMMARY_FILE, RESULTS_FILE, TRIALS_FILE],
+        arrays=result_schema(settings.get("objective")),
     )
 
 
 def run_files(out_dir: str | os.PathLike, result, settings: Mapping[str, Any], version: str, *,
               wall_time_s: float) -> dict[Path, bytes | str]:
-    """The serialised files of a run, ``{path: content}`` for :func:`write_files`:
-    ``summary.json`` (:func:`run_summary`) and ``results.npz`` (the arrays
-    :data:`RESULT_ARRAYS`, ``(N, K, ...)``)."""
+    """The serialised files of a run, ``{path: content}`` for :func:`write_files`.
+
+    Args:
+      out_dir: the run directory.
+      result: an :class:`igtrack_jax.RunOutput`.
+      settings: the resolved configuration (a JSON-able mapping).
+      version: the package version.
+      wall_time_s: the command's wall time so far [s].
+
+    Returns:
+      ``summary.json`` (:func:`run_summary`), ``results.npz`` (the arrays
+      :data:`RESULT_ARRAYS`, ``(N, K, ...)``, and the ``schema`` entry) and
+      ``trials.csv`` (:func:`trials_csv`).
+    """
     out = Path(out_dir)
     traj = result.trajectory
     arrays = {name: np.asarray(getattr(traj, name)) for name in RESULT_ARRAYS}
     summary = run_summary(result, settings, version, wall_time_s=wall_time_s)
-    return {out / SUMMARY_FILE: json_dumps(summary), out / RESULTS_FILE: npz_bytes(**arrays)}
+    schema = np.asarray(json_dumps(summary["arrays"], indent=None))
+    return {out / SUMMARY_FILE: json_dumps(summary),
+            out / RESULTS_FILE: npz_bytes(**arrays, **{SCHEMA_ENTRY: schema}),
+            out / TRIALS_FILE: trials_csv(arrays)}
 
 
 def plan_output(problems, solution) -> dict[str, Any]:

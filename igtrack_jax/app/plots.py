@@ -1,31 +1,55 @@
-"""Figures of the paper-reproduction studies (study layer; see :mod:`igtrack_jax.experiments`).
+"""Figures of the studies and of one run (application layer).
 
-Every function takes plain NumPy data and returns a :class:`matplotlib.figure.Figure`
-built with the object-oriented API (no ``pyplot``, so no global figure state and
-no interactive backend: PNG rendering goes through Agg). The caller saves it
-(``io.write_figure``). Sizes and the dpi :data:`DPI` keep each PNG well below 200 kB.
+Every figure function takes plain NumPy data and returns a
+:class:`matplotlib.figure.Figure` built with the object-oriented API (no ``pyplot``,
+so no global figure state and no interactive backend: rendering goes through Agg).
+matplotlib is imported only when this module is. :func:`save_figure` writes a
+figure atomically twice: a PNG at :data:`PRINT_DPI` and a PDF (vector) beside it.
+
+Conventions shared by every figure: panels are lettered (a), (b), ... in reading
+order (:func:`panel_title`); step axes have integer ticks and give the step time
+``T``; times are in engineering units (``EngFormatter(unit="s")``: 120 µs, 1.5 ms);
+one colour per objective (:data:`OBJECTIVE_COLORS`).
+
+Confidence bands: the RMSE band (:func:`rmse_confidence_band`) is a percentile
+bootstrap over the trials (2000 resamples of whole trials, a fixed seed); a
+normal approximation of the mean squared error is available as an option. The
+NEES band is the exact chi-square interval of an N-trial average of a 2-dof NEES
+(:func:`chi2_interval`).
 
 Figures:
 
-* :func:`trajectory_figure` -- one trial's UAV path, true target and estimate,
-  one panel per objective (paper Figs. 1 and 4).
-* :func:`rmse_figure` -- RMSE per step, one panel per group, one line per
-  objective (paper Figs. 2a, 3a, 5a, 6a).
-* :func:`decision_time_figure` -- decision time per step, ours (batched amortised
-  and single warm decision) beside the paper's means, log scale (the b panels).
-* :func:`sweep_figure` -- the horizon study of one group (paper Figs. 7-8).
+* :func:`trajectory_figure` -- one trial's UAV path, true target and estimate, one
+  panel per objective, shared axes, start/end markers, direction arrows and optional
+  covariance ellipses (paper Figs. 1 and 4).
+* :func:`rmse_figure` -- RMSE per step with its confidence band, one panel per
+  group, one line per objective (paper Figs. 2a, 3a, 5a, 6a).
+* :func:`decision_time_figure` -- decision time per step, ours beside the paper's
+  (the b panels).
+* :func:`sweep_figure` -- the horizon study of one group (paper Figs. 7-8), with
+  the degenerate ``H = 1`` drawn apart.
+* :func:`actions_figure`, :func:`nees_figure` and :func:`run_figures` -- the
+  figures of one run (``igtrack plot``).
 """
 
 from __future__ import annotations
 
+import math
+import os
+from pathlib import Path
+from statistics import NormalDist
 from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import FuncFormatter
+from matplotlib.patches import Ellipse, Patch
+from matplotlib.ticker import EngFormatter, FuncFormatter, MaxNLocator
 
-#: Resolution of the PNG files [dots per inch].
+#: Resolution of a figure on screen [dots per inch] (also the default of ``savefig``).
 DPI = 90
+
+#: Resolution of the PNG files written by :func:`save_figure` [dots per inch].
+PRINT_DPI = 200
 
 #: Line colour of each objective (the same in every figure).
 OBJECTIVE_COLORS = {"ig": "tab:blue", "kf": "tab:orange"}
@@ -33,10 +57,59 @@ OBJECTIVE_COLORS = {"ig": "tab:blue", "kf": "tab:orange"}
 #: Display names of the objectives.
 OBJECTIVE_LABELS = {"ig": "IG (sum det FIM)", "kf": "KF (sum tr P)"}
 
+#: Colours of the true target and the estimate.
+TRUTH_COLOR = "k"
+ESTIMATE_COLOR = "tab:red"
+
+#: Default level of the confidence bands.
+CONFIDENCE = 0.95
+
+_LETTERS = "abcdefghijklmnopqrstuvwxyz"
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = PRINT_DPI) -> list[Path]:
+    """Write ``fig`` atomically as a PNG at ``dpi`` and a PDF beside it.
+
+    Args:
+      fig: the figure.
+      path: the destination; its suffix (if any) is replaced by ``.png`` and ``.pdf``.
+      dpi: resolution of the PNG [dots per inch].
+
+    Returns:
+      The two paths written, PNG first.
+    """
+    from igtrack_jax.app.formats import write_figure
+
+    path = Path(path)
+    png, pdf = path.with_suffix(".png"), path.with_suffix(".pdf")
+    write_figure(png, fig, dpi=dpi)
+    write_figure(pdf, fig)
+    return [png, pdf]
+
+
+def panel_title(ax, index: int, text: str = "") -> None:
+    """Title a panel ``(a) text``, ``(b) text``, ... (left-aligned, letter in bold).
+
+    Args:
+      ax: the axes.
+      index: the panel's position in reading order (0 gives ``(a)``).
+      text: the rest of the title.
+    """
+    letter = f"({_LETTERS[index % len(_LETTERS)]})"
+    ax.set_title(rf"$\bf{{{letter}}}$ {text}".rstrip(), loc="left", fontsize=10)
+
 
 def plain_log_axis(axis) -> None:
-    """Plain-number tick labels (``0.6``, ``2``, ``30``) on a logarithmic axis;
-    minor ticks are labelled (2, 3, 5 x 10^n) only when the axis spans few decades."""
+    """Plain-number tick labels (``0.6``, ``2``, ``30``) on a logarithmic axis.
+
+    Minor ticks are labelled (2, 3, 5 x 10^n) only when the axis spans few decades.
+
+    Args:
+      axis: a matplotlib ``Axis`` (``ax.yaxis``).
+    """
 
     def minor(x, _pos):
         lo, hi = sorted(axis.get_view_interval())
@@ -51,6 +124,27 @@ def plain_log_axis(axis) -> None:
     axis.set_minor_formatter(FuncFormatter(minor))
 
 
+def seconds_axis(axis) -> None:
+    """Engineering-unit labels in seconds (``100 µs``, ``2 ms``) on an axis.
+
+    Args:
+      axis: a matplotlib ``Axis``.
+    """
+    axis.set_major_formatter(EngFormatter(unit="s"))
+    axis.set_minor_formatter(FuncFormatter(lambda x, _pos: ""))
+
+
+def step_axis(ax, dt: float) -> None:
+    """An integer step axis labelled with the step time ``T``.
+
+    Args:
+      ax: the axes.
+      dt: the step time ``T`` [s].
+    """
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(f"step k (T = {dt:g} s)")
+
+
 def _label(objective: str) -> str:
     return OBJECTIVE_LABELS.get(objective, objective)
 
@@ -59,74 +153,291 @@ def _color(objective: str, index: int = 0) -> str:
     return OBJECTIVE_COLORS.get(objective, f"C{index + 2}")
 
 
+def _viridis(t: float):
+    from matplotlib import colormaps
+
+    return colormaps["viridis"](t)
+
+
+def _z(confidence: float) -> float:
+    return NormalDist().inv_cdf(0.5 + confidence / 2)
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+#: Bootstrap resamples of :func:`rmse_confidence_band` and their seed (fixed, so a
+#: figure is the same every time it is drawn from the same data).
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+
+
+def rmse_confidence_band(error: np.ndarray, confidence: float = CONFIDENCE, *,
+                         method: str = "bootstrap", resamples: int = BOOTSTRAP_RESAMPLES,
+                         seed: int = BOOTSTRAP_SEED):
+    """RMSE per step and its confidence band.
+
+    ``method="bootstrap"`` (the default, used by every figure): the percentile
+    bootstrap over trials. Each of ``resamples`` resamples draws N trials with
+    replacement (whole trials, so one resample is one multinomial count vector
+    applied to every step) and computes the RMSE of each step; the band is the
+    ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` quantiles of those
+    RMSEs. It stays positive and follows the skew of heavy-tailed errors.
+
+    ``method="normal"``: the normal approximation of the mean squared error,
+    ``MSE +- z std(e^2) / sqrt(N)`` (the lower end clipped at 0), mapped through
+    the square root.
+
+    With one trial the band is the curve itself.
+
+    Args:
+      error: tracking errors, shape (N, K) [m].
+      confidence: the level of the band.
+      method: ``"bootstrap"`` or ``"normal"``.
+      resamples: bootstrap resamples.
+      seed: seed of the bootstrap's generator.
+
+    Returns:
+      ``(rmse, low, high)``, each (K,) [m].
+
+    Raises:
+      ValueError: for an unknown ``method``.
+    """
+    sq = np.asarray(error, dtype=float) ** 2
+    mse = sq.mean(axis=0)
+    n = sq.shape[0]
+    rmse = np.sqrt(mse)
+    if n < 2:
+        return rmse, rmse.copy(), rmse.copy()
+    if method == "normal":
+        half = _z(confidence) * sq.std(axis=0, ddof=1) / math.sqrt(n)
+        return rmse, np.sqrt(np.maximum(mse - half, 0.0)), np.sqrt(mse + half)
+    if method != "bootstrap":
+        raise ValueError(f"method must be 'bootstrap' or 'normal', got {method!r}")
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=int(resamples))  # (B, N)
+    boot = np.sqrt(counts @ sq / n)                                          # (B, K)
+    low, high = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2], axis=0)
+    return rmse, low, high
+
+
+def _chi2_cdf_even(x: float, dof: int) -> float:
+    """CDF of the chi-square distribution with an even number of degrees of
+    freedom: ``1 - exp(-x/2) sum_{j < dof/2} (x/2)^j / j!`` (in log space)."""
+    if x <= 0:
+        return 0.0
+    y = x / 2.0
+    logs = [j * math.log(y) - y - math.lgamma(j + 1) for j in range(dof // 2)]
+    top = max(logs)
+    upper = math.exp(top) * sum(math.exp(v - top) for v in logs)
+    return 1.0 - min(upper, 1.0)
+
+
+def chi2_interval(dof: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The central ``confidence`` interval of a chi-square variable.
+
+    Exact for an even ``dof`` (the closed-form CDF, inverted by bisection); the
+    Wilson-Hilferty approximation for an odd one.
+
+    Args:
+      dof: degrees of freedom (>= 1).
+      confidence: the level of the interval.
+
+    Returns:
+      ``(low, high)``.
+    """
+    lo_p, hi_p = (1 - confidence) / 2, (1 + confidence) / 2
+    if dof % 2:
+        def wh(p):
+            z = NormalDist().inv_cdf(p)
+            return dof * (1 - 2 / (9 * dof) + z * math.sqrt(2 / (9 * dof))) ** 3
+        return max(wh(lo_p), 0.0), wh(hi_p)
+
+    def quantile(p):
+        a, b = 0.0, max(10.0, 4.0 * dof)
+        while _chi2_cdf_even(b, dof) < p:
+            b *= 2
+        for _ in range(200):
+            m = 0.5 * (a + b)
+            if _chi2_cdf_even(m, dof) < p:
+                a = m
+            else:
+                b = m
+        return 0.5 * (a + b)
+
+    return quantile(lo_p), quantile(hi_p)
+
+
+def nees_band(trials: int, dof: int = 2, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The band of an average over ``trials`` independent NEES values of ``dof``
+    degrees of freedom: ``chi2_interval(trials * dof) / trials``.
+
+    Args:
+      trials: number of trials averaged.
+      dof: degrees of freedom of one NEES (2 for a position NEES).
+      confidence: the level of the band.
+
+    Returns:
+      ``(low, high)``.
+    """
+    lo, hi = chi2_interval(trials * dof, confidence)
+    return lo / trials, hi / trials
+
+
+def _ellipse_axes(cov2: np.ndarray, confidence: float):
+    """Full widths, heights and angles [deg] of the ``confidence`` ellipses of
+    2x2 covariances (..., 2, 2)."""
+    scale = math.sqrt(-2.0 * math.log(1.0 - confidence))  # chi-square, 2 dof
+    w, v = np.linalg.eigh(np.asarray(cov2))
+    w = np.maximum(w, 0.0)
+    widths = 2 * scale * np.sqrt(w[..., 1])
+    heights = 2 * scale * np.sqrt(w[..., 0])
+    angles = np.degrees(np.arctan2(v[..., 1, 1], v[..., 0, 1]))
+    return widths, heights, angles
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _arrows(ax, xy: np.ndarray, color: str, count: int = 3) -> None:
+    """Direction arrows at ``count`` evenly spaced points along a path."""
+    k = xy.shape[0]
+    if k < 3:
+        return
+    for i in np.linspace(0, k - 2, count + 2)[1:-1].astype(int):
+        ax.annotate("", xy=xy[i + 1], xytext=xy[i],
+                    arrowprops=dict(arrowstyle="-|>", color=color, lw=1.0,
+                                    mutation_scale=11, shrinkA=0, shrinkB=0))
+
+
 def trajectory_figure(
-    paths: Mapping[str, Mapping[str, np.ndarray]], *, title: str
+    paths: Mapping[str, Mapping[str, np.ndarray]],
+    *,
+    title: str,
+    ellipses_every: int | None = None,
+    confidence: float = CONFIDENCE,
+    ellipse_magnify: float | None = None,
 ) -> Figure:
-    """One trial's trajectories, one panel per objective (paper Figs. 1 and 4).
+    """One trial's trajectories, one panel per entry of ``paths`` (paper Figs. 1 and 4).
+
+    The panels share their axes (equal aspect, metres). Each path has a start
+    marker (circle), an end marker (square) and direction arrows. With
+    ``ellipses_every``, the ``confidence`` ellipse of the estimate's position
+    covariance is drawn every so many steps.
 
     Args:
       paths: ``{objective: {"uav": (K, >=2), "truth": (K, >=2), "estimate": (K, >=2)}}``
-        ground positions ``(x, y)`` [m] in the first two columns.
-      title: figure title (e.g. the group and motion).
+        with ground positions ``(x, y)`` [m] in the first two columns, and
+        ``"estimate_cov"`` (K, 4, 4) when ellipses are drawn.
+      title: the figure title (e.g. the group and motion).
+      ellipses_every: draw an ellipse every this many steps (``None``: none).
+      confidence: the level of the ellipses.
+      ellipse_magnify: scale factor of the ellipses (``None``: to scale, or a
+        power of ten that makes them visible when they would be smaller than
+        1% of the plot; a factor other than 1 is named in the legend).
 
     Returns:
-      A ``Figure`` with ``len(paths)`` equal-aspect panels, axes in metres.
+      A ``Figure`` with ``len(paths)`` panels.
     """
     n = max(len(paths), 1)
-    fig = Figure(figsize=(5.2 * n, 4.8), dpi=DPI, layout="constrained")
-    axes = fig.subplots(1, n, squeeze=False)[0]
-    for ax, (objective, p) in zip(axes, paths.items()):
+    fig = Figure(figsize=(3.6 * n + 0.4, 4.0), dpi=DPI, layout="constrained")
+    axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
+    pts = np.concatenate([np.asarray(p[k])[:, :2] for p in paths.values()
+                          for k in ("uav", "truth", "estimate")]) if paths else np.zeros((1, 2))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = float(max(hi - lo)) or 1.0
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * span * 1.08
+    magnify = ellipse_magnify
+    if ellipses_every and magnify is None:
+        covs = [np.asarray(p["estimate_cov"])[::ellipses_every, :2, :2] for p in paths.values()]
+        w, _, _ = _ellipse_axes(np.concatenate(covs), confidence)
+        median = float(np.median(w)) if w.size else 0.0
+        magnify = 1.0
+        while median > 0 and median * magnify < 0.01 * span:
+            magnify *= 10.0
+    for i, (ax, (objective, p)) in enumerate(zip(axes, paths.items())):
         uav, truth, est = (np.asarray(p[k])[:, :2] for k in ("uav", "truth", "estimate"))
-        ax.plot(uav[:, 0], uav[:, 1], color=_color(objective), lw=1.4, label="UAV")
-        ax.plot(truth[:, 0], truth[:, 1], color="k", lw=1.4, label="true target")
-        ax.plot(est[:, 0], est[:, 1], color="tab:red", lw=0.9, ls="--",
-                marker=".", ms=2.5, label="estimate")
-        ax.plot(uav[0, 0], uav[0, 1], "o", color=_color(objective), ms=6, label="UAV start")
-        ax.plot(truth[0, 0], truth[0, 1], "s", color="k", ms=6, label="target start")
-        ax.set_title(_label(objective))
+        c = _color(objective, i)
+        ax.plot(uav[:, 0], uav[:, 1], color=c, lw=1.3, label="UAV")
+        ax.plot(truth[:, 0], truth[:, 1], color=TRUTH_COLOR, lw=1.3, label="true target")
+        ax.plot(est[:, 0], est[:, 1], color=ESTIMATE_COLOR, lw=0.8, ls="--", label="estimate")
+        for xy, col in ((uav, c), (truth, TRUTH_COLOR)):
+            ax.plot(*xy[0], "o", color=col, ms=5, mec="k", mew=0.5)
+            ax.plot(*xy[-1], "s", color=col, ms=5, mec="k", mew=0.5)
+            _arrows(ax, xy, col)
+        if ellipses_every:
+            cov = np.asarray(p["estimate_cov"])[:, :2, :2]
+            idx = np.arange(0, cov.shape[0], ellipses_every)
+            ws, hs, angs = _ellipse_axes(cov[idx], confidence)
+            for j, (wj, hj, aj) in enumerate(zip(ws, hs, angs)):
+                ax.add_patch(Ellipse(est[idx[j]], wj * magnify, hj * magnify, angle=aj,
+                                     fill=False, ec=ESTIMATE_COLOR, lw=0.7, alpha=0.8,
+                                     label=None if j else
+                                     f"{int(round(100 * confidence))}% ellipse"
+                                     + (f" (x{magnify:g})" if magnify != 1 else "")))
+        ax.plot([], [], "o", color="w", mec="k", ms=5, label="start")
+        ax.plot([], [], "s", color="w", mec="k", ms=5, label="end")
+        panel_title(ax, i, _label(objective))
         ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal", adjustable="datalim")
+        if i == 0:
+            ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="box")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
-    fig.suptitle(title)
+    axes[0].set_xlim(centre[0] - half, centre[0] + half)
+    axes[0].set_ylim(centre[1] - half, centre[1] + half)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center",
+               ncols=min(len(labels), 7 if n > 1 else 3), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=11)
     return fig
 
 
 def rmse_figure(
-    rmse: Mapping[str, Mapping[str, np.ndarray]], *, dt: float, titles: Mapping[str, str] | None = None
+    errors: Mapping[str, Mapping[str, np.ndarray]],
+    *,
+    dt: float,
+    titles: Mapping[str, str] | None = None,
+    confidence: float = CONFIDENCE,
 ) -> Figure:
-    """RMSE per step, a 2x2 panel per group (paper Figs. 2a, 3a, 5a, 6a).
+    """RMSE per step with its confidence band, a panel per group (paper Figs. 2a, 3a, 5a, 6a).
 
     Args:
-      rmse: ``{group: {objective: (K,) RMSE [m]}}`` (up to four groups).
-      dt: time step ``T`` [s] (for the axis label).
+      errors: ``{group: {objective: (N, K) tracking errors [m]}}`` (any number of
+        groups; two columns when more than one).
+      dt: the step time ``T`` [s].
       titles: optional panel title per group.
+      confidence: the level of the band (:func:`rmse_confidence_band`, bootstrap).
 
     Returns:
       A ``Figure``; the RMSE axis is logarithmic (the first steps carry the
-      prior's ~10 m error, the steady state is metres or below).
+      prior's error, the steady state is metres or below).
     """
-    groups = list(rmse)
+    groups = list(errors)
     ncols = 2 if len(groups) > 1 else 1
     nrows = int(np.ceil(len(groups) / ncols)) or 1
-    fig = Figure(figsize=(5.0 * ncols, 3.6 * nrows), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(3.6 * ncols + 0.2, 2.7 * nrows + 0.5), dpi=DPI, layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    for ax, group in zip(axes, groups):
-        for i, (objective, curve) in enumerate(rmse[group].items()):
-            curve = np.asarray(curve)
-            ax.plot(np.arange(curve.size), curve, color=_color(objective, i), lw=1.4,
-                    label=_label(objective))
+    pct = int(round(100 * confidence))
+    for g_i, (ax, group) in enumerate(zip(axes, groups)):
+        for i, (objective, err) in enumerate(errors[group].items()):
+            rmse, low, high = rmse_confidence_band(err, confidence)
+            k = np.arange(rmse.size)
+            c = _color(objective, i)
+            ax.fill_between(k, low, high, color=c, alpha=0.25, lw=0)
+            ax.plot(k, rmse, color=c, lw=1.2, label=_label(objective))
         ax.set_yscale("log")
         plain_log_axis(ax.yaxis)
-        ax.set_title((titles or {}).get(group, f"Group {group}"))
-        ax.set_xlabel(f"step k (T = {dt:g} s)")
+        panel_title(ax, g_i, (titles or {}).get(group, f"Group {group}"))
+        step_axis(ax, dt)
         ax.set_ylabel("position RMSE [m]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+        handles, labels = ax.get_legend_handles_labels()
+        handles.append(Patch(color="0.5", alpha=0.3, lw=0))
+        labels.append(f"{pct}% CI (bootstrap)")
+        ax.legend(handles, labels, fontsize=7)
     for ax in axes[len(groups):]:
         ax.set_visible(False)
-    fig.suptitle("RMSE of tracking per step")
     return fig
 
 
@@ -136,8 +447,8 @@ def decision_time_figure(
     """Decision time per step, ours beside the paper's (the b panels), log scale.
 
     Args:
-      times: ``{group: {objective: {"amortised": s, "latency": s, "paper": s}}}``
-        -- the batched run's time per decision, the median single warm decision
+      times: ``{group: {objective: {"amortised": s, "latency": s, "paper": s}}}``:
+        the batched run's time per decision, the median single warm decision
         and the paper's mean decision time, all in seconds per step.
 
     Returns:
@@ -150,7 +461,7 @@ def decision_time_figure(
                ("paper", "paper (MATLAB fmincon)", "xx", 0.45))
     nbars = len(objectives) * len(sources)
     width = 0.8 / max(nbars, 1)
-    fig = Figure(figsize=(8.0, 4.2), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(7.0, 3.6), dpi=DPI, layout="constrained")
     ax = fig.subplots()
     x = np.arange(len(groups))
     j = 0
@@ -162,12 +473,12 @@ def decision_time_figure(
                    label=f"{objective.upper()}: {name}")
             j += 1
     ax.set_yscale("log")
-    plain_log_axis(ax.yaxis)
+    seconds_axis(ax.yaxis)
     ax.set_xticks(x, [f"Group {g}" for g in groups])
-    ax.set_ylabel("decision time per step [s] (log scale)")
-    ax.set_title("Computation time per decision")
+    ax.set_ylabel("decision time per step (log scale)")
+    panel_title(ax, 0, "Computation time per decision")
     ax.grid(True, axis="y", which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncols=2, loc="upper left", bbox_to_anchor=(0.0, -0.08))
+    fig.legend(fontsize=7, ncols=3, loc="outside lower center", frameon=False)
     return fig
 
 
@@ -181,64 +492,243 @@ def sweep_figure(
     decision_time_s: np.ndarray,
     dt: float,
     title: str,
+    rmse_low: np.ndarray | None = None,
+    rmse_high: np.ndarray | None = None,
 ) -> Figure:
     """The horizon study of one group (paper Figs. 7-8).
+
+    ``H = 1`` is degenerate (a constant objective: the UAV flies straight), so it
+    is drawn apart: a grey dashed RMSE curve, and in the two trend panels a
+    hollow marker not joined to the ``H >= 2`` line; the trend panels are scaled
+    to ``H >= 2`` and an ``H = 1`` value off that scale is written at the edge.
 
     Args:
       horizons: ``(G,)`` planning horizons.
       rmse: ``(G, K)`` RMSE per step [m] for each horizon.
-      avg_error, avg_error_low, avg_error_high: ``(G,)`` average tracking error
-        [m] and its 95% interval.
+      avg_error: ``(G,)`` average tracking error [m].
+      avg_error_low: ``(G,)`` lower end of its 95% interval [m].
+      avg_error_high: ``(G,)`` upper end of its 95% interval [m].
       decision_time_s: ``(G,)`` decision time per step [s].
-      dt: time step ``T`` [s].
-      title: figure title.
+      dt: the step time ``T`` [s].
+      title: the figure title.
+      rmse_low: optional ``(G, K)`` lower end of the RMSE band [m].
+      rmse_high: optional ``(G, K)`` upper end of the RMSE band [m].
 
     Returns:
-      A ``Figure`` with three panels: RMSE per step for each horizon (log
-      scale), average error vs horizon, decision time vs horizon.
+      A ``Figure`` with three panels: (a) RMSE per step for each horizon (log
+      scale), (b) average error against the horizon, (c) decision time against
+      the horizon.
     """
     horizons = np.asarray(horizons)
     rmse = np.asarray(rmse)
-    fig = Figure(figsize=(14.0, 4.2), dpi=DPI, layout="constrained")
+    avg_error = np.asarray(avg_error, dtype=float)
+    low, high = np.asarray(avg_error_low, dtype=float), np.asarray(avg_error_high, dtype=float)
+    times = np.asarray(decision_time_s, dtype=float)
+    degenerate = horizons == 1
+    trend = ~degenerate
+    fig = Figure(figsize=(10.5, 3.5), dpi=DPI, layout="constrained")
     ax_r, ax_e, ax_t = fig.subplots(1, 3)
-    colors = [_viridis(t) for t in np.linspace(0.0, 0.9, len(horizons))]
-    for h, curve, c in zip(horizons, rmse, colors):
-        ax_r.plot(np.arange(curve.size), curve, color=c, lw=1.2, label=f"H = {h}")
+    colors = [_viridis(t) for t in np.linspace(0.0, 0.9, max(int(trend.sum()), 1))]
+    ci = 0
+    for g, (h, curve) in enumerate(zip(horizons, rmse)):
+        k = np.arange(curve.size)
+        if h == 1:
+            c, style, label = "0.45", "--", "H = 1 (degenerate)"
+        else:
+            c, style, label = colors[ci], "-", f"H = {h}"
+            ci += 1
+        if rmse_low is not None and rmse_high is not None:
+            ax_r.fill_between(k, rmse_low[g], rmse_high[g], color=c, alpha=0.12, lw=0)
+        ax_r.plot(k, curve, color=c, lw=1.1, ls=style, label=label)
     ax_r.set_yscale("log")
     plain_log_axis(ax_r.yaxis)
-    ax_r.set_xlabel(f"step k (T = {dt:g} s)")
+    step_axis(ax_r, dt)
     ax_r.set_ylabel("position RMSE [m]")
-    ax_r.set_title("(a) RMSE of tracking")
+    panel_title(ax_r, 0, "RMSE of tracking")
     ax_r.grid(True, which="both", alpha=0.3)
-    ax_r.legend(fontsize=7, ncols=2)
+    ax_r.legend(fontsize=6, ncols=2)
 
-    avg_error = np.asarray(avg_error)
-    yerr = np.vstack([avg_error - np.asarray(avg_error_low),
-                      np.asarray(avg_error_high) - avg_error])
-    ax_e.errorbar(horizons, avg_error, yerr=yerr, fmt="o-", color="tab:blue", capsize=3,
-                  label="mean over trials, 95% CI")
-    ax_e.set_xlabel("planning horizon H [steps]")
+    def trend_panel(ax, y, yerr_lo, yerr_hi, marker, color, label, fmt_value, log):
+        if trend.any():
+            ax.errorbar(horizons[trend], y[trend],
+                        yerr=None if yerr_lo is None else
+                        np.vstack([y[trend] - yerr_lo[trend], yerr_hi[trend] - y[trend]]),
+                        fmt=f"{marker}-", color=color, ms=4, capsize=3, label=label)
+        if degenerate.any():
+            lo_t = (yerr_lo if yerr_lo is not None else y)[trend]
+            hi_t = (yerr_hi if yerr_hi is not None else y)[trend]
+            if trend.any():
+                pad = (hi_t.max() / lo_t.min()) ** 0.1 if log else 0.1 * (hi_t.max() - lo_t.min())
+                ymin, ymax = ((lo_t.min() / pad, hi_t.max() * pad) if log else
+                              (lo_t.min() - pad, hi_t.max() + pad))
+                if ymax == ymin:
+                    ymin, ymax = ymin * 0.9, ymax * 1.1
+                ax.set_ylim(ymin, ymax)
+            else:
+                ymin, ymax = -np.inf, np.inf
+            v = float(y[degenerate][0])
+            if ymin <= v <= ymax:
+                ax.plot([1], [v], marker, mfc="w", mec="0.45", ms=6, ls="none",
+                        label="H = 1 (degenerate)")
+            else:
+                up = v > ymax
+                ax.annotate(f"H = 1 (degenerate): {fmt_value(v)}\n(off scale)",
+                            xy=(1, ymax if up else ymin), xytext=(0.03, 0.88 if up else 0.1),
+                            textcoords="axes fraction", fontsize=7, color="0.3",
+                            arrowprops=dict(arrowstyle="->", color="0.45", lw=0.8))
+        ax.set_xticks(horizons)
+        ax.set_xlabel("planning horizon H [steps]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+
+    trend_panel(ax_e, avg_error, low, high, "o", "tab:blue", "mean over trials, 95% CI",
+                lambda v: f"{v:.3g} m", False)
     ax_e.set_ylabel("average tracking error [m]")
-    ax_e.set_title("average tracking error vs horizon")
-    ax_e.set_xticks(horizons)
-    ax_e.grid(True, alpha=0.3)
-    ax_e.legend(fontsize=8)
+    panel_title(ax_e, 1, "average tracking error")
 
-    ax_t.plot(horizons, np.asarray(decision_time_s), "s-", color="tab:green",
-              label="batched, amortised per decision")
+    eng = EngFormatter(unit="s")
+    trend_panel(ax_t, times, None, None, "s", "tab:green", "batched, amortised per decision",
+                lambda v: eng(v), True)
     ax_t.set_yscale("log")
-    plain_log_axis(ax_t.yaxis)
-    ax_t.set_xlabel("planning horizon H [steps]")
-    ax_t.set_ylabel("decision time per step [s] (log scale)")
-    ax_t.set_title("(b) computation time")
-    ax_t.set_xticks(horizons)
-    ax_t.grid(True, which="both", alpha=0.3)
-    ax_t.legend(fontsize=8)
-    fig.suptitle(title)
+    seconds_axis(ax_t.yaxis)
+    ax_t.set_ylabel("decision time per step (log scale)")
+    panel_title(ax_t, 2, "computation time")
+    fig.suptitle(title, fontsize=11)
     return fig
 
 
-def _viridis(t: float):
-    from matplotlib import colormaps
+def actions_figure(actions: np.ndarray, *, dt: float, trial: int,
+                   accel_max: float | None = None, bank_max: float | None = None,
+                   title: str = "") -> Figure:
+    """The actions over time: acceleration and bank angle.
 
-    return colormaps["viridis"](t)
+    Each panel shows one trial's action, the mean over all trials and the band
+    between their 5th and 95th percentiles; dotted lines mark the action box.
+
+    Args:
+      actions: applied actions, shape (N, K, 2): ``(a [m/s^2], phi [rad])``.
+      dt: the step time ``T`` [s].
+      trial: the trial drawn as a line.
+      accel_max: the acceleration bound [m/s^2] (``None``: not drawn).
+      bank_max: the bank-angle bound [rad] (``None``: not drawn).
+      title: the figure title.
+
+    Returns:
+      A ``Figure`` with two panels, (a) acceleration and (b) bank angle.
+    """
+    actions = np.asarray(actions, dtype=float)
+    k = np.arange(actions.shape[1])
+    fig = Figure(figsize=(7.2, 2.9), dpi=DPI, layout="constrained")
+    axes = fig.subplots(1, 2, sharex=True)
+    specs = (("acceleration a [m/s^2]", accel_max, "acceleration"),
+             ("bank angle phi [rad]", bank_max, "bank angle"))
+    for j, (ax, (ylabel, bound, name)) in enumerate(zip(axes, specs)):
+        x = actions[..., j]
+        p5, p95 = np.percentile(x, [5, 95], axis=0)
+        ax.fill_between(k, p5, p95, color="tab:blue", alpha=0.2, lw=0,
+                        label="5-95% of trials")
+        ax.plot(k, x.mean(axis=0), color="tab:blue", lw=1.0, label="mean of trials")
+        ax.step(k, x[trial], where="post", color="k", lw=1.0, label=f"trial {trial}")
+        if bound is not None:
+            for b in (-bound, bound):
+                ax.axhline(b, color="0.4", ls=":", lw=0.8)
+        step_axis(ax, dt)
+        ax.set_ylabel(ylabel)
+        panel_title(ax, j, name)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, loc="best")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
+                title: str = "") -> Figure:
+    """The position NEES averaged over trials, with its chi-square band.
+
+    For a consistent filter the average of N independent 2-dof NEES values
+    lies, at each step, in ``chi2_interval(2 N) / N`` with probability
+    ``confidence`` (:func:`nees_band`); its expectation is 2.
+
+    Args:
+      nees: position NEES per trial and step, shape (N, K)
+        (:func:`igtrack_jax.app.formats.position_nees`).
+      dt: the step time ``T`` [s].
+      confidence: the level of the band.
+      title: the figure title.
+
+    Returns:
+      A ``Figure`` with one panel (log scale).
+    """
+    nees = np.asarray(nees, dtype=float)
+    n = nees.shape[0]
+    k = np.arange(nees.shape[1])
+    lo, hi = nees_band(n, 2, confidence)
+    inside = float(np.mean((nees.mean(axis=0) >= lo) & (nees.mean(axis=0) <= hi)))
+    fig = Figure(figsize=(4.8, 3.2), dpi=DPI, layout="constrained")
+    ax = fig.subplots()
+    ax.axhspan(lo, hi, color="tab:green", alpha=0.2, lw=0,
+               label=f"{int(round(100 * confidence))}% band, chi-square 2 dof, N = {n}")
+    ax.axhline(2.0, color="tab:green", lw=0.8, ls="--", label="expected value 2")
+    ax.plot(k, nees.mean(axis=0), color="k", lw=1.1,
+            label=f"mean over trials ({100 * inside:.0f}% of steps in band)")
+    ax.set_yscale("log")
+    plain_log_axis(ax.yaxis)
+    step_axis(ax, dt)
+    ax.set_ylabel("position NEES (mean over trials)")
+    panel_title(ax, 0, "filter consistency")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+#: The figures of one run, as written by ``igtrack plot`` (name -> description).
+RUN_FIGURES = {
+    "rmse": "RMSE per step with its 95% confidence band",
+    "trajectory_trial{trial}": "one trial's trajectory with 95% covariance ellipses",
+    "actions": "actions over time: one trial, the mean and the 5-95% band of the trials",
+    "nees": "position NEES averaged over the trials, with its chi-square 95% band",
+}
+
+
+def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
+                objective: str = "", group: str = "", accel_max: float | None = None,
+                bank_max: float | None = None, ellipses_every: int | None = None
+                ) -> dict[str, Figure]:
+    """The figures of one run (``igtrack plot``), by file stem (:data:`RUN_FIGURES`).
+
+    Args:
+      arrays: the run's arrays (``results.npz``): ``error``, ``uav``, ``truth``,
+        ``estimate``, ``estimate_cov``, ``actions``.
+      dt: the step time ``T`` [s].
+      trial: the trial whose trajectory and actions are drawn.
+      objective: the run's objective (colour and label).
+      group: the run's group (titles).
+      accel_max: the acceleration bound [m/s^2] (drawn if given).
+      bank_max: the bank-angle bound [rad] (drawn if given).
+      ellipses_every: steps between covariance ellipses (default ``K // 10``, at least 1).
+
+    Returns:
+      ``{stem: Figure}``.
+    """
+    from igtrack_jax.app.formats import position_nees
+
+    error = np.asarray(arrays["error"])
+    n, k = error.shape
+    name = f"group {group}, " if group else ""
+    what = f"{name}objective {objective.upper() or '?'}, {n} trials x {k} steps"
+    every = ellipses_every or max(k // 10, 1)
+    path = {key: np.asarray(arrays[key])[trial]
+            for key in ("uav", "truth", "estimate", "estimate_cov")}
+    nees = position_nees(arrays["estimate"], arrays["estimate_cov"], arrays["truth"])
+    return {
+        "rmse": rmse_figure({"run": {objective or "run": error}}, dt=dt,
+                            titles={"run": what}),
+        f"trajectory_trial{trial}": trajectory_figure(
+            {objective or "run": path}, title=f"{what}: trial {trial}", ellipses_every=every),
+        "actions": actions_figure(arrays["actions"], dt=dt, trial=trial, accel_max=accel_max,
+                                  bank_max=bank_max, title=what),
+        "nees": nees_figure(nees, dt=dt, title=what),
+    }

@@ -16,7 +16,7 @@ from igtrack_jax.app.inputs import (
     check_int,
     check_objective,
 )
-from igtrack_jax.app.formats import write_figure, write_json, write_npz, write_text
+from igtrack_jax.app.formats import write_json, write_npz, write_text
 from igtrack_jax.params import Config
 
 from igtrack_jax.app.common import (
@@ -93,8 +93,9 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     * ``sweep.md`` -- a table per group;
     * ``sweep_errors.npz`` -- ``horizons`` (G,), ``error_<group>`` (G, N, K) [m]
       from the batched call;
-    * ``sweep_<group>.png`` per group: RMSE per step for each horizon, average
-      error and decision time vs horizon.
+    * ``sweep_<group>.png`` and ``.pdf`` per group: RMSE per step for each
+      horizon (95% bands), average error and decision time vs horizon, with the
+      degenerate ``H = 1`` drawn apart.
 
     Args:
       out_dir: output directory.
@@ -182,7 +183,8 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
         f"run per horizon with max_horizon = H ({timing_trials} trials), compilation "
         "excluded and listed apart.",
     ]
-    files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [f"sweep_{g}.png" for g in gs]
+    files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [
+        f"sweep_{g}.{ext}" for g in gs for ext in ("png", "pdf")]
     result = {
         "study": "sweep",
         "version": _version(),
@@ -201,6 +203,7 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     dt = float(scenarios.group_params(gs[0]).dt)
     for g in gs:
         rows = results[g]["horizons"]
+        bands = [plots.rmse_confidence_band(e, CONFIDENCE) for e in errors[g]]
         fig = plots.sweep_figure(
             horizons=hs,
             rmse=np.asarray([r["rmse_per_step_m"] for r in rows]),
@@ -211,8 +214,10 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
             dt=dt,
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
                   "effect of the planning horizon",
+            rmse_low=np.asarray([b[1] for b in bands]),
+            rmse_high=np.asarray([b[2] for b in bands]),
         )
-        write_figure(out / f"sweep_{g}.png", fig)
+        plots.save_figure(fig, out / f"sweep_{g}")
     write_npz(out / "sweep_errors.npz", horizons=np.asarray(hs),
               **{f"error_{g}": e for g, e in errors.items()})
     write_text(out / "sweep.md", _sweep_markdown(result))
@@ -259,6 +264,6 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
                 f"{_m(e['ci95_high'])}] | {_sep(row)} | {_m(row['final_rmse_m'])} "
                 f"| {_ms(row['decision_time_s'])} | {row['compile_time_s']:.1f} |"
             )
-        lines += ["", f"Figure: `sweep_{g}.png`.", ""]
+        lines += ["", f"Figure: `sweep_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
 

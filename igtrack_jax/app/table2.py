@@ -12,7 +12,7 @@ from igtrack_jax.app import plots
 from igtrack_jax.app.inputs import (
     check_horizon,
 )
-from igtrack_jax.app.formats import write_figure, write_json, write_npz, write_text
+from igtrack_jax.app.formats import write_json, write_npz, write_text
 from igtrack_jax.params import Config
 
 from igtrack_jax.app.common import (
@@ -59,8 +59,9 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     * ``table2.md`` -- the table beside the paper's, with a header (settings,
       machine, dtype) and the IG/KF decision-time ratios;
     * ``table2_errors.npz`` -- ``error_<group>_<objective>`` (N, K) [m];
-    * ``trajectories_rectilinear.png``, ``trajectories_circular.png`` (Figs. 1, 4),
-      ``rmse_per_step.png`` (Figs. 2a-6a), ``decision_time.png`` (the b panels).
+    * ``trajectories_rectilinear``, ``trajectories_circular`` (Figs. 1, 4),
+      ``rmse_per_step`` (Figs. 2a-6a, with 95% bands), ``decision_time`` (the b
+      panels), each as ``.png`` (200 dpi) and ``.pdf``.
 
     Args:
       out_dir: output directory.
@@ -129,9 +130,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
                       / kf["paper"]["decision_time_s"]["mean"]),
         }
 
-    files = ["table2.json", "table2.md", "table2_errors.npz",
-             "trajectories_rectilinear.png", "trajectories_circular.png",
-             "rmse_per_step.png", "decision_time.png"]
+    files = ["table2.json", "table2.md", "table2_errors.npz"] + [
+        f"{stem}.{ext}" for stem in FIGURES for ext in ("png", "pdf")]
     result = {
         "study": "table2",
         "version": _version(),
@@ -160,9 +160,15 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     return result
 
 
+#: The figures of the study (each written as ``.png`` and ``.pdf``).
+FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
+           "decision_time")
+
+
 def _paths(traj) -> dict[str, np.ndarray]:
     n = FIGURE_TRIAL
-    return {"uav": traj.uav[n], "truth": traj.truth[n], "estimate": traj.estimate[n]}
+    return {"uav": traj.uav[n], "truth": traj.truth[n], "estimate": traj.estimate[n],
+            "estimate_cov": traj.estimate_cov[n]}
 
 
 def _write_table2_figures(out: Path, trajs, cells, dt: float) -> None:
@@ -171,16 +177,17 @@ def _write_table2_figures(out: Path, trajs, cells, dt: float) -> None:
             {o: _paths(trajs[(g, o)]) for o in TABLE2_OBJECTIVES},
             title=f"Group {g} ({name} target), trial {FIGURE_TRIAL}",
         )
-        write_figure(out / f"trajectories_{name}.png", fig)
-    rmse = {g: {o: np.asarray(cells[g][o]["rmse_per_step_m"]) for o in TABLE2_OBJECTIVES}
-            for g in cells}
+        plots.save_figure(fig, out / f"trajectories_{name}")
+    errors = {g: {o: np.asarray(trajs[(g, o)].error) for o in TABLE2_OBJECTIVES}
+              for g in cells}
     titles = {g: f"Group {g} ({scenarios.GROUPS[g].motion})" for g in cells}
-    write_figure(out / "rmse_per_step.png", plots.rmse_figure(rmse, dt=dt, titles=titles))
+    plots.save_figure(plots.rmse_figure(errors, dt=dt, titles=titles, confidence=CONFIDENCE),
+                      out / "rmse_per_step")
     times = {g: {o: {"amortised": c["decision_time_s"],
                      "latency": c["single_decision_latency_s"]["median_s"],
                      "paper": c["paper"]["decision_time_s"]["mean"]}
                  for o, c in cells[g].items()} for g in cells}
-    write_figure(out / "decision_time.png", plots.decision_time_figure(times))
+    plots.save_figure(plots.decision_time_figure(times), out / "decision_time")
 
 
 def _table2_markdown(result: dict[str, Any]) -> str:
@@ -229,9 +236,10 @@ def _table2_markdown(result: dict[str, Any]) -> str:
                      f"| {r['paper']:.2f} |")
     lines += [
         "",
-        "Figures: `trajectories_rectilinear.png` (Fig. 1, group I), "
+        "Figures (each as PNG and PDF): `trajectories_rectilinear.png` (Fig. 1, group I), "
         "`trajectories_circular.png` (Fig. 4, group III), `rmse_per_step.png` "
-        "(Figs. 2a, 3a, 5a, 6a), `decision_time.png` (the b panels).",
+        "(Figs. 2a, 3a, 5a, 6a, with 95% confidence bands), `decision_time.png` "
+        "(the b panels).",
         "",
     ]
     return "\n".join(lines)

@@ -1,0 +1,211 @@
+"""Reading a run back: the arrays of ``igtrack run`` with their labels.
+
+:func:`load_run` reads a run directory (``summary.json``, ``results.npz``,
+``trials.csv``) into a :class:`RunData`: the arrays, the schema that names each
+array's dimensions, components and units (:func:`igtrack_jax.app.formats.result_schema`),
+and the summary. :meth:`RunData.to_xarray` turns it into a labelled
+``xarray.Dataset`` when the optional ``xarray`` package is installed
+(``pip install "igtrack_jax[xarray]"``); nothing else here needs it.
+
+Example:
+    >>> run = load_run("out/run")                       # doctest: +SKIP
+    >>> run.arrays["error"].shape                       # doctest: +SKIP
+    (200, 100)
+    >>> run.schema["uav"]["components"]["uav_state"]    # doctest: +SKIP
+    ['x', 'y', 'v', 'theta']
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from igtrack_jax.app import formats
+from igtrack_jax.app.inputs import ConfigError
+
+__all__ = ["RunData", "load_run", "read_trials_csv", "compile_run"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunData:
+    """One run read back from its directory.
+
+    Attributes:
+      directory: the run directory.
+      arrays: ``{name: array}``, the float64 arrays of ``results.npz``
+        (shapes ``(N, K, ...)``; see ``schema`` for their labels).
+      schema: ``{name: {"dims", "components", "units", "description"}}``
+        (:func:`igtrack_jax.app.formats.result_schema`).
+      summary: the parsed ``summary.json``.
+    """
+
+    directory: Path
+    arrays: dict[str, np.ndarray]
+    schema: dict[str, dict[str, Any]]
+    summary: dict[str, Any]
+
+    @property
+    def trials(self) -> int:
+        """Number of trials ``N``."""
+        return int(self.arrays["error"].shape[0])
+
+    @property
+    def steps(self) -> int:
+        """Number of closed-loop steps ``K``."""
+        return int(self.arrays["error"].shape[1])
+
+    @property
+    def dt(self) -> float:
+        """Time step ``T`` [s] of the run (from ``summary.json``; 0.5 if absent)."""
+        return float(self.summary.get("config", {}).get("params", {}).get("dt", 0.5))
+
+    def dims(self, name: str) -> tuple[str, ...]:
+        """The dimension names of array ``name``."""
+        return tuple(self.schema[name]["dims"])
+
+    def to_xarray(self):
+        """The run as a labelled ``xarray.Dataset``.
+
+        One data variable per array with its dimension names; coordinates
+        ``trial``, ``step``, ``time`` [s] (along ``step``) and the component names
+        of each labelled dimension (``state``, ``uav_state``, ``action``, ...).
+        Each variable's ``attrs`` hold ``units`` (a string) and ``description``;
+        per-component units are in ``attrs["component_units"]``. The dataset's
+        ``attrs`` hold ``summary`` (the JSON text of ``summary.json``).
+
+        Returns:
+          An ``xarray.Dataset``.
+
+        Raises:
+          ImportError: if ``xarray`` is not installed.
+        """
+        try:
+            import xarray as xr
+        except ImportError as err:  # an optional extra
+            raise ImportError("RunData.to_xarray needs xarray: "
+                              "pip install 'igtrack_jax[xarray]'") from err
+        coords: dict[str, Any] = {
+            "trial": np.arange(self.trials),
+            "step": np.arange(self.steps),
+            "time": ("step", self.dt * np.arange(self.steps)),
+        }
+        data_vars = {}
+        for name, array in self.arrays.items():
+            entry = self.schema.get(name)
+            if entry is None:
+                continue
+            for dim, labels in entry.get("components", {}).items():
+                coords.setdefault(dim, list(labels))
+            units = entry.get("units", "")
+            attrs = {"description": entry.get("description", "")}
+            if isinstance(units, str):
+                attrs["units"] = units
+            else:
+                attrs["units"] = ", ".join(json.dumps(u) if isinstance(u, list) else u
+                                           for u in units)
+                attrs["component_units"] = json.dumps(units)
+            data_vars[name] = (tuple(entry["dims"]), array, attrs)
+        return xr.Dataset(data_vars, coords=coords,
+                          attrs={"summary": json.dumps(self.summary)})
+
+
+def read_trials_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read ``trials.csv`` into ``{column: (N,) array}`` (``trial`` as integers).
+
+    Args:
+      path: the file.
+
+    Returns:
+      The columns of :func:`igtrack_jax.app.formats.trials_table`.
+    """
+    lines = Path(path).read_text(encoding="utf-8").strip().splitlines()
+    header = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:]]
+    out = {}
+    for j, name in enumerate(header):
+        col = [r[j] for r in rows]
+        out[name] = np.asarray([int(c) for c in col]) if name == "trial" else \
+            np.asarray([float(c) for c in col])
+    return out
+
+
+def load_run(directory: str | os.PathLike) -> RunData:
+    """Read a run directory written by ``igtrack run``.
+
+    The labels come from the ``schema`` entry of ``results.npz``, else from
+    ``summary.json``'s ``arrays``, else (a run written before labels were
+    recorded) from :func:`igtrack_jax.app.formats.result_schema`.
+
+    Args:
+      directory: the run's ``--out`` directory.
+
+    Returns:
+      A :class:`RunData`.
+
+    Raises:
+      ConfigError: (field ``run_dir``) if the directory or its ``results.npz``
+        cannot be read.
+    """
+    d = Path(directory)
+    npz = d / formats.RESULTS_FILE
+    if not npz.is_file():
+        raise ConfigError("run_dir", f"{str(d)!r} holds no {formats.RESULTS_FILE} "
+                                     "(the output directory of igtrack run)")
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
+        raise ConfigError("run_dir", f"cannot read {str(npz)!r}: {err}") from None
+    summary_path = d / formats.SUMMARY_FILE
+    summary: dict[str, Any] = {}
+    if summary_path.is_file():
+        try:
+            summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise ConfigError("run_dir", f"cannot read {str(summary_path)!r}: {err}") from None
+    text = raw.pop(formats.SCHEMA_ENTRY, None)
+    if text is not None:
+        schema = json.loads(str(text))
+    elif "arrays" in summary:
+        schema = summary["arrays"]
+    else:
+        schema = formats.result_schema(summary.get("config", {}).get("objective"))
+    arrays = {k: v for k, v in raw.items()}
+    schema = {k: v for k, v in schema.items() if k in arrays}
+    return RunData(directory=d, arrays=arrays, schema=schema, summary=summary)
+
+
+def compile_run(scenario, params, config, *, seed: int = 0, horizon: int | None = None):
+    """Compile the program that :func:`igtrack_jax.run` will run, without running it.
+
+    It builds the same arguments as :func:`igtrack_jax.engine.run` and compiles
+    them through :func:`igtrack_jax.engine.compiled`, whose cache the following
+    ``run`` call then hits (``RunOutput.compiled_now`` is False), so a status
+    line can show compiling and running apart.
+
+    Args:
+      scenario: the run's :class:`~igtrack_jax.params.Scenario`.
+      params: its :class:`~igtrack_jax.params.Params`.
+      config: its :class:`~igtrack_jax.params.Config`.
+      seed: the seed of the trial keys.
+      horizon: the active horizon (default ``config.max_horizon``).
+
+    Returns:
+      ``(compile_time_s, compiled_now)``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from igtrack_jax import engine
+    from igtrack_jax.simulate import simulate_batch_jit, trial_keys
+
+    h = config.max_horizon if horizon is None else int(horizon)
+    args = (trial_keys(seed, config.trials), scenario, params, jnp.asarray(h))
+    args = jax.tree.map(jnp.asarray, args)
+    _, compile_s, now = engine.compiled(simulate_batch_jit, args, config)
+    return compile_s, now
