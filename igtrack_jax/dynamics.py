@@ -14,8 +14,12 @@ def uav_step_entries(x, y, v, theta, a, phi, params: Params):
     """Eq. (1) on scalar entries; the one place the UAV model is written.
 
     Args:
-      x, y: position [m]; v: speed [m/s]; theta: heading [rad].
-      a: forward acceleration [m/s^2]; phi: bank angle [rad].
+      x: position, first component [m].
+      y: position, second component [m].
+      v: speed [m/s].
+      theta: heading [rad].
+      a: forward acceleration [m/s^2].
+      phi: bank angle [rad].
       params: model parameters (``dt``, ``g``, ``v_min``, ``v_max``).
 
     Returns:

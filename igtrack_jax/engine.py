@@ -253,8 +253,10 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
 
     Args:
       beliefs: a sequence of ``(mean (4,), cov (4, 4), uav_state (4,))``.
-      params, config: the problem's parameters and settings.
-      calls: timed calls; warmup: untimed calls after the first.
+      params: the problem's parameters.
+      config: the problem's static settings.
+      calls: timed calls.
+      warmup: untimed calls after the first.
       horizon: active horizon; default ``config.max_horizon``.
 
     Returns:

@@ -76,7 +76,8 @@ def simulate_trial(
 
     Args:
       key: PRNG key of the trial.
-      scenario, params: the group (traced).
+      scenario: the group's initial conditions and truth motion (traced).
+      params: the group's model parameters (traced).
       horizon: active planning horizon, integer ``1..config.max_horizon`` (traced).
       config: static settings.
     """

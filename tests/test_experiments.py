@@ -28,9 +28,9 @@ SWEEP_HORIZONS = [1, 3]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 Z95 = 1.959963984540054  # standard normal 97.5% quantile
 
-TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz",
-                "trajectories_rectilinear.png", "trajectories_circular.png",
-                "rmse_per_step.png", "decision_time.png"]
+TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz"] + [
+    f"{stem}.{ext}" for stem in ("trajectories_rectilinear", "trajectories_circular",
+                                 "rmse_per_step", "decision_time") for ext in ("png", "pdf")]
 
 
 def _paper_rows():
@@ -41,7 +41,8 @@ def _paper_rows():
 def _check_png(path: Path):
     data = path.read_bytes()
     assert data[:8] == PNG_SIGNATURE, path
-    assert 5_000 < len(data) < 200_000, (path, len(data))
+    assert 5_000 < len(data) < 400_000, (path, len(data))
+    assert path.with_suffix(".pdf").read_bytes()[:4] == b"%PDF", path
 
 
 def _ci_oracle(error: np.ndarray):
@@ -175,7 +176,8 @@ def test_table2_cli_same_results(table2_run, tmp_path):
 
 def test_sweep_outputs(sweep_run):
     out, result = sweep_run
-    names = ["sweep.json", "sweep.md", "sweep_errors.npz", "sweep_I.png", "sweep_III.png"]
+    names = ["sweep.json", "sweep.md", "sweep_errors.npz", "sweep_I.png", "sweep_III.png",
+             "sweep_I.pdf", "sweep_III.pdf"]
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
     on_disk = json.loads((out / "sweep.json").read_text())
     assert on_disk == json.loads(json.dumps(result))

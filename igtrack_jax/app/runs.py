@@ -7,12 +7,12 @@ and the summary. :meth:`RunData.to_xarray` turns it into a labelled
 ``xarray.Dataset`` when the optional ``xarray`` package is installed
 (``pip install "igtrack_jax[xarray]"``); nothing else here needs it.
 
-Example:
-    >>> run = load_run("out/run")                       # doctest: +SKIP
-    >>> run.arrays["error"].shape                       # doctest: +SKIP
-    (200, 100)
-    >>> run.schema["uav"]["components"]["uav_state"]    # doctest: +SKIP
-    ['x', 'y', 'v', 'theta']
+Examples:
+  >>> run = load_run("out/run")                       # doctest: +SKIP
+  >>> run.arrays["error"].shape                       # doctest: +SKIP
+  (200, 100)
+  >>> run.schema["uav"]["units"]                      # doctest: +SKIP
+  ['m', 'm', 'm/s', 'rad']
 """
 
 from __future__ import annotations

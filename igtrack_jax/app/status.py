@@ -7,10 +7,10 @@ nothing when disabled: with ``--quiet``, or when standard error is not a
 terminal (a pipe, a file, a test's captured stream), so logs and scripts see
 no progress output.
 
-Example:
-    >>> status = Status.for_terminal(quiet=False)     # doctest: +SKIP
-    >>> with status.phase("compiling"):               # doctest: +SKIP
-    ...     compile_it()
+Examples:
+  >>> status = Status.for_terminal(quiet=False)     # doctest: +SKIP
+  >>> with status.phase("compiling"):               # doctest: +SKIP
+  ...     compile_it()
 """
 
 from __future__ import annotations

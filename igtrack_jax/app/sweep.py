@@ -100,7 +100,8 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     Args:
       out_dir: output directory.
       horizons: distinct planning horizons (each >= 1), the grid axis.
-      trials, steps: Monte Carlo trials and steps of the accuracy runs (>= 1).
+      trials: Monte Carlo trials of the accuracy runs (>= 1).
+      steps: closed-loop steps of the accuracy runs (>= 1).
       seed: integer seed (the same trial keys at every horizon).
       groups: group names (default ``("I", "III")``: rectilinear and circular).
       objective: planning objective (``"ig"`` or ``"kf"``).

@@ -65,7 +65,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
 
     Args:
       out_dir: output directory.
-      trials, steps: Monte Carlo trials ``N`` and closed-loop steps ``K`` (>= 1).
+      trials: Monte Carlo trials ``N`` (>= 1).
+      steps: closed-loop steps ``K`` (>= 1).
       seed: integer seed of the trial keys.
       horizon: planning horizon ``H`` (>= 1).
       quiet: hide the progress bar (it is hidden anyway when stderr is no terminal).
