@@ -102,9 +102,9 @@ def _add_run(sub) -> None:
 def _add_plot(sub) -> None:
     p = sub.add_parser("plot", help="draw a run's figures (PNG and PDF)",
                        description="Draw the figures of a run written by 'igtrack run': "
-                       "RMSE per step with its 95%% band, one trial's trajectory with "
+                       "RMSE per step with its 95% band, one trial's trajectory with "
                        "covariance ellipses, the actions over time, and the position NEES "
-                       "with its chi-square 95%% band; each as PNG and PDF.")
+                       "with its chi-square 95% band; each as PNG and PDF.")
     p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
     p.add_argument("--out", metavar="DIR", help="where to write the figures (default RUN_DIR)")
     p.add_argument("--trial", metavar="N", help="the trial drawn (default 0)")
