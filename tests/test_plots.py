@@ -123,7 +123,8 @@ def test_figures_have_lettered_panels_and_engineering_times(tmp_path):
     assert [a.get_title(loc="left").split("}")[0][-3:] for a in (ax_r, ax_e, ax_t)] == \
         ["(a)", "(b)", "(c)"]
     assert ax_e.get_ylim()[1] < 5                       # scaled to H >= 2, H = 1 written apart
-    assert any("H = 1 (degenerate)" in t.get_text() for t in ax_e.texts)
+    legend = [t.get_text() for t in ax_e.get_legend().get_texts()]
+    assert "H = 1 (degenerate): 30 m, off scale" in legend, legend
     assert ax_r.get_lines()[0].get_linestyle() == "--"   # H = 1 dashed
     assert type(ax_t.yaxis.get_major_formatter()).__name__ == "EngFormatter"
     paths = plots.save_figure(fig, tmp_path / "sweep.png")

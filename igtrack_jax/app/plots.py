@@ -127,11 +127,23 @@ def plain_log_axis(axis) -> None:
 def seconds_axis(axis) -> None:
     """Engineering-unit labels in seconds (``100 µs``, ``2 ms``) on an axis.
 
+    On a logarithmic axis spanning few decades the minor ticks 2 and 5 x 10^n are
+    labelled too, so that at least two labels show.
+
     Args:
       axis: a matplotlib ``Axis``.
     """
-    axis.set_major_formatter(EngFormatter(unit="s"))
-    axis.set_minor_formatter(FuncFormatter(lambda x, _pos: ""))
+    eng = EngFormatter(unit="s")
+
+    def minor(x, pos):
+        lo, hi = sorted(axis.get_view_interval())
+        if x <= 0 or lo <= 0 or np.log10(hi / lo) >= 1.3:
+            return ""
+        lead = int(round(x / 10.0 ** np.floor(np.log10(x))))
+        return eng(x, pos) if lead in (2, 5) else ""
+
+    axis.set_major_formatter(eng)
+    axis.set_minor_formatter(FuncFormatter(minor))
 
 
 def step_axis(ax, dt: float) -> None:
@@ -500,7 +512,8 @@ def sweep_figure(
     ``H = 1`` is degenerate (a constant objective: the UAV flies straight), so it
     is drawn apart: a grey dashed RMSE curve, and in the two trend panels a
     hollow marker not joined to the ``H >= 2`` line; the trend panels are scaled
-    to ``H >= 2`` and an ``H = 1`` value off that scale is written at the edge.
+    to ``H >= 2``; an ``H = 1`` value off that scale is a hollow arrowhead at the
+    edge, with its value in the legend.
 
     Args:
       horizons: ``(G,)`` planning horizons.
@@ -535,7 +548,7 @@ def sweep_figure(
         if h == 1:
             c, style, label = "0.45", "--", "H = 1 (degenerate)"
         else:
-            c, style, label = colors[ci], "-", f"H = {h}"
+            c, style, label = colors[ci], "-", f"_H = {h}"  # in the colour bar
             ci += 1
         if rmse_low is not None and rmse_high is not None:
             ax_r.fill_between(k, rmse_low[g], rmse_high[g], color=c, alpha=0.12, lw=0)
@@ -546,9 +559,23 @@ def sweep_figure(
     ax_r.set_ylabel("position RMSE [m]")
     panel_title(ax_r, 0, "RMSE of tracking")
     ax_r.grid(True, which="both", alpha=0.3)
-    ax_r.legend(fontsize=6, ncols=2)
+    if degenerate.any():
+        ax_r.legend(fontsize=7, loc="best")
+    if trend.any():  # the horizons' colours as a discrete colour bar, not ten legend rows
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import BoundaryNorm, ListedColormap
 
-    def trend_panel(ax, y, yerr_lo, yerr_hi, marker, color, label, fmt_value, log):
+        n_trend = int(trend.sum())
+        mappable = ScalarMappable(norm=BoundaryNorm(np.arange(n_trend + 1) - 0.5, n_trend),
+                                  cmap=ListedColormap(colors))
+        bar = fig.colorbar(mappable, ax=ax_r, ticks=np.arange(n_trend), pad=0.01,
+                           fraction=0.06, aspect=30)
+        bar.set_ticklabels([str(h) for h in horizons[trend]])
+        bar.ax.tick_params(labelsize=7)
+        bar.set_label("horizon H", fontsize=8)
+
+    def trend_panel(ax, y, yerr_lo, yerr_hi, marker, color, label, fmt_value, log,
+                    legend_loc="best"):
         if trend.any():
             ax.errorbar(horizons[trend], y[trend],
                         yerr=None if yerr_lo is None else
@@ -569,26 +596,25 @@ def sweep_figure(
             v = float(y[degenerate][0])
             if ymin <= v <= ymax:
                 ax.plot([1], [v], marker, mfc="w", mec="0.45", ms=6, ls="none",
-                        label="H = 1 (degenerate)")
-            else:
+                        label=f"H = 1 (degenerate): {fmt_value(v)}")
+            else:  # a hollow arrowhead at the edge, the value in the legend
                 up = v > ymax
-                ax.annotate(f"H = 1 (degenerate): {fmt_value(v)}\n(off scale)",
-                            xy=(1, ymax if up else ymin), xytext=(0.03, 0.88 if up else 0.1),
-                            textcoords="axes fraction", fontsize=7, color="0.3",
-                            arrowprops=dict(arrowstyle="->", color="0.45", lw=0.8))
+                ax.plot([1], [ymax if up else ymin], "^" if up else "v", mfc="w", mec="0.45",
+                        ms=7, ls="none", clip_on=False,
+                        label=f"H = 1 (degenerate): {fmt_value(v)}, off scale")
         ax.set_xticks(horizons)
         ax.set_xlabel("planning horizon H [steps]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc=legend_loc)
 
     trend_panel(ax_e, avg_error, low, high, "o", "tab:blue", "mean over trials, 95% CI",
                 lambda v: f"{v:.3g} m", False)
     ax_e.set_ylabel("average tracking error [m]")
     panel_title(ax_e, 1, "average tracking error")
 
-    eng = EngFormatter(unit="s")
+    eng = EngFormatter(unit="s", places=2)
     trend_panel(ax_t, times, None, None, "s", "tab:green", "batched, amortised per decision",
-                lambda v: eng(v), True)
+                lambda v: eng(v), True, legend_loc="lower right")
     ax_t.set_yscale("log")
     seconds_axis(ax_t.yaxis)
     ax_t.set_ylabel("decision time per step (log scale)")

@@ -94,7 +94,7 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     * ``sweep_errors.npz`` -- ``horizons`` (G,), ``error_<group>`` (G, N, K) [m]
       from the batched call;
     * ``sweep_<group>.png`` and ``.pdf`` per group: RMSE per step for each
-      horizon (95% bands), average error and decision time vs horizon, with the
+      horizon, average error and decision time vs horizon, with the
       degenerate ``H = 1`` drawn apart.
 
     Args:
@@ -204,7 +204,6 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     dt = float(scenarios.group_params(gs[0]).dt)
     for g in gs:
         rows = results[g]["horizons"]
-        bands = [plots.rmse_confidence_band(e, CONFIDENCE) for e in errors[g]]
         fig = plots.sweep_figure(
             horizons=hs,
             rmse=np.asarray([r["rmse_per_step_m"] for r in rows]),
@@ -215,8 +214,6 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
             dt=dt,
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
                   "effect of the planning horizon",
-            rmse_low=np.asarray([b[1] for b in bands]),
-            rmse_high=np.asarray([b[2] for b in bands]),
         )
         plots.save_figure(fig, out / f"sweep_{g}")
     write_npz(out / "sweep_errors.npz", horizons=np.asarray(hs),
