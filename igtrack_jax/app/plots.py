@@ -602,6 +602,9 @@ def sweep_figure(
                 ax.plot([1], [ymax if up else ymin], "^" if up else "v", mfc="w", mec="0.45",
                         ms=7, ls="none", clip_on=False,
                         label=f"H = 1 (degenerate): {fmt_value(v)}, off scale")
+        if log:  # headroom for the legend above a rising trend
+            lo_y, hi_y = ax.get_ylim()
+            ax.set_ylim(lo_y, hi_y * (hi_y / lo_y) ** 0.35)
         ax.set_xticks(horizons)
         ax.set_xlabel("planning horizon H [steps]")
         ax.grid(True, which="both", alpha=0.3)
@@ -613,8 +616,8 @@ def sweep_figure(
     panel_title(ax_e, 1, "average tracking error")
 
     eng = EngFormatter(unit="s", places=2)
-    trend_panel(ax_t, times, None, None, "s", "tab:green", "batched, amortised per decision",
-                lambda v: eng(v), True, legend_loc="lower right")
+    trend_panel(ax_t, times, None, None, "s", "tab:green", "batched, per decision",
+                lambda v: eng(v), True, legend_loc="upper left")
     ax_t.set_yscale("log")
     seconds_axis(ax_t.yaxis)
     ax_t.set_ylabel("decision time per step (log scale)")
