@@ -51,7 +51,7 @@ from igtrack_jax.app.inputs import (
     check_objective,
 )
 from igtrack_jax.app.checkpoint import Unit, UnitStore
-from igtrack_jax.app.formats import figure_bytes, json_dumps, npz_bytes, write_files
+from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import Config
@@ -131,13 +131,15 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     * ``sweep.md`` -- a table per group;
     * ``sweep_errors.npz`` -- ``horizons`` (G,), ``error_<group>`` (G, N, K) [m]
       from the batched call;
-    * ``sweep_<group>.png`` per group: RMSE per step for each horizon, average
-      error and decision time vs horizon.
+    * ``sweep_<group>.png`` and ``.pdf`` per group: RMSE per step for each
+      horizon, average error and decision time vs horizon, with the
+      degenerate ``H = 1`` drawn apart.
 
     Args:
       out_dir: output directory.
       horizons: distinct planning horizons (each >= 1), the grid axis.
-      trials, steps: Monte Carlo trials and steps of the accuracy runs (>= 1).
+      trials: Monte Carlo trials of the accuracy runs (>= 1).
+      steps: closed-loop steps of the accuracy runs (>= 1).
       seed: integer seed (the same trial keys at every horizon).
       groups: group names (default ``("I", "III")``: rectilinear and circular).
       objective: planning objective (``"ig"`` or ``"kf"``).
@@ -207,7 +209,8 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
         f"run per horizon with max_horizon = H ({timing_trials} trials), compilation "
         "excluded and listed apart.",
     ]
-    files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [f"sweep_{g}.png" for g in gs]
+    files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [
+        f"sweep_{g}.{ext}" for g in gs for ext in ("png", "pdf")]
     result = {
         "study": "sweep",
         "version": _version(),
@@ -238,7 +241,7 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
                   "effect of the planning horizon",
         )
-        contents[out / f"sweep_{g}.png"] = figure_bytes(fig, "png")
+        contents.update(plots.figure_files(fig, out / f"sweep_{g}"))
     contents[out / "sweep_errors.npz"] = npz_bytes(
         horizons=np.asarray(hs), **{f"error_{g}": e for g, e in errors.items()})
     contents[out / "sweep.md"] = _sweep_markdown(result)
@@ -343,6 +346,6 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
                 f"{_m(e['ci95_high'])}] | {_sep(row)} | {_m(row['final_rmse_m'])} "
                 f"| {_ms(row['decision_time_s'])} | {row['compile_time_s']:.1f} |"
             )
-        lines += ["", f"Figure: `sweep_{g}.png`.", ""]
+        lines += ["", f"Figure: `sweep_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
 

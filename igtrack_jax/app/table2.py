@@ -46,7 +46,7 @@ from igtrack_jax.app.inputs import (
     check_horizon,
 )
 from igtrack_jax.app.checkpoint import Unit, UnitStore
-from igtrack_jax.app.formats import figure_bytes, json_dumps, npz_bytes, write_files
+from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import Config
@@ -96,8 +96,9 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     * ``table2.md`` -- the table beside the paper's, with a header (settings,
       machine, dtype) and the IG/KF decision-time ratios;
     * ``table2_errors.npz`` -- ``error_<group>_<objective>`` (N, K) [m];
-    * ``trajectories_rectilinear.png``, ``trajectories_circular.png`` (Figs. 1, 4),
-      ``rmse_per_step.png`` (Figs. 2a-6a), ``decision_time.png`` (the b panels).
+    * ``trajectories_rectilinear``, ``trajectories_circular`` (Figs. 1, 4),
+      ``rmse_per_step`` (Figs. 2a-6a, with 95% bands), ``decision_time`` (the b
+      panels), each as ``.png`` (200 dpi) and ``.pdf``.
 
     Each finished cell is saved in ``out_dir/.units/`` as it completes
     (:mod:`igtrack_jax.app.checkpoint`); the final files are written together
@@ -105,7 +106,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
 
     Args:
       out_dir: output directory.
-      trials, steps: Monte Carlo trials ``N`` and closed-loop steps ``K`` (>= 1).
+      trials: Monte Carlo trials ``N`` (>= 1).
+      steps: closed-loop steps ``K`` (>= 1).
       seed: integer seed of the trial keys.
       horizon: planning horizon ``H`` (>= 1).
       quiet: hide the progress bar (it is hidden anyway when stderr is no terminal).
@@ -167,9 +169,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
                       / kf["paper"]["decision_time_s"]["mean"]),
         }
 
-    files = ["table2.json", "table2.md", "table2_errors.npz",
-             "trajectories_rectilinear.png", "trajectories_circular.png",
-             "rmse_per_step.png", "decision_time.png"]
+    files = ["table2.json", "table2.md", "table2_errors.npz"] + [
+        f"{stem}.{ext}" for stem in FIGURES for ext in ("png", "pdf")]
     result = {
         "study": "table2",
         "version": _version(),
@@ -245,29 +246,35 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
     meta = json.loads(json_dumps(meta))
     n = FIGURE_TRIAL
     arrays = {"error": traj.error, "uav": traj.uav[n], "truth": traj.truth[n],
-              "estimate": traj.estimate[n]}
+              "estimate": traj.estimate[n], "estimate_cov": traj.estimate_cov[n]}
     return Unit(arrays, meta)
+
+
+#: The figures of the study (each written as ``.png`` and ``.pdf``).
+FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
+           "decision_time")
 
 
 def _table2_figures(out: Path, trajs, cells, dt: float) -> dict[Path, bytes]:
     contents = {}
     for name, g in (("rectilinear", "I"), ("circular", "III")):
         fig = plots.trajectory_figure(
-            {o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate")}
+            {o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate", "estimate_cov")}
              for o in TABLE2_OBJECTIVES},
             title=f"Group {g} ({name} target), trial {FIGURE_TRIAL}",
         )
-        contents[out / f"trajectories_{name}.png"] = figure_bytes(fig, "png")
-    rmse = {g: {o: np.asarray(cells[g][o]["rmse_per_step_m"]) for o in TABLE2_OBJECTIVES}
-            for g in cells}
+        contents.update(plots.figure_files(fig, out / f"trajectories_{name}"))
+    errors = {g: {o: np.asarray(trajs[(g, o)]["error"]) for o in TABLE2_OBJECTIVES}
+              for g in cells}
     titles = {g: f"Group {g} ({scenarios.GROUPS[g].motion})" for g in cells}
-    contents[out / "rmse_per_step.png"] = figure_bytes(
-        plots.rmse_figure(rmse, dt=dt, titles=titles), "png")
+    contents.update(plots.figure_files(
+        plots.rmse_figure(errors, dt=dt, titles=titles, confidence=CONFIDENCE),
+        out / "rmse_per_step"))
     times = {g: {o: {"amortised": c["decision_time_s"],
                      "latency": c["single_decision_latency_s"]["median_s"],
                      "paper": c["paper"]["decision_time_s"]["mean"]}
                  for o, c in cells[g].items()} for g in cells}
-    contents[out / "decision_time.png"] = figure_bytes(plots.decision_time_figure(times), "png")
+    contents.update(plots.figure_files(plots.decision_time_figure(times), out / "decision_time"))
     return contents
 
 
@@ -326,9 +333,10 @@ def _table2_markdown(result: dict[str, Any]) -> str:
                      f"| {r['paper']:.2f} |")
     lines += [
         "",
-        "Figures: `trajectories_rectilinear.png` (Fig. 1, group I), "
+        "Figures (each as PNG and PDF): `trajectories_rectilinear.png` (Fig. 1, group I), "
         "`trajectories_circular.png` (Fig. 4, group III), `rmse_per_step.png` "
-        "(Figs. 2a, 3a, 5a, 6a), `decision_time.png` (the b panels).",
+        "(Figs. 2a, 3a, 5a, 6a, with 95% confidence bands), `decision_time.png` "
+        "(the b panels).",
         "",
     ]
     return "\n".join(lines)
