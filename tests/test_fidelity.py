@@ -73,3 +73,36 @@ def test_timing_study_small(tmp_path):
     b = reference.solve(m, P, s, "kf", 3, p, single_start=True, one_at_a_time=True)
     np.testing.assert_allclose(a.actions, b.actions, rtol=1e-9, atol=1e-12)
     assert a.nfev == b.nfev
+
+
+def test_sensitivity_grid_equals_separate_runs(tmp_path):
+    """The sensitivity study at a tiny size: its grid points equal separate
+    ``ig.run`` calls with the same settings and keys (two points: a Params field
+    and a scenario knob), to 1e-9 relative; it writes its table and figures."""
+    import json
+
+    from igtrack_jax.app import sensitivity
+
+    out = tmp_path / "sens"
+    r = sensitivity.sensitivity(out, trials=3, steps=4, seed=0, horizon=2,
+                                settings=("q_filter", "p0_vel"), groups=("I", "III"),
+                                quiet=True)
+    assert json.loads((out / "sensitivity.json").read_text())["study"] == "sensitivity"
+    assert (out / "sensitivity_I.png").is_file() and (out / "sensitivity_III.pdf").is_file()
+    assert "Tornado" in (out / "sensitivity.md").read_text()
+    assert not (out / ".units").exists()
+    cfg = ig.Config(trials=3, steps=4, max_horizon=2)
+    q = r["curves"]["I"]["q_filter"]["kf"]
+    j = q["values"].index(0.3)
+    sep = ig.run(ig.group_scenario("I"), ig.group_params("I", q_filter=0.3),
+                 cfg.replace(objective="kf"), seed=0)
+    np.testing.assert_allclose(q["mean_error_m"][j], sep.trajectory.error.mean(), rtol=1e-9)
+    v = r["curves"]["III"]["p0_vel"]["ig"]
+    j = v["values"].index(25.0)
+    sc = ig.group_scenario("III")
+    sc = sc._replace(P0=sc.P0.at[2:, 2:].set(25.0 * np.eye(2)))
+    sep = ig.run(sc, ig.group_params("III"), cfg, seed=0)
+    np.testing.assert_allclose(v["mean_error_m"][j], sep.trajectory.error.mean(), rtol=1e-9)
+    # the tornado ranks by swing, largest first
+    swings = [x["swing_m"] for x in r["tornado"]["I"]["ig"]]
+    assert swings == sorted(swings, reverse=True)

@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=_Parser)
 
     for add in (_add_plan, _add_run, _add_plot, _add_table2, _add_sweep, _add_bench,
-                _add_timing):
+                _add_timing, _add_sensitivity):
         add(sub)
     return parser
 
@@ -168,6 +168,16 @@ def _add_timing(sub) -> None:
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--out", metavar="DIR", required=True)
     p.set_defaults(handler=cmd_timing)
+
+
+def _add_sensitivity(sub) -> None:
+    p = sub.add_parser("sensitivity", help="the settings the paper leaves open, one at a time")
+    _study_flags(p, horizon=True)
+    p.add_argument("--settings", metavar="NAME,...",
+                   help="settings to vary (default all: q_filter, p0_pos, p0_vel, bank_max, "
+                        "accel_max, q_truth, uav_heading, circle_direction)")
+    p.add_argument("--groups", metavar="I,II,III,IV", help="groups (default all four)")
+    p.set_defaults(handler=cmd_sensitivity)
 
 
 def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
@@ -517,6 +527,28 @@ def cmd_timing(args, t_start: float) -> int:
     out_dir = prepare_out_dir(args.out)
     study.timing(out_dir, problems=problems, repeats=repeats, seed=seed, quiet=args.quiet)
     _report(out_dir, "timing.md", args.quiet, t_start)
+    return 0
+
+
+def cmd_sensitivity(args, t_start: float) -> int:
+    """``igtrack sensitivity``: validate, then ``igtrack_jax.app.sensitivity.sensitivity``."""
+    counts = _count_flags(args, STUDY_DEFAULTS)
+    groups = inputs.parse_group_list(args.groups or "I,II,III,IV", "groups")
+    study = _lazy("sensitivity", "sensitivity")
+    if study is None:
+        return 1
+    known = [s.field for s in study.SETTINGS]
+    settings = None
+    if args.settings is not None:
+        settings = inputs.parse_name_list(args.settings, "settings",
+                                          lambda v, f: inputs._check_name(v, f, known, "setting"))
+    _resume_flags(args)
+    out_dir = prepare_out_dir(args.out)
+    study.sensitivity(out_dir, trials=counts["trials"], steps=counts["steps"],
+                      seed=counts["seed"], horizon=counts["horizon"], settings=settings,
+                      groups=tuple(groups), quiet=args.quiet, resume=args.resume,
+                      overwrite=args.overwrite)
+    _report(out_dir, None, args.quiet, t_start)
     return 0
 
 

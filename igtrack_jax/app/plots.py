@@ -776,3 +776,69 @@ def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
                                   bank_max=bank_max, title=what),
         "nees": nees_figure(nees, dt=dt, title=what),
     }
+
+
+def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: Mapping, *,
+                       paper: Mapping[str, float] | None = None) -> Figure:
+    """The sensitivity study of one group: a tornado chart and one curve per setting.
+
+    Args:
+      group: the group's name (for the title).
+      curves: ``{setting: {objective: {"values", "mean_error_m", "ci95_low_m",
+        "ci95_high_m"}}}`` (measured points; no curve is fitted).
+      tornado: ``{objective: [{"setting", "swing_m", "min_m", "max_m"}, ...]}``,
+        largest swing first.
+      settings: ``{setting: object with .label, .unit, .log}``.
+      paper: the paper's mean error per objective [m], drawn as dashed lines.
+
+    Returns:
+      The figure: panel (a) the tornado chart (the range of the average error each
+      setting causes, both objectives), then one panel per setting.
+    """
+    names = [r["setting"] for r in tornado["ig"]]
+    n = 1 + len(names)
+    ncols = min(3, n)
+    nrows = math.ceil(n / ncols)
+    fig = Figure(figsize=(4.0 * ncols, 3.0 * nrows + 0.4), dpi=DPI, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    ax = axes[0]
+    y = np.arange(len(names))[::-1]
+    for j, o in enumerate(("ig", "kf")):
+        rows = {r["setting"]: r for r in tornado[o]}
+        lo = np.array([rows[s]["min_m"] for s in names])
+        hi = np.array([rows[s]["max_m"] for s in names])
+        ax.barh(y + (0.2 if j == 0 else -0.2), hi - lo, left=lo, height=0.38,
+                color=_color(o), alpha=0.8, label=_label(o))
+    if paper:
+        for o, v in paper.items():
+            ax.axvline(v, color=_color(o), ls="--", lw=1)
+    ax.set_yticks(y, names)
+    ax.set_xlabel("average tracking error [m] (range over the setting's values)")
+    ax.legend(fontsize=7, loc="lower right")
+    panel_title(ax, 0, "swing per setting (dashed: paper)")
+    for k, name in enumerate(names, start=1):
+        ax = axes[k]
+        s = settings[name]
+        for o in ("ig", "kf"):
+            c = curves[name][o]
+            v = np.asarray(c["values"], dtype=float)
+            order = np.argsort(v)
+            v = v[order]
+            m = np.asarray(c["mean_error_m"])[order]
+            lo = np.asarray(c["ci95_low_m"])[order]
+            hi = np.asarray(c["ci95_high_m"])[order]
+            ax.plot(v, m, "o-", color=_color(o), ms=3, label=_label(o))
+            ax.fill_between(v, lo, hi, color=_color(o), alpha=0.2, lw=0)
+            if paper:
+                ax.axhline(paper[o], color=_color(o), ls="--", lw=1)
+        if s.log and np.all(np.asarray(curves[name]["ig"]["values"]) > 0):
+            ax.set_xscale("log")
+            plain_log_axis(ax.xaxis)
+        ax.set_xlabel(f"{s.label} [{s.unit}]")
+        ax.set_ylabel("average error [m]")
+        panel_title(ax, k, name)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    fig.suptitle(f"Group {group}: sensitivity to the settings the paper leaves open "
+                 "(95% CI bands; dashed: the paper's mean)", fontsize=9)
+    return fig

@@ -1,0 +1,291 @@
+"""The sensitivity study: what the settings the paper leaves open do to Table 2
+(``igtrack sensitivity``).
+
+For every group and both objectives, the average tracking error as a function of
+each open setting, one at a time around the defaults (the other settings at their
+defaults). Each setting is one grid sweep (:func:`igtrack_jax.grid.run_sweep`):
+the four groups x the setting's values, x the trials, in one compiled program per
+objective, metrics only (per-trial summaries; no per-step arrays are kept).
+
+The settings (:data:`SETTINGS`) and their values:
+
+* ``q_filter``: the filter's process-noise intensity, log-spaced 0.01 to 20;
+* ``p0_pos`` and ``p0_vel``: the position and the velocity blocks of the initial
+  belief covariance, separately;
+* ``bank_max`` (pi/8 to 0.45 pi) and ``accel_max``: the action box;
+* ``q_truth``: the truth's process noise (rectilinear groups only: the circular
+  truth has none);
+* ``uav_heading``: the UAV's initial heading;
+* ``circle_direction``: counter-clockwise (+1, the default) or clockwise (-1)
+  (circular groups only).
+
+Per (group, objective, setting) the *swing* is the largest minus the smallest
+average error over the setting's values; the tornado chart ranks the settings
+by their swing. The values at which a cell would match the paper (within two
+combined standard errors, :mod:`igtrack_jax.app.compare`) are recorded too.
+No curve is fitted: the curves join measured points.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from igtrack_jax import grid as grid_mod
+from igtrack_jax import scenarios
+from igtrack_jax.app import plots
+from igtrack_jax.app.checkpoint import UnitStore
+from igtrack_jax.app.common import _out_dir, _progress, _version, machine_info, paper_table2
+from igtrack_jax.app.compare import compare_cell
+from igtrack_jax.app.formats import json_dumps, write_files
+from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, check_int, check_seed
+
+OBJECTIVES = ("ig", "kf")
+GROUPS = ("I", "II", "III", "IV")
+RECTILINEAR = ("I", "II")
+CIRCULAR = ("III", "IV")
+
+
+class Setting(NamedTuple):
+    """One open setting: its grid field, values, unit, default, groups and label."""
+
+    field: str
+    values: tuple
+    unit: str
+    default: Any
+    groups: tuple
+    label: str
+    log: bool = False
+
+
+def _default_of(field: str, group: str) -> float:
+    """The default value of a setting in a group (what the sweep varies around)."""
+    p, sc = scenarios.group_params(group), scenarios.group_scenario(group)
+    if field in p._fields:
+        return float(getattr(p, field))
+    return {"p0_pos": float(sc.P0[0, 0]), "p0_vel": float(sc.P0[2, 2]),
+            "uav_heading": float(sc.uav0[3]),
+            "circle_direction": float(np.sign(sc.omega))}[field]
+
+
+#: The open settings and their values (the defaults are among them).
+SETTINGS = (
+    Setting("q_filter", (0.01, 0.03, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0), "m^2/s^3",
+            "1 (I, II), 5 (III, IV)", GROUPS, "filter process noise q_filter", log=True),
+    Setting("p0_pos", (0.01, 0.1, 1.0, 10.0, 100.0), "m^2", 1.0, GROUPS,
+            "P0 position block", log=True),
+    Setting("p0_vel", (0.01, 0.1, 1.0, 4.0, 25.0, 100.0), "m^2/s^2", 1.0, GROUPS,
+            "P0 velocity block", log=True),
+    Setting("bank_max", tuple(round(f * math.pi, 12) for f in (1 / 8, 1 / 6, 1 / 4, 1 / 3,
+                                                              0.4, 0.45)),
+            "rad", round(math.pi / 4, 12), GROUPS, "bank bound bank_max"),
+    Setting("accel_max", (1.0, 2.5, 5.0, 10.0, 20.0), "m/s^2", 5.0, GROUPS,
+            "acceleration bound accel_max", log=True),
+    Setting("q_truth", (0.0, 0.001, 0.01, 0.1, 1.0), "m^2/s^3", 0.01, RECTILINEAR,
+            "truth process noise q_truth"),
+    Setting("uav_heading", tuple(round(f * math.pi, 12) for f in (-0.5, 0.0, 0.25, 0.5, 1.0)),
+            "rad", 0.0, GROUPS, "initial UAV heading"),
+    Setting("circle_direction", (1.0, -1.0), "1", 1.0, CIRCULAR,
+            "circle direction (+1 ccw, -1 cw)"),
+)
+
+
+def _run_setting(s: Setting, groups, paper, planner, *, trials, steps, seed, horizon,
+                 objectives, **_) -> dict[str, Any]:
+    """One setting's grid sweep (its groups x values, both objectives), as JSON-able
+    curves ``{group: {objective: {"values", "mean_error_m", "ci95_low_m",
+    "ci95_high_m", "mean_nees", "matched_paper"}}}`` and the sweep's call records."""
+    grid = grid_mod.make_grid({s.field: list(s.values)}, groups=groups, horizons=[horizon])
+    res = grid_mod.run_sweep(grid, objectives=objectives, trials=trials, steps=steps,
+                             seed=seed, planner=planner, metrics_only=True)
+    curves: dict[str, dict] = {}
+    for i, c in enumerate(res.coords):
+        g, o = c["group"], c["objective"]
+        cur = curves.setdefault(g, {}).setdefault(o, {
+            "values": [], "mean_error_m": [], "ci95_low_m": [], "ci95_high_m": [],
+            "mean_nees": [], "matched_paper": []})
+        cur["values"].append(float(c[s.field]))
+        for k in ("mean_error_m", "ci95_low_m", "ci95_high_m", "mean_nees"):
+            cur[k].append(float(getattr(res, k)[i]))
+        cmp = compare_cell(res.trial_mean_error_m[i], paper[g]["avg_tracking_error_m"][o])
+        cur["matched_paper"].append(bool(cmp["matched"]))
+    return json.loads(json_dumps({"curves": curves, "calls": list(res.calls)}))
+
+
+def _swing(values: list[float]) -> float:
+    return float(max(values) - min(values))
+
+
+def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
+                horizon: int = PAPER_HORIZON, settings: tuple[str, ...] | None = None,
+                groups: tuple[str, ...] = GROUPS, planner: PlannerConfig | None = None,
+                quiet: bool = False, resume: bool = False,
+                overwrite: bool = False) -> dict[str, Any]:
+    """Run the sensitivity study into ``out_dir``.
+
+    Writes ``sensitivity.json`` (the returned dict), ``sensitivity.md`` (per group:
+    the tornado ranking and each setting's curve as a table) and, per group,
+    ``sensitivity_<group>.png``/``.pdf`` (a tornado chart and the curves).
+
+    Args:
+      out_dir: output directory (created if missing).
+      trials: Monte Carlo trials per point; steps: closed-loop steps.
+      seed: seed of the trial keys (common to every point).
+      horizon: planning horizon.
+      settings: names of :data:`SETTINGS` to run (default all).
+      groups: groups to run (a setting runs on its own groups among these).
+      planner: planner settings (default :class:`PlannerConfig`).
+      quiet: no progress bar.
+      resume: reuse the settings already finished by an interrupted run in
+        ``out_dir`` (one saved unit per setting, :mod:`igtrack_jax.app.checkpoint`).
+      overwrite: discard such saved units and start again.
+
+    Raises:
+      ValidationError: naming the field, before any work.
+    """
+    trials, steps = check_int(trials, "trials", 1), check_int(steps, "steps", 1)
+    seed = check_seed(seed)
+    by_name = {s.field: s for s in SETTINGS}
+    names = list(by_name) if settings is None else list(settings)
+    for n in names:
+        if n not in by_name:
+            from igtrack_jax.params import ValidationError
+
+            raise ValidationError("settings", f"unknown setting {n!r}; expected some of "
+                                              f"{list(by_name)}")
+    out = _out_dir(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    paper = paper_table2()["groups"]
+    planner = planner or PlannerConfig()
+    common = {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
+              "planner": planner.to_dict(), "objectives": list(OBJECTIVES)}
+    store = UnitStore(out, "sensitivity", {**common, "settings": names, "groups": list(groups)},
+                      _version(), resume=resume, overwrite=overwrite)
+    curves: dict[str, dict] = {g: {} for g in groups}
+    calls = []
+    with _progress(len(names), "sensitivity", quiet) as bar:
+        for name in names:
+            s = by_name[name]
+            gs = [g for g in s.groups if g in groups]
+            if not gs:
+                bar.update(1)
+                continue
+            bar.set_postfix_str(name)
+            unit_settings = {**common, "setting": name, "values": list(s.values), "groups": gs}
+            unit = store.load(unit_settings)
+            if unit is None:
+                meta = _run_setting(s, gs, paper, planner, **common)
+                store.save(unit_settings, {}, meta)
+            else:
+                meta = unit.meta
+            calls.append({"setting": name, "calls": meta["calls"]})
+            for g, per_obj in meta["curves"].items():
+                curves[g][name] = per_obj
+            bar.update(1)
+
+    summary: dict[str, dict] = {}
+    for g in groups:
+        summary[g] = {}
+        for o in OBJECTIVES:
+            rows = []
+            for name, per_obj in curves[g].items():
+                cur = per_obj[o]
+                rows.append({"setting": name, "swing_m": _swing(cur["mean_error_m"]),
+                             "min_m": min(cur["mean_error_m"]),
+                             "max_m": max(cur["mean_error_m"]),
+                             "argmin": cur["values"][int(np.argmin(cur["mean_error_m"]))],
+                             "argmax": cur["values"][int(np.argmax(cur["mean_error_m"]))],
+                             "matching_values": [v for v, m in zip(cur["values"],
+                                                                   cur["matched_paper"]) if m]})
+            rows.sort(key=lambda r: -r["swing_m"])
+            summary[g][o] = rows
+    result = {
+        "study": "sensitivity",
+        "version": _version(),
+        "settings": {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
+                     "groups": list(groups), "objectives": list(OBJECTIVES),
+                     "planner": planner.to_dict(),
+                     "swept": [{"field": s.field, "values": list(s.values), "unit": s.unit,
+                                "default": s.default, "groups": list(s.groups),
+                                "label": s.label} for s in SETTINGS if s.field in names],
+                     "defaults": {g: {n: _default_of(n, g) for n in names} for g in groups},
+                     "paper_match_rule": "|ours - paper| <= 2 sqrt(se_ours^2 + se_paper^2), "
+                                         "the paper's se from its ten rows"},
+        "machine": machine_info(),
+        "curves": curves,
+        "tornado": summary,
+        "calls": calls,
+    }
+    result["wall_time_s"] = time.perf_counter() - t_start
+    contents: dict[Path, Any] = {out / "sensitivity.json": json_dumps(result),
+                                 out / "sensitivity.md": _markdown(result)}
+    labels = {s.field: s for s in SETTINGS}
+    for g in groups:
+        if curves[g]:
+            fig = plots.sensitivity_figure(g, curves[g], summary[g], labels,
+                                           paper={o: float(np.mean(
+                                               paper[g]["avg_tracking_error_m"][o]))
+                                               for o in OBJECTIVES})
+            contents.update(plots.figure_files(fig, out / f"sensitivity_{g}"))
+    write_files(contents)
+    store.finish()
+    return result
+
+
+def _g(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    s = r["settings"]
+    lines = [
+        "# Sensitivity of Table 2 to the settings the paper leaves open",
+        "",
+        f"- trials N = {s['trials']}, steps K = {s['steps']}, seed = {s['seed']}, "
+        f"horizon H = {s['horizon']}; one setting varied at a time, the others at "
+        "their defaults",
+        f"- a value *matches* the paper when {s['paper_match_rule']}",
+        f"- igtrack_jax {r['version']}; wall time {r.get('wall_time_s', 0):.0f} s",
+        "",
+    ]
+    for g, per_obj in r["tornado"].items():
+        lines += [f"## Group {g}", "",
+                  "Tornado ranking (swing = largest minus smallest average error over the "
+                  "setting's values):", "",
+                  "| rank | IG: setting | swing [m] | min..max [m] | matches paper at "
+                  "| KF: setting | swing [m] | min..max [m] | matches paper at |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        ig_rows, kf_rows = per_obj["ig"], per_obj["kf"]
+        for k in range(max(len(ig_rows), len(kf_rows))):
+            cells = []
+            for rows in (ig_rows, kf_rows):
+                if k < len(rows):
+                    x = rows[k]
+                    match = ", ".join(_g(v) for v in x["matching_values"]) or "none"
+                    cells += [x["setting"], _g(x["swing_m"]),
+                              f"{_g(x['min_m'])}..{_g(x['max_m'])}", match]
+                else:
+                    cells += ["", "", "", ""]
+            lines.append(f"| {k + 1} | " + " | ".join(cells) + " |")
+        lines += [""]
+        for name, cur in r["curves"][g].items():
+            lines += [f"{name}:", "", "| value | IG error [m] (95% CI) | IG NEES "
+                      "| KF error [m] (95% CI) | KF NEES |", "|---|---|---|---|---|"]
+            ig_c, kf_c = cur["ig"], cur["kf"]
+            for j, v in enumerate(ig_c["values"]):
+                lines.append(
+                    f"| {_g(v)} | {_g(ig_c['mean_error_m'][j])} ({_g(ig_c['ci95_low_m'][j])}, "
+                    f"{_g(ig_c['ci95_high_m'][j])}){' *' if ig_c['matched_paper'][j] else ''} "
+                    f"| {_g(ig_c['mean_nees'][j])} "
+                    f"| {_g(kf_c['mean_error_m'][j])} ({_g(kf_c['ci95_low_m'][j])}, "
+                    f"{_g(kf_c['ci95_high_m'][j])}){' *' if kf_c['matched_paper'][j] else ''} "
+                    f"| {_g(kf_c['mean_nees'][j])} |")
+            lines += ["", "(* matches the paper's cell)", ""]
+        lines += [f"Figure: `sensitivity_{g}.png` (and `.pdf`).", ""]
+    return "\n".join(lines)
