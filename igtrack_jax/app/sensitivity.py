@@ -96,7 +96,7 @@ SETTINGS = (
 
 
 def _run_setting(s: Setting, groups, paper, planner, *, trials, steps, seed, horizon,
-                 objectives, **_) -> dict[str, Any]:
+                 objectives) -> dict[str, Any]:
     """One setting's grid sweep (its groups x values, both objectives), as JSON-able
     curves ``{group: {objective: {"values", "mean_error_m", "ci95_low_m",
     "ci95_high_m", "mean_nees", "matched_paper"}}}`` and the sweep's call records."""
@@ -180,7 +180,8 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
             unit_settings = {**common, "setting": name, "values": list(s.values), "groups": gs}
             unit = store.load(unit_settings)
             if unit is None:
-                meta = _run_setting(s, gs, paper, planner, **common)
+                meta = _run_setting(s, gs, paper, planner, trials=trials, steps=steps,
+                                    seed=seed, horizon=horizon, objectives=OBJECTIVES)
                 store.save(unit_settings, {}, meta)
             else:
                 meta = unit.meta
