@@ -19,6 +19,8 @@ nav:
   - Deviations: deviations.md
   - Results: results.md
   - Performance: performance.md
+  - Scaling: scaling.md
+  - Reliability: reliability.md
   - API reference:
       - Core: api.md
       - Application: api_app.md

@@ -508,8 +508,11 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
 
     Args:
       grid: from :func:`make_grid`.
-      objectives, filters: registered names.
-      trials, steps, seed: Monte Carlo sizes and the seed of the shared trial keys.
+      objectives: registered objective names.
+      filters: registered filter names.
+      trials: Monte Carlo trials per grid point.
+      steps: closed-loop steps per trial.
+      seed: seed of the shared trial keys.
       planner: planner settings (default :class:`PlannerConfig`).
       chunk_size: (point, trial) pairs per compiled call (default
         :func:`default_chunk_size`).
