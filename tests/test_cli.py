@@ -408,11 +408,12 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
     assert call(["bench", "--quick", "--out", tmp_path / "b"], capsys)[0] == 0
     assert calls["table2"] == (tmp_path / "t", dict(trials=3, steps=100, seed=0, horizon=6,
                                                     quiet=True, resume=False,
-                                                    overwrite=False))
+                                                    overwrite=False, objectives=["ig", "kf"],
+                                                    filter="cmkf"))
     assert calls["sweep"] == (tmp_path / "s", dict(horizons=[1, 4, 2], trials=200, steps=7,
                                                    seed=0, groups=["III"], objective="ig",
                                                    quiet=False, resume=False,
-                                                   overwrite=False))
+                                                   overwrite=False, filter="cmkf"))
     assert calls["bench"] == (tmp_path / "b", dict(quick=True, quiet=False))
 
 

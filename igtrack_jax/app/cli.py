@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Sequence
@@ -65,129 +66,262 @@ def _fail(message: str) -> None:
 # --------------------------------------------------------------------------- parser
 
 
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the epilogs' line breaks (examples, files written)."""
+
+    def __init__(self, prog):
+        super().__init__(prog, max_help_position=32, width=100)
+
+
+def _sub(sub, name: str, help: str, description: str, examples: list[str],
+         files: list[str] | None = None) -> argparse.ArgumentParser:
+    """A subcommand parser with its examples and the files it writes in the epilog."""
+    epilog = "examples:\n" + "\n".join(f"  {e}" for e in examples)
+    if files:
+        epilog += "\n\nwrites:\n" + "\n".join(f"  {x}" for x in files)
+    return sub.add_parser(name, help=help, description=textwrap.fill(description, 96),
+                          epilog=epilog, formatter_class=_Formatter, allow_abbrev=False)
+
+
+def _h(text: str, default=None, unit: str | None = None) -> str:
+    """Help text with its unit and default: ``text [unit] (default: X)``."""
+    out = text + (f" [{unit}]" if unit else "")
+    return out + ("" if default is None else f" (default: {default})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (values stay strings; :mod:`igtrack_jax.app.inputs` checks them,
-    so that every error names its field the same way)."""
-    parser = _Parser(prog=PROG, description="Information-geometry UAV target tracking "
-                     "(JAX Monte Carlo engine).")
+    so that every error names its field the same way). Prefix abbreviations of
+    options are refused (``allow_abbrev=False``)."""
     from igtrack_jax import __version__
 
+    parser = _Parser(prog=PROG, allow_abbrev=False, formatter_class=_Formatter,
+                     description="Information-geometry UAV target tracking (JAX Monte Carlo "
+                     "engine): plan, run, reproduce the paper's Table 2 and horizon study, "
+                     "sweep parameter grids, benchmark.",
+                     epilog="run 'igtrack COMMAND --help' for a command's options, examples "
+                     "and the files it writes; docs/formats.md describes every file.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
-    for add in (_add_plan, _add_run, _add_plot, _add_table2, _add_sweep, _add_bench,
-                _add_timing, _add_sensitivity):
+    for add in (_add_plan, _add_run, _add_plot, _add_configs, _add_table2, _add_sweep,
+                _add_sensitivity, _add_timing, _add_bench):
         add(sub)
     return parser
 
 
 # One function per subcommand's arguments (each next to nothing but itself).
 
+_GROUPS = "I|II|III|IV"
+
+
+def _objective_names() -> str:
+    from igtrack_jax.objectives import OBJECTIVES
+
+    return ", ".join(OBJECTIVES.names())
+
+
+def _filter_names() -> str:
+    from igtrack_jax.kalman import FILTERS
+
+    return ", ".join(FILTERS.names())
+
 
 def _add_plan(sub) -> None:
-    p = sub.add_parser("plan", help="solve planning problems (JSON in, JSON out)")
-    p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads stdin")
+    p = _sub(sub, "plan", "solve planning problems (JSON in, JSON out)",
+             "Solve one planning problem or {\"problems\": [...]} (JSON), all problems of "
+             "one objective and horizon in one batched compiled call; the plans go to "
+             "standard output as JSON.",
+             ["igtrack plan examples/problems.json",
+              "cat problem.json | igtrack plan -"],
+             ["standard output: {\"results\": [{objective, horizon, actions, value}], "
+              "\"time_s\", \"compile_time_s\"}"])
+    p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads standard input")
     p.set_defaults(handler=cmd_plan)
 
 
 def _add_run(sub) -> None:
-    p = sub.add_parser("run", help="one Monte Carlo batch of the closed loop")
-    p.add_argument("--config", metavar="FILE.toml", help="run config (TOML)")
-    p.add_argument("--group", metavar="I|II|III|IV")
-    p.add_argument("--objective", metavar="ig|kf")
-    p.add_argument("--horizon", metavar="H")
-    p.add_argument("--trials", metavar="N")
-    p.add_argument("--steps", metavar="K")
-    p.add_argument("--seed", metavar="S")
-    p.add_argument("--quiet", action="store_true", help="print nothing on success")
-    p.add_argument("--out", metavar="DIR", required=True)
+    p = _sub(sub, "run", "one Monte Carlo batch of the closed loop",
+             "Run all trials of one configuration of the closed loop (measure, update, "
+             "plan, move) in one compiled batched call. Precedence: defaults < --config "
+             "file < flags.",
+             ["igtrack run --group II --objective kf --out out/run",
+              "igtrack run --config group_III --horizon 4 --out out/run3",
+              "igtrack run --trials 20000 --metrics-only --chunk-size 2000 --out out/big"],
+             ["DIR/summary.json  the resolved configuration, metrics, timings, machine",
+              "DIR/results.npz   every per-step array with its labels (not with "
+              "--metrics-only: summaries.npz)",
+              "DIR/trials.csv    per trial: mean error, final error, mean position NEES"])
+    p.add_argument("--config", metavar="FILE.toml|NAME",
+                   help=_h("run config: a TOML file, or a packaged one by name "
+                           "(group_I .. group_IV; see 'igtrack configs')", "none"))
+    p.add_argument("--group", metavar=_GROUPS, help=_h("paper group (sensor noise, target "
+                                                       "motion)", "I"))
+    p.add_argument("--objective", metavar="NAME",
+                   help=_h(f"planning objective ({_objective_names()})", "ig"))
+    p.add_argument("--filter", metavar="NAME",
+                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
+    p.add_argument("--horizon", metavar="H", help=_h("planning horizon", 6, "steps"))
+    p.add_argument("--trials", metavar="N", help=_h("Monte Carlo trials", 200))
+    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100,
+                                                   "steps of T = 0.5 s"))
+    p.add_argument("--seed", metavar="S", help=_h("integer seed of the trial keys", 0))
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing on success (no status lines either)")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     _scaling_flags(p)
     p.set_defaults(handler=cmd_run)
 
 
 def _add_plot(sub) -> None:
-    p = sub.add_parser("plot", help="draw a run's figures (PNG and PDF)",
-                       description="Draw the figures of a run written by 'igtrack run': "
-                       "RMSE per step with its 95% band, one trial's trajectory with "
-                       "covariance ellipses, the actions over time, and the position NEES "
-                       "with its chi-square 95% band; each as PNG and PDF.")
+    p = _sub(sub, "plot", "draw a run's figures (PNG and PDF)",
+             "Draw the figures of a run written by 'igtrack run': RMSE per step with its "
+             "95% band, one trial's trajectory with covariance ellipses, the actions over "
+             "time, and the position NEES with its chi-square 95% band; each as PNG and PDF.",
+             ["igtrack run --trials 50 --out out/run && igtrack plot out/run",
+              "igtrack plot out/run --trial 3 --out figures/"],
+             ["OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, OUT/actions.{png,pdf}, "
+              "OUT/nees.{png,pdf}"])
     p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
-    p.add_argument("--out", metavar="DIR", help="where to write the figures (default RUN_DIR)")
-    p.add_argument("--trial", metavar="N", help="the trial drawn (default 0)")
+    p.add_argument("--out", metavar="DIR", help=_h("where to write the figures", "RUN_DIR"))
+    p.add_argument("--trial", metavar="N", help=_h("the trial drawn", 0))
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(handler=cmd_plot)
 
 
+def _add_configs(sub) -> None:
+    p = _sub(sub, "configs", "list the packaged run configs",
+             "List the run configs shipped with the package (the paper's four groups); "
+             "'igtrack run --config NAME' runs one, flags override its values.",
+             ["igtrack configs", "igtrack run --config group_II --out out/II"],
+             ["standard output: one line per config (name, path, first comment line)"])
+    p.set_defaults(handler=cmd_configs)
+
+
 def _add_table2(sub) -> None:
-    p = sub.add_parser("table2", help="the paper's Table 2: four groups, both objectives")
+    p = _sub(sub, "table2", "the paper's Table 2: four groups, both objectives",
+             "Reproduce the paper's Table 2 and Figs. 1-6: the four groups x the objectives "
+             "(default ig and kf), each a batched run, beside the paper's figures (mean +- "
+             "standard error of its ten rows, matched cells counted).",
+             ["igtrack table2 --out out/table2",
+              "igtrack table2 --trials 50 --objectives ig,kf,pcrlb --out out/t2",
+              "igtrack table2 --out out/table2 --resume   # after an interruption"],
+             ["DIR/table2.md, DIR/table2.json, DIR/table2_errors.npz",
+              "DIR/trajectories_rectilinear, trajectories_circular, rmse_per_step, "
+              "decision_time (.png and .pdf)"])
     _study_flags(p, horizon=True)
+    p.add_argument("--objectives", metavar="NAME,...",
+                   help=_h(f"objectives to compare ({_objective_names()})", "ig,kf"))
+    p.add_argument("--filter", metavar="NAME",
+                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
     p.set_defaults(handler=cmd_table2)
 
 
 def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="the horizon study (paper Figs. 7-8), or a grid sweep "
-                       "with --grid")
-    p.add_argument("--horizons", metavar="1,2,...")
+    p = _sub(sub, "sweep", "the horizon study (paper Figs. 7-8), or a grid sweep with --grid",
+             "Without --grid: the horizon study (accuracy of every horizon in one batched "
+             "call per group, decision time from separate runs). With --grid: the Cartesian "
+             "product of any numeric Params fields and scenario knobs x groups x objectives "
+             "x horizons, chunked, sharded over devices and processes.",
+             ["igtrack sweep --horizons 1,2,3,4,5,6,7,8,9,10 --out out/sweep",
+              "igtrack sweep --grid sigma_r=1e-4,8e-4 --grid altitude=100,150,200 "
+              "--objectives ig,kf --out out/grid",
+              "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
+              "--devices 2 --out out/q"],
+             ["horizon study: DIR/sweep.md, sweep.json, sweep_errors.npz, "
+              "sweep_<group>.{png,pdf}",
+              "grid sweep: DIR/sweep.json, sweep.csv, sweep.npz, sweep.png"])
+    p.add_argument("--horizons", metavar="1,2,...",
+                   help=_h("planning horizons (required without --grid)",
+                           "6 with --grid", "steps"))
     _study_flags(p, horizon=False)
-    p.add_argument("--groups", metavar="I,III")
-    p.add_argument("--objective", metavar="ig|kf")
+    p.add_argument("--groups", metavar="I,III", help=_h("groups", "I,III; I with --grid"))
+    p.add_argument("--objective", metavar="NAME",
+                   help=_h(f"horizon study: objective ({_objective_names()})", "ig"))
     p.add_argument("--grid", metavar="NAME=V1,V2,...", action="append",
-                   help="a swept Params field or scenario knob (repeat for a product)")
-    p.add_argument("--objectives", metavar="ig,kf", help="grid sweep: objectives (default ig)")
+                   help=_h("a swept Params field or scenario knob (repeat the flag for a "
+                           "product; see docs/scaling.md)", "none: the horizon study"))
+    p.add_argument("--objectives", metavar="NAME,...", help=_h("grid sweep: objectives", "ig"))
+    p.add_argument("--filter", metavar="NAME",
+                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
     _scaling_flags(p)
     p.set_defaults(handler=cmd_sweep)
 
 
 def _scaling_flags(p: argparse.ArgumentParser) -> None:
     """Bounded memory, several devices, several processes (``run`` and ``sweep --grid``)."""
-    p.add_argument("--chunk-size", metavar="C", help="(point, trial) pairs per compiled call")
+    p.add_argument("--chunk-size", metavar="C",
+                   help=_h("(point, trial) pairs per compiled call",
+                           "per-step arrays of a chunk under 256 MB"))
     p.add_argument("--metrics-only", action="store_true",
                    help="keep per-trial and per-step summaries only, no per-step arrays")
-    p.add_argument("--devices", metavar="N", help="local devices per process (default all)")
-    p.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator")
-    p.add_argument("--num-processes", metavar="N")
-    p.add_argument("--process-id", metavar="I")
+    p.add_argument("--devices", metavar="N", help=_h("local devices per process", "all"))
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help=_h("jax.distributed coordinator address (with --num-processes and "
+                           "--process-id)", "none: one process"))
+    p.add_argument("--num-processes", metavar="N", help=_h("jax.distributed: processes", 1))
+    p.add_argument("--process-id", metavar="I",
+                   help=_h("jax.distributed: this process's index, 0 writes the files", 0))
     p.add_argument("--distributed", action="store_true",
                    help="join jax.distributed with settings detected from the cluster")
 
 
 def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="the performance comparison")
-    p.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--out", metavar="DIR", required=True)
+    p = _sub(sub, "bench", "the performance comparison",
+             "Benchmark the engine: batched decisions/s, single-decision latency, JAX vs "
+             "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio.",
+             ["igtrack bench --out out/bench", "igtrack bench --quick --out out/bench-quick"],
+             ["DIR/bench.md, DIR/bench.json, DIR/bench_scaling.{png,pdf}"])
+    p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, ~1 min)")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     p.set_defaults(handler=cmd_bench)
 
 
 def _add_timing(sub) -> None:
-    p = sub.add_parser("timing", help="the paper's IG/KF timing claim, measured sequentially")
-    p.add_argument("--problems", metavar="N", help="decision problems (default 30)")
-    p.add_argument("--repeats", metavar="R", help="repeats of every measurement (default 5)")
-    p.add_argument("--seed", metavar="S")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--out", metavar="DIR", required=True)
+    p = _sub(sub, "timing", "the paper's IG/KF timing claim, measured sequentially",
+             "Measure the IG/KF decision-time ratio with a sequential single-start SciPy "
+             "SLSQP planner (objective values one at a time, like the paper's fmincon) "
+             "beside the JAX planner, on the same closed-loop problems, with repeats.",
+             ["igtrack timing --out out/timing",
+              "igtrack timing --problems 10 --repeats 3 --out out/t"],
+             ["DIR/timing.md, DIR/timing.json"])
+    p.add_argument("--problems", metavar="N", help=_h("decision problems", 30))
+    p.add_argument("--repeats", metavar="R", help=_h("repeats of every measurement", 5))
+    p.add_argument("--seed", metavar="S", help=_h("integer seed", 0))
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     p.set_defaults(handler=cmd_timing)
 
 
 def _add_sensitivity(sub) -> None:
-    p = sub.add_parser("sensitivity", help="the settings the paper leaves open, one at a time")
+    p = _sub(sub, "sensitivity", "the settings the paper leaves open, one at a time",
+             "Vary each setting the paper leaves open around the defaults (q_filter, the "
+             "P0 blocks, the action box, q_truth, the UAV's heading, the circle's "
+             "direction), for every group and both objectives; tornado ranking and curves.",
+             ["igtrack sensitivity --out out/sensitivity",
+              "igtrack sensitivity --settings q_filter,p0_vel --groups III --trials 50 "
+              "--out out/s"],
+             ["DIR/sensitivity.md, DIR/sensitivity.json, DIR/sensitivity_<group>.{png,pdf}"])
     _study_flags(p, horizon=True)
     p.add_argument("--settings", metavar="NAME,...",
-                   help="settings to vary (default all: q_filter, p0_pos, p0_vel, bank_max, "
-                        "accel_max, q_truth, uav_heading, circle_direction)")
-    p.add_argument("--groups", metavar="I,II,III,IV", help="groups (default all four)")
+                   help=_h("settings to vary", "all: q_filter, p0_pos, p0_vel, bank_max, "
+                           "accel_max, q_truth, uav_heading, circle_direction"))
+    p.add_argument("--groups", metavar="I,II,III,IV", help=_h("groups", "I,II,III,IV"))
     p.set_defaults(handler=cmd_sensitivity)
 
 
 def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
-    p.add_argument("--trials", metavar="N")
-    p.add_argument("--steps", metavar="K")
-    p.add_argument("--seed", metavar="S")
+    p.add_argument("--trials", metavar="N", help=_h("Monte Carlo trials per configuration", 200))
+    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100,
+                                                   "steps of T = 0.5 s"))
+    p.add_argument("--seed", metavar="S", help=_h("integer seed of the trial keys", 0))
     if horizon:
-        p.add_argument("--horizon", metavar="H")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--out", metavar="DIR", required=True)
+        p.add_argument("--horizon", metavar="H", help=_h("planning horizon", 6, "steps"))
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing on success, no progress bar")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     p.add_argument("--resume", action="store_true",
                    help="reuse the finished units saved in DIR by an interrupted run")
     p.add_argument("--overwrite", action="store_true",
@@ -262,7 +396,8 @@ def cmd_run(args, t_start: float) -> int:
     status = Status.for_terminal(args.quiet, prefix="igtrack run")
     with status.phase("resolving the configuration"):
         file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-        flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
+        flags = dict(group=args.group, objective=args.objective, filter=args.filter,
+                     **_count_flags(args))
         settings = inputs.resolve_run(file_values, flags)
         inputs.check_memory(settings.trials, settings.steps)
         out_dir = prepare_out_dir(args.out)
@@ -346,9 +481,21 @@ def _lazy(module: str, command: str):
         return None
 
 
+def cmd_configs(args, t_start: float) -> int:
+    """``igtrack configs``: the packaged run configs, one line each."""
+    for name, path in inputs.packaged_configs().items():
+        first = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
+                      if ln.startswith("#")), "")
+        print(f"{name}  {path}  {first}")
+    return 0
+
+
 def cmd_table2(args, t_start: float) -> int:
     """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
+    objectives = inputs.parse_name_list(args.objectives or "ig,kf", "objectives",
+                                        inputs.check_objective)
+    filt = inputs.check_filter(args.filter or "cmkf", "filter")
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"])
     study = _lazy("table2", "table2")
@@ -356,8 +503,9 @@ def cmd_table2(args, t_start: float) -> int:
         return 1
     out_dir = prepare_out_dir(args.out)
     study.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
-                       seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet,
-                       resume=args.resume, overwrite=args.overwrite)
+                 seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet,
+                 resume=args.resume, overwrite=args.overwrite, objectives=objectives,
+                 filter=filt)
     _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
@@ -391,6 +539,7 @@ def cmd_sweep(args, t_start: float) -> int:
     study.sweep(out_dir, horizons=horizons, trials=counts["trials"],
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet,
+                      filter=inputs.check_filter(args.filter or "cmkf", "filter"),
                       resume=args.resume, overwrite=args.overwrite)
     _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
@@ -437,7 +586,8 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     from igtrack_jax.scenarios import group_scenario
 
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-    flags = dict(group=args.group, objective=args.objective, **_count_flags(args))
+    flags = dict(group=args.group, objective=args.objective, filter=args.filter,
+                     **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
     out_dir = _out_for_writer(args.out)
     res = grid.run_chunked(group_scenario(settings.group), settings.model_params(),
@@ -484,7 +634,9 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
     if study is None:
         return 1
     out_dir = _out_for_writer(args.out)
-    res = study.grid_sweep(out_dir, grid, objectives=objectives, trials=counts["trials"],
+    filters = [inputs.check_filter(args.filter or "cmkf", "filter")]
+    res = study.grid_sweep(out_dir, grid, objectives=objectives, filters=filters,
+                           trials=counts["trials"],
                            steps=counts["steps"], seed=counts["seed"],
                            chunk_size=scaling["chunk_size"], devices=scaling["devices"],
                            metrics_only=scaling["metrics_only"], quiet=args.quiet)

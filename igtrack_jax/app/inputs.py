@@ -101,7 +101,7 @@ __all__ = [
 #: Defaults of ``igtrack run``: group I and the defaults of :class:`Config`.
 RUN_DEFAULTS: dict[str, Any] = dict(
     group="I", objective=Config().objective, horizon=Config().max_horizon,
-    trials=Config().trials, steps=Config().steps, seed=PAPER_SEED,
+    trials=Config().trials, steps=Config().steps, seed=PAPER_SEED, filter=Config().filter,
 )
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
 PLANNER_KEYS = ("iterations", "learning_rate")
@@ -408,7 +408,7 @@ class RunSettings:
     """A resolved, validated ``igtrack run`` configuration.
 
     Attributes:
-      group, objective, horizon, trials, steps, seed: as on the command line.
+      group, objective, horizon, trials, steps, seed, filter: as on the command line.
       params: validated Params overrides on top of the group's values.
       iterations, learning_rate: planner settings (projected-Adam iterations
         per start and initial step).
@@ -420,6 +420,7 @@ class RunSettings:
     trials: int
     steps: int
     seed: int
+    filter: str = Config().filter
     params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     iterations: int = PlannerConfig().iterations
     learning_rate: float = PlannerConfig().learning_rate
@@ -430,7 +431,7 @@ class RunSettings:
 
     def config(self) -> Config:
         """The static :class:`Config` (``max_horizon = horizon``)."""
-        return Config(objective=self.objective, max_horizon=self.horizon,
+        return Config(objective=self.objective, filter=self.filter, max_horizon=self.horizon,
                       trials=self.trials, steps=self.steps,
                       planner=PlannerConfig(iterations=self.iterations,
                                             learning_rate=self.learning_rate))
@@ -458,6 +459,8 @@ def _check_run_value(key: str, value: Any, field: str) -> Any:
         return check_int(value, field, minimum=1)
     if key == "seed":
         return check_seed(value, field)
+    if key == "filter":
+        return check_filter(value, field)
     raise AssertionError(key)
 
 
@@ -510,9 +513,30 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
     return out
 
 
+def packaged_configs() -> dict[str, Path]:
+    """The packaged run configs by name: ``{"group_I": path, ...}``."""
+    return {f"group_{g}": packaged_config_path(g) for g in GROUPS}
+
+
+def resolve_config_path(name: str | Path) -> Path:
+    """A ``--config`` value as a path: an existing file, or a packaged config's name
+    (``group_III``, ``group_III.toml`` or just ``III``) when no such file exists."""
+    path = Path(name)
+    if path.exists():
+        return path
+    stem = path.name[:-5] if path.name.endswith(".toml") else path.name
+    packaged = packaged_configs()
+    for key in (stem, f"group_{stem}"):
+        if str(path.parent) == "." and key in packaged:
+            return packaged[key]
+    return path
+
+
 def load_run_toml(path: str | Path) -> dict[str, Any]:
-    """Read and validate a run config file (see :func:`parse_run_toml`)."""
-    return parse_run_toml(read_text(path), path)
+    """Read and validate a run config file (see :func:`parse_run_toml`); a packaged
+    config may be named instead of a path (:func:`resolve_config_path`)."""
+    resolved = resolve_config_path(path)
+    return parse_run_toml(read_text(resolved, str(path)), path)
 
 
 def resolve_run(file_values: Mapping[str, Any] | None = None,

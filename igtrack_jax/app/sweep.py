@@ -114,7 +114,7 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
           steps: int = 100, seed: int = 0, groups: Sequence[str] = ("I", "III"),
           objective: str = "ig", quiet: bool = False,
           timing_trials: int | None = None, resume: bool = False,
-          overwrite: bool = False) -> dict[str, Any]:
+          overwrite: bool = False, filter: str = "cmkf") -> dict[str, Any]:
     """The horizon study (paper Figs. 7-8) into ``out_dir``.
 
     Per group: one compiled batched call of all horizons and trials for the
@@ -174,12 +174,13 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
 
     G = len(hs)
     h_max = max(hs)
-    batched_config = Config(objective=objective, max_horizon=h_max, trials=trials, steps=steps)
+    batched_config = Config(objective=objective, filter=filter, max_horizon=h_max,
+                            trials=trials, steps=steps)
     results: dict[str, Any] = {}
     errors: dict[str, np.ndarray] = {}
     dtype = None
     common = {"horizons": hs, "trials": trials, "steps": steps, "seed": seed,
-              "objective": objective, "timing_trials": timing_trials,
+              "objective": objective, "filter": filter, "timing_trials": timing_trials,
               "planner": _planner_dict(batched_config), "x64": bool(jax.config.jax_enable_x64)}
     store = UnitStore(out, "sweep", {**common, "groups": gs}, _version(),
                       resume=resume, overwrite=overwrite)
@@ -274,7 +275,7 @@ def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str
         bar.set_postfix_str(f"group {g}, timing H={h}")
         try:
             timed = engine.run(scenario, params,
-                               Config(objective=objective, max_horizon=h,
+                               Config(objective=objective, filter=batched_config.filter, max_horizon=h,
                                       trials=timing_trials, steps=steps), seed=seed)
         except NonFiniteError as e:
             raise NonFiniteError(e.where, f"sweep group {g}, objective {objective}, "

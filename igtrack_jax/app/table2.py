@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +50,7 @@ from igtrack_jax.app.checkpoint import Unit, UnitStore
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.params import Config
+from igtrack_jax.params import Config, ValidationError as ConfigError, validate_config
 
 from igtrack_jax.app.common import (
     _check_common,
@@ -78,7 +79,8 @@ from igtrack_jax.app.common import (
 
 def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
            horizon: int = 6, quiet: bool = False, resume: bool = False,
-           overwrite: bool = False) -> dict[str, Any]:
+           overwrite: bool = False, objectives: Sequence[str] = TABLE2_OBJECTIVES,
+           filter: str = "cmkf") -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
     Runs the four groups x ``ig``/``kf`` (eight compiled batched runs of
@@ -126,6 +128,11 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     """
     trials, steps, seed = _check_common(trials, steps, seed)
     horizon = check_horizon(horizon)
+    objectives = list(objectives)
+    if not objectives or len(set(objectives)) != len(objectives):
+        raise ConfigError("objectives", f"must be distinct names, got {objectives}")
+    for o in objectives:
+        validate_config(Config(objective=o, filter=filter))
     out = _out_dir(out_dir)
     _make_dir(out)
     groups = list(scenarios.GROUPS)
@@ -135,16 +142,15 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     cells: dict[str, dict[str, Any]] = {g: {} for g in groups}
     trajs: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     dtype = None
-    base = Config(max_horizon=horizon, trials=trials, steps=steps)
+    base = Config(max_horizon=horizon, trials=trials, steps=steps, filter=filter)
     common = {"trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
               "planner": _planner_dict(base), "x64": bool(jax.config.jax_enable_x64)}
-    store = UnitStore(out, "table2", {**common, "groups": groups,
-                                      "objectives": list(TABLE2_OBJECTIVES)},
+    store = UnitStore(out, "table2", {**common, "groups": groups, "objectives": objectives},
                       _version(), resume=resume, overwrite=overwrite)
-    with _progress(len(groups) * len(TABLE2_OBJECTIVES), "table2", quiet) as bar:
+    with _progress(len(groups) * len(objectives), "table2", quiet) as bar:
         for g in groups:
             scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
-            for obj in TABLE2_OBJECTIVES:
+            for obj in objectives:
                 bar.set_postfix_str(f"group {g} {obj}")
                 unit_settings = {**common, "group": g, "objective": obj,
                                  "params": params_dict(params)}
@@ -159,7 +165,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
                 bar.update(1)
 
     ratios = {}
-    for g in groups:
+    for g in groups if {"ig", "kf"} <= set(objectives) else ():
         ig, kf = cells[g]["ig"], cells[g]["kf"]
         ratios[g] = {
             "amortised": ig["decision_time_s"] / kf["decision_time_s"],
@@ -176,7 +182,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         "version": _version(),
         "settings": {
             "trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
-            "dtype": dtype, "groups": groups, "objectives": list(TABLE2_OBJECTIVES),
+            "dtype": dtype, "groups": groups, "objectives": objectives, "filter": filter,
             "planner": _planner_dict(base),
             "latency": {"calls": LATENCY_CALLS, "warmup": LATENCY_WARMUP,
                         "belief": {"trial": FIGURE_TRIAL, "step": steps // 2}},
@@ -187,7 +193,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         "ratios": ratios,
         "paper_comparison": {
             **count_matched(c["paper_comparison"] for row in cells.values()
-                            for c in row.values()),
+                            for c in row.values() if c["paper_comparison"] is not None),
             "rule": f"|ours - paper| <= {MATCH_SE:g} sqrt(se_ours^2 + se_paper^2)",
             "assumption": "the paper's ten rows of a cell are independent repetitions of "
                           "the same experiment: its mean has the standard error "
@@ -199,7 +205,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
 
     dt = float(scenarios.group_params("I").dt)
     # Every final file is serialised first and renamed into place as one set.
-    contents = _table2_figures(out, trajs, cells, dt)
+    contents = _table2_figures(out, trajs, cells, dt, objectives)
     contents[out / "table2_errors.npz"] = npz_bytes(
         **{f"error_{g}_{o}": t["error"] for (g, o), t in trajs.items()})
     contents[out / "table2.md"] = _table2_markdown(result)
@@ -208,6 +214,18 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     write_files(contents)
     store.finish()
     return result
+
+
+def _nees(traj) -> dict[str, Any]:
+    """Position NEES ``e^T P_pos^-1 e`` over all trials and steps: mean, median, and the
+    95% band of an N-trial average of a consistent 2-dof NEES (chi-square 2N / N)."""
+    nees = np.asarray(metrics.position_nees(traj.estimate, traj.estimate_cov, traj.truth))
+    lo, hi = plots.nees_band(int(nees.shape[0]), dof=2)
+    per_step = nees.mean(axis=0)
+    return {"mean": float(nees.mean()), "median": float(np.median(nees)),
+            "band95_of_trial_average": [lo, hi],
+            "steps_with_average_in_band": float(np.mean((per_step >= lo) & (per_step <= hi))),
+            "mean_in_band": bool(lo <= float(nees.mean()) <= hi)}
 
 
 def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int,
@@ -228,8 +246,10 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
         "motion": scenarios.GROUPS[g].motion,
         "objective": obj,
         "avg_tracking_error_m": _ci(metrics.per_trial_error(traj.error)),
-        "paper_comparison": compare_cell(metrics.per_trial_error(traj.error),
-                                         pg["avg_tracking_error_m"][obj]),
+        "paper_comparison": (compare_cell(metrics.per_trial_error(traj.error),
+                                          pg["avg_tracking_error_m"][obj])
+                             if obj in pg["avg_tracking_error_m"] else None),
+        "position_nees": _nees(traj),
         "rmse_per_step_m": metrics.rmse_per_step(traj.error).tolist(),
         "final_rmse_m": float(metrics.rmse_per_step(traj.error)[-1]),
         "decision_time_s": res.decision_time_s,
@@ -237,10 +257,10 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
         "compile_time_s": res.compile_time_s,
         "run_time_s": res.run_time_s,
         "decisions": res.decisions,
-        "paper": {
+        "paper": ({
             "avg_tracking_error_m": _summary(pg["avg_tracking_error_m"][obj]),
             "decision_time_s": _summary(pg["decision_time_s"][obj]),
-        },
+        } if obj in pg["avg_tracking_error_m"] else None),
     }
     # the meta goes through JSON now, so a fresh cell and a loaded one are equal
     meta = json.loads(json_dumps(meta))
@@ -255,16 +275,17 @@ FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
            "decision_time")
 
 
-def _table2_figures(out: Path, trajs, cells, dt: float) -> dict[Path, bytes]:
+def _table2_figures(out: Path, trajs, cells, dt: float,
+                    objectives: Sequence[str] = TABLE2_OBJECTIVES) -> dict[Path, bytes]:
     contents = {}
     for name, g in (("rectilinear", "I"), ("circular", "III")):
         fig = plots.trajectory_figure(
             {o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate", "estimate_cov")}
-             for o in TABLE2_OBJECTIVES},
+             for o in objectives},
             title=f"Group {g} ({name} target), trial {FIGURE_TRIAL}",
         )
         contents.update(plots.figure_files(fig, out / f"trajectories_{name}"))
-    errors = {g: {o: np.asarray(trajs[(g, o)]["error"]) for o in TABLE2_OBJECTIVES}
+    errors = {g: {o: np.asarray(trajs[(g, o)]["error"]) for o in objectives}
               for g in cells}
     titles = {g: f"Group {g} ({scenarios.GROUPS[g].motion})" for g in cells}
     contents.update(plots.figure_files(
@@ -272,7 +293,8 @@ def _table2_figures(out: Path, trajs, cells, dt: float) -> dict[Path, bytes]:
         out / "rmse_per_step"))
     times = {g: {o: {"amortised": c["decision_time_s"],
                      "latency": c["single_decision_latency_s"]["median_s"],
-                     "paper": c["paper"]["decision_time_s"]["mean"]}
+                     "paper": (c["paper"]["decision_time_s"]["mean"] if c["paper"]
+                               else np.nan)}
                  for o, c in cells[g].items()} for g in cells}
     contents.update(plots.figure_files(plots.decision_time_figure(times), out / "decision_time"))
     return contents
@@ -302,23 +324,37 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "R2016b, fmincon) are the mean of its rows.",
         "",
         "| group | objective | error [m]: ours, mean +- se | paper, mean +- se | z "
-        "| matched | sd: our trials | sd: paper rows "
+        "| matched | sd: our trials | sd: paper rows | position NEES: mean, median "
         "| decision time [ms]: ours, batched | ours, single | paper | compile [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g, row in result["cells"].items():
         for o, c in row.items():
-            cmp, pt = c["paper_comparison"], c["paper"]["decision_time_s"]
-            ours, paper = cmp["ours"], cmp["paper"]
+            cmp = c["paper_comparison"]
+            ours = cmp["ours"] if cmp else {"mean": c["avg_tracking_error_m"]["mean"],
+                                            "se": float("nan"), "sd": float("nan")}
             lat = c["single_decision_latency_s"]["median_s"]
+            nees = c["position_nees"]
+            if cmp:
+                paper = cmp["paper"]
+                paper_cols = (f"| {_m(paper['mean'])} +- {_m(paper['se'])} | {cmp['z']:+.1f} "
+                              f"| {'yes' if cmp['matched'] else 'no'} | {_m(ours['sd'])} "
+                              f"| {_m(paper['sd'])} ")
+                pt = _ms(c["paper"]["decision_time_s"]["mean"])
+            else:
+                paper_cols, pt = "| - | - | - | - | - ", "-"
             lines.append(
                 f"| {g} ({c['motion']}) | {o.upper()} "
-                f"| {_m(ours['mean'])} +- {_m(ours['se'])} "
-                f"| {_m(paper['mean'])} +- {_m(paper['se'])} | {cmp['z']:+.1f} "
-                f"| {'yes' if cmp['matched'] else 'no'} | {_m(ours['sd'])} | {_m(paper['sd'])} "
-                f"| {_ms(c['decision_time_s'])} | {_ms(lat)} | {_ms(pt['mean'])} "
+                f"| {_m(ours['mean'])} +- {_m(ours['se']) if cmp else '-'} " + paper_cols +
+                f"| {nees['mean']:.3g}, {nees['median']:.3g} "
+                f"| {_ms(c['decision_time_s'])} | {_ms(lat)} | {pt} "
                 f"| {c['compile_time_s']:.1f} |"
             )
+    nb = next(iter(next(iter(result["cells"].values())).values()))["position_nees"]
+    lines += ["", "Position NEES `e^T P_pos^-1 e` over all trials and steps (2 for a "
+              "consistent filter; the 95% band of an N-trial average is "
+              f"[{nb['band95_of_trial_average'][0]:.3g}, {nb['band95_of_trial_average'][1]:.3g}]"
+              f"; the median of a single consistent 2-dof NEES is 2 ln 2 = 1.39)."]
     pc = result["paper_comparison"]
     lines += ["", f"Matched cells: **{pc['matched']} of {pc['cells']}**."]
     lines += [
@@ -328,7 +364,7 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "| group | ours, batched | ours, single decision | paper (ratio of means) |",
         "|---|---|---|---|",
     ]
-    for g, r in result["ratios"].items():
+    for g, r in result["ratios"].items():  # empty unless both ig and kf ran
         lines.append(f"| {g} | {r['amortised']:.2f} | {r['single_decision']:.2f} "
                      f"| {r['paper']:.2f} |")
     lines += [

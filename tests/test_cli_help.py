@@ -1,0 +1,75 @@
+"""The command line explains itself: every option has help text with its default,
+every subcommand's help ends with examples and the files it writes, prefix
+abbreviations are refused, ``python -m igtrack_jax`` is ``igtrack``, and the
+packaged configs can be named."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from igtrack_jax.app import cli, inputs
+
+FLAGS_WITHOUT_DEFAULT = (argparse._StoreTrueAction, argparse._HelpAction,
+                         argparse._VersionAction, argparse._SubParsersAction)
+
+
+def _subparsers(parser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def test_every_option_has_help_with_its_default():
+    """Walk the parser: each option that takes a value has help text, and it names
+    its default unless the option is required or a positional."""
+    parser = cli.build_parser()
+    missing = []
+    for name, sub in _subparsers(parser).items():
+        assert sub.allow_abbrev is False, name
+        assert "examples:" in (sub.epilog or ""), name
+        assert "writes:" in (sub.epilog or ""), name
+        for action in sub._actions:
+            if isinstance(action, FLAGS_WITHOUT_DEFAULT):
+                assert action.help, (name, action.dest)
+                continue
+            if not action.help:
+                missing.append((name, action.dest, "no help"))
+            elif action.option_strings and not action.required and "default" not in action.help:
+                missing.append((name, action.dest, "no default"))
+    assert not missing, missing
+
+
+def test_abbreviations_are_refused(tmp_path, capsys):
+    rc = cli.main(["run", "--trial", "10", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--trial" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_python_dash_m_is_igtrack():
+    out = subprocess.run([sys.executable, "-m", "igtrack_jax", "--help"], capture_output=True,
+                         text=True, check=True)
+    assert "COMMAND" in out.stdout and "sweep" in out.stdout
+    sub = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--help"],
+                         capture_output=True, text=True, check=True)
+    assert "(default: 200)" in sub.stdout and "examples:" in sub.stdout
+
+
+def test_packaged_configs_by_name(capsys):
+    assert cli.main(["configs"]) == 0
+    out = capsys.readouterr().out
+    for g in ("I", "II", "III", "IV"):
+        assert f"group_{g}" in out
+    path = inputs.resolve_config_path("group_III")
+    assert path == inputs.packaged_config_path("III")
+    assert inputs.resolve_config_path("III") == path
+    values = inputs.load_run_toml("group_III")
+    assert values["group"] == "III"
+    with pytest.raises(inputs.ConfigError) as e:
+        inputs.load_run_toml("group_V")
+    assert e.value.field == "group_V"
