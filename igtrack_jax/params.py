@@ -217,6 +217,10 @@ def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
     if not 0.0 <= f <= 1.0:
         raise ValidationError("planner.final_lr_fraction", f"must be in [0, 1], got {f:g}")
     check_int(planner.polish, "planner.polish", 0)
+    if planner.keep is not None:
+        check_int(planner.keep, "planner.keep", 1)
+    check_int(planner.screen_iterations, "planner.screen_iterations", 0, 100_000)
+    check_int(planner.hessian_every, "planner.hessian_every", 1, 1000)
     if planner.newton_iterations is not None:
         check_int(planner.newton_iterations, "planner.newton_iterations", 0, 1000)
     if planner.dtype not in PLANNER_DTYPES:
@@ -379,6 +383,16 @@ class PlannerConfig:
         input dtype (float64).
       bank_starts: constant bank fractions (of ``bank_max``, zero acceleration)
         used as starts besides the warm start.
+      keep: how many starts run the whole Adam schedule; the others stop after
+        ``screen_iterations`` (successive halving: every start runs the screen,
+        the ``keep`` best by their best loss so far go on). ``None``: all starts.
+      screen_iterations: Adam iterations of the screen (of the same schedule).
+      hessian_every: the Newton polish recomputes its Hessian on every
+        ``hessian_every``-th iteration and reuses it in between (chord steps).
+
+    The defaults are the fast planner (one full search, float32 search, Hessian
+    every third Newton step); ``PlannerConfig.preset("v0.1")`` is the earlier
+    planner (every start searched fully in float64, Hessian every step).
     """
 
     iterations: int = 20
@@ -386,13 +400,30 @@ class PlannerConfig:
     final_lr_fraction: float = 0.02
     polish: int = 1
     newton_iterations: int | None = None
-    dtype: str = "float64"
+    dtype: str = "float32"
     bank_starts: tuple = (0.0, 1.0, -1.0)
+    keep: int | None = 1
+    screen_iterations: int = 5
+    hessian_every: int = 3
 
     def __post_init__(self):
         # keep the dataclass hashable (it is part of a static jit argument)
         object.__setattr__(self, "bank_starts", tuple(float(b) for b in self.bank_starts))
         validate_planner_config(self)
+
+    @classmethod
+    def preset(cls, name: str) -> "PlannerConfig":
+        """Named settings: ``"default"`` (``PlannerConfig()``) or ``"v0.1"`` (the
+        planner of release 0.1: every start runs all 20 Adam iterations, the
+        Hessian is recomputed on every Newton iteration).
+
+        Raises:
+          ValidationError: naming ``preset`` for an unknown name.
+        """
+        if name not in PLANNER_PRESETS:
+            raise ValidationError("preset", f"unknown planner preset {name!r}; expected one "
+                                            f"of {list(PLANNER_PRESETS)}")
+        return cls(**PLANNER_PRESETS[name])
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` (validated again)."""
@@ -408,6 +439,15 @@ class PlannerConfig:
         d = dataclasses.asdict(self)
         d["bank_starts"] = list(self.bank_starts)
         return d
+
+
+#: The named :meth:`PlannerConfig.preset` settings (changes from the field defaults).
+PLANNER_PRESETS: dict[str, dict] = {
+    "default": {},
+    "v0.1": dict(iterations=20, learning_rate=0.3, final_lr_fraction=0.02, polish=1,
+                 newton_iterations=None, dtype="float64", bank_starts=(0.0, 1.0, -1.0),
+                 keep=None, screen_iterations=0, hessian_every=1),
+}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -93,8 +93,18 @@ def make_optimizer(pc: PlannerConfig) -> optax.GradientTransformation:
     return optax.adam(schedule)
 
 
-def _solve_from(x0, loss_x, optimizer, iterations):
-    """Projected Adam from ``x0``; returns the best iterate and its (loss, value)."""
+def _adam_init(x0, loss_x, optimizer):
+    """The Adam carry at ``x0``: ``(x, opt_state, best_x, best_loss, best_J)``, and
+    ``x0``'s own ``(loss, value)``."""
+    loss0, J0 = loss_x(x0)
+    with jax.numpy_dtype_promotion("standard"):
+        carry = (x0, optimizer.init(x0), x0, loss0, J0)
+    return carry, loss0, J0
+
+
+def _adam_steps(carry, loss_x, optimizer, iterations):
+    """``iterations`` projected Adam steps on ``carry`` (the schedule continues from
+    the state's step count); the best iterate so far is tracked."""
 
     def step(carry, _):
         x, opt_state, best_x, best_loss, best_J = carry
@@ -110,19 +120,46 @@ def _solve_from(x0, loss_x, optimizer, iterations):
         x = optax.projections.projection_box(optax.apply_updates(x, updates), -1.0, 1.0)
         return (x, opt_state, best_x, best_loss, best_J), None
 
-    loss0, J0 = loss_x(x0)
-    with jax.numpy_dtype_promotion("standard"):
-        init = (x0, optimizer.init(x0), x0, loss0, J0)
-    (x, _, best_x, best_loss, best_J), _ = jax.lax.scan(step, init, None, length=iterations)
+    if iterations <= 0:
+        return carry
+    carry, _ = jax.lax.scan(step, carry, None, length=iterations)
+    return carry
+
+
+def _adam_finish(carry, loss_x):
+    """The best of the tracked iterate and the last one: ``(x, loss, value)``."""
+    x, _, best_x, best_loss, best_J = carry
     loss_last, J_last = loss_x(x)
     better = loss_last < best_loss
-    return (
-        jnp.where(better, x, best_x),
-        jnp.where(better, loss_last, best_loss),
-        jnp.where(better, J_last, best_J),
-        loss0,
-        J0,
-    )
+    return (jnp.where(better, x, best_x), jnp.where(better, loss_last, best_loss),
+            jnp.where(better, J_last, best_J))
+
+
+def _solve_from(x0, loss_x, optimizer, iterations):
+    """Projected Adam from ``x0``; returns the best iterate and its (loss, value)."""
+    carry, loss0, J0 = _adam_init(x0, loss_x, optimizer)
+    carry = _adam_steps(carry, loss_x, optimizer, iterations)
+    return (*_adam_finish(carry, loss_x), loss0, J0)
+
+
+def _screened_search(x0s, loss_x, optimizer, iterations, screen_iterations, keep):
+    """Successive halving of the Adam search: every start runs
+    ``screen_iterations`` steps, only the ``keep`` best (by their best loss so far)
+    run the remaining ``iterations - screen_iterations`` steps of the same schedule.
+
+    Returns per start ``(best_x, best_loss, best_J, loss0, J0)`` like a ``vmap`` of
+    :func:`_solve_from`: the dropped starts keep their screened best iterate.
+    """
+    carry, loss0, J0 = jax.vmap(lambda x0: _adam_init(x0, loss_x, optimizer))(x0s)
+    carry = jax.vmap(lambda c: _adam_steps(c, loss_x, optimizer, screen_iterations))(carry)
+    best_loss = carry[3]
+    _, top = jax.lax.top_k(-jnp.where(jnp.isnan(best_loss), jnp.inf, best_loss), keep)
+    kept = jax.tree.map(lambda a: a[top], carry)
+    kept = jax.vmap(lambda c: _adam_steps(c, loss_x, optimizer,
+                                          iterations - screen_iterations))(kept)
+    kx, kl, kJ = jax.vmap(lambda c: _adam_finish(c, loss_x))(kept)
+    return (carry[2].at[top].set(kx), best_loss.at[top].set(kl), carry[4].at[top].set(kJ),
+            loss0, J0)
 
 
 def _solve_in_order(A: Array, b: Array) -> Array:
@@ -148,7 +185,7 @@ def _solve_in_order(A: Array, b: Array) -> Array:
     return jax.lax.fori_loop(0, n, eliminate, M)[:, n]
 
 
-def _newton_polish(x0, loss0, J0, loss_x, iterations):
+def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1):
     """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
 
     Adam's fixed-size steps cannot climb the narrow ridges of the IG objective
@@ -161,6 +198,9 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
     decreases; ``lam`` shrinks 4x on success and grows 4x on failure, so the
     loss never increases and an indefinite ``B`` is handled by damping.
     The last action row is left out: it affects no term (docs/theory.md).
+    With ``hessian_every = k > 1`` the Hessian is computed on every ``k``-th
+    iteration only and reused (with the current gradient) in between (a chord
+    Newton step; the acceptance test keeps the loss monotone either way).
     """
     shape = x0.shape
     last = x0[-1:]
@@ -178,9 +218,7 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
 
     hess_fn = jax.jacfwd(grad_and_hessian, has_aux=True)
 
-    def step(carry, _):
-        x, loss, J, lam = carry
-        B, g = hess_fn(x)
+    def newton_step(x, loss, J, lam, B, g):
         held = ((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0))
         free = ~held
         Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
@@ -195,11 +233,26 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations):
             jnp.where(ok, loss_new, loss),
             jnp.where(ok, J_new, J),
             jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10),
-        ), None
+        )
 
+    def group(carry, n):
+        """``n`` iterations sharing the Hessian of the first one."""
+        x, loss, J, lam = carry
+        B, g = hess_fn(x)
+        x, loss, J, lam = newton_step(x, loss, J, lam, B, g)
+        for _ in range(n - 1):
+            x, loss, J, lam = newton_step(x, loss, J, lam, B, grad_fn(x))
+        return (x, loss, J, lam)
+
+    k = max(1, min(int(hessian_every), iterations))
     lam0 = jnp.ones((), x0.dtype)
-    (z, loss, J, _), _ = jax.lax.scan(step, (x0[:-1].ravel(), loss0, J0, lam0), None,
-                                      length=iterations)
+    carry = (x0[:-1].ravel(), loss0, J0, lam0)
+    groups, rest = divmod(iterations, k)
+    if groups:
+        carry, _ = jax.lax.scan(lambda c, _: (group(c, k), None), carry, None, length=groups)
+    if rest:
+        carry = group(carry, rest)
+    z, loss, J, _ = carry
     return full(z), loss, J
 
 
@@ -243,14 +296,21 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) 
 
     optimizer = make_optimizer(pc)
     x0s = starts(warm, params, pc.bank_starts)
-    best_x, best_loss, best_J, loss0, J0 = jax.vmap(
-        lambda x0: _solve_from(x0, loss_x, optimizer, pc.iterations)
-    )(x0s.astype(dt))
+    keep = x0s.shape[0] if pc.keep is None else min(pc.keep, x0s.shape[0])
+    if keep < x0s.shape[0]:
+        best_x, best_loss, best_J, loss0, J0 = _screened_search(
+            x0s.astype(dt), loss_x, optimizer, pc.iterations,
+            min(pc.screen_iterations, pc.iterations), keep)
+    else:
+        best_x, best_loss, best_J, loss0, J0 = jax.vmap(
+            lambda x0: _solve_from(x0, loss_x, optimizer, pc.iterations)
+        )(x0s.astype(dt))
     if pc.polish > 0 and newton_iterations > 0 and warm.shape[0] > 1:
         m = min(pc.polish, best_loss.shape[0])
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
-            lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations)
+            lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations,
+                                           pc.hessian_every)
         )(best_x[top], best_loss[top], best_J[top])
         best_x = best_x.at[top].set(px)
         best_loss, best_J = best_loss.at[top].set(pl), best_J.at[top].set(pJ)

@@ -4,3 +4,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+import os
+
+# In-process CLI calls (tests/test_cli.py) must not write to the user's compile cache;
+# tests/test_compile_cache.py turns it on explicitly in its subprocesses.
+os.environ.setdefault("IGTRACK_NO_COMPILE_CACHE", "1")

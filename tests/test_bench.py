@@ -17,9 +17,10 @@ from igtrack_jax.app.inputs import ConfigError
 TINY = bench.Sizes(trials=4, steps=3, latency_calls=5, reference_problems=3, jax_repeats=1,
                    scaling_steps=3, scaling_trials=(2, 4), scaling_horizons=(1, 6),
                    scaling_fixed_trials=4, fit_min_trials=2, objective_batch=8,
-                   objective_repeats=2)
+                   objective_repeats=2, preset_repeats=1)
 
-SECTIONS = ("version", "mode", "machine", "planner", "sizes", "engine", "latency",
+SECTIONS = ("version", "mode", "machine", "planner", "sizes", "versus_baseline", "engine",
+            "latency",
             "reference", "scaling", "objective_evaluation", "cost_ratio", "targets",
             "files", "wall_time_s")
 
@@ -104,6 +105,24 @@ def test_cost_ratios(bench_run):
     assert (ops["kf"]["additions"], ops["kf"]["multiplications"], ops["kf"]["sin"],
             ops["kf"]["cos"]) == (1637, 3810, 6, 6)
     assert cr["paper"]["claim_time_ratio"] == 0.5
+
+
+def test_versus_baseline(bench_run):
+    """Section 0: the default planner and the v0.1 preset timed side by side, with
+    their quality on the section-3 problems."""
+    out, r = bench_run
+    vs = r["versus_baseline"]
+    assert vs["baseline_preset"] == "v0.1"
+    for o in ("ig", "kf"):
+        x = vs[o]
+        for k in ("default", "v0.1"):
+            assert _positive(x[k]["decisions_per_s"]) and _positive(x[k]["decisions_per_cpu_s"])
+            assert len(x[k]["wall_s"]) == TINY.preset_repeats
+            assert 0.0 <= x[k]["share_within_1pct"] <= 1.0
+        assert _positive(x["speedup_wall"]) and _positive(x["speedup_cpu"])
+        assert r["reference"][o]["baseline"]["preset"] == "v0.1"
+    assert "## 0. Default planner vs the `v0.1` preset" in (out / "bench.md").read_text()
+    assert "default vs v0.1" in bench.format_summary(r)
 
 
 def test_machine_and_planner(bench_run):

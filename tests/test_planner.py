@@ -42,23 +42,37 @@ def _batch(probs):
     return mean, cov, uav, params
 
 
+PRESETS = ("default", "v0.1")  # the planner settings under test (PlannerConfig.preset)
+
+
 @pytest.fixture(scope="module")
-def quality():
-    """All planner and reference solutions, computed once."""
+def references():
+    """The SLSQP reference solutions, computed once for both presets."""
     out = {}
     for obj in OBJECTIVES:
-        config = Config(objective=obj, max_horizon=H_MAX)
+        for h in HORIZONS:
+            probs = ref.sample_problems(1000 + 10 * h + OBJECTIVES.index(obj), N_PER, horizon=h)
+            out[obj, h] = (probs, ref.solve_many(probs, obj))
+    return out
+
+
+@pytest.fixture(scope="module", params=PRESETS)
+def quality(request, references):
+    """All planner solutions of one preset, beside the reference's."""
+    out = {}
+    for obj in OBJECTIVES:
+        config = Config(objective=obj, max_horizon=H_MAX,
+                        planner=PlannerConfig.preset(request.param))
         solver = jax.jit(jax.vmap(
             lambda m, c, u, w, h, p: decide(m, c, u, w, h, p, config)))
         for h in HORIZONS:
-            probs = ref.sample_problems(1000 + 10 * h + OBJECTIVES.index(obj), N_PER, horizon=h)
+            probs, many = references[obj, h]
             mean, cov, uav, params = _batch(probs)
             warm = jnp.zeros((N_PER, H_MAX, 2))
             t0 = time.perf_counter()
             res = jax.block_until_ready(
                 solver(mean, cov, uav, warm, jnp.full((N_PER,), h), params))
             t_jax = time.perf_counter() - t0
-            many = ref.solve_many(probs, obj)
             out[obj, h] = dict(
                 probs=probs,
                 value=np.asarray(res.value),
@@ -148,7 +162,14 @@ def test_horizon_one_is_constant(quality):
 
 # ---------------------------------------------------------------- contracts
 
-SMALL = {obj: Config(objective=obj, max_horizon=3, planner=PlannerConfig(iterations=10)) for obj in OBJECTIVES}
+SMALL = {(obj, preset): Config(objective=obj, max_horizon=3,
+                               planner=PlannerConfig.preset(preset).replace(iterations=10))
+         for obj in OBJECTIVES for preset in PRESETS}
+#: batched vs one-at-a-time: (atol on actions [m/s^2, rad], rtol on values). The v0.1
+#: preset searches in float64 (rounding only); the default searches in float32, whose
+#: vectorised and scalar code paths round differently (about 1e-7 relative), and the
+#: difference can move a search step, so its bound is looser.
+VMAP_TOL = {"v0.1": (1e-12, 1e-12), "default": (1e-4, 1e-6)}
 
 
 def _small_problems(seed, n):
@@ -159,12 +180,15 @@ def _small_problems(seed, n):
     return probs, jnp.asarray(warm)
 
 
+@pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("obj", OBJECTIVES)
-def test_vmap_equals_loop(obj):
+def test_vmap_equals_loop(obj, preset):
     """``vmap(plan)`` over problems (traced horizons 1..3, random warm starts)
-    equals ``plan`` called one at a time (tolerance 1e-12 on actions [m/s^2, rad]
-    and relative on values). H = 1 returns the clipped warm start."""
-    config = SMALL[obj]
+    equals ``plan`` called one at a time (:data:`VMAP_TOL`: 1e-12 for v0.1; 1e-4 on
+    actions, 1e-6 relative on values for the float32-search default). H = 1
+    returns the clipped warm start exactly."""
+    config = SMALL[obj, preset]
+    atol, rtol = VMAP_TOL[preset]
     params = group_params("II")
     probs, warm = _small_problems(21, 6)
     mean, cov, uav, _ = _batch(probs)
@@ -174,8 +198,8 @@ def test_vmap_equals_loop(obj):
                                                   warm=w, horizon=h))(mean, cov, uav, warm, hs)
     for i in range(len(probs)):
         one = plan(mean[i], cov[i], uav[i], params, config=config, warm=warm[i], horizon=hs[i])
-        np.testing.assert_allclose(batched.actions[i], one.actions, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(batched.value[i], one.value, rtol=1e-12)
+        np.testing.assert_allclose(batched.actions[i], one.actions, rtol=0, atol=atol)
+        np.testing.assert_allclose(batched.value[i], one.value, rtol=rtol)
         np.testing.assert_allclose(batched.start_values[i], one.start_values, rtol=1e-12)
         if int(hs[i]) == 1:
             clipped = np.clip(np.asarray(warm[i]), -np.array([5.0, np.pi / 4]),
@@ -186,7 +210,7 @@ def test_vmap_equals_loop(obj):
 def test_no_retrace_on_second_call():
     """A second ``plan`` call with new values and a different horizon but the same
     shapes reuses the compiled function (jit cache size unchanged)."""
-    config = SMALL["kf"]
+    config = SMALL["kf", "default"]
     params = group_params("I")
     probs, warm = _small_problems(31, 2)
     mean, cov, uav, _ = _batch(probs)

@@ -62,7 +62,9 @@ from igtrack_jax.app import reference
 from igtrack_jax.app.formats import json_dumps, write_figure, write_text
 from igtrack_jax.app.inputs import check_out_dir
 from igtrack_jax.objectives import OBJECTIVES
-from igtrack_jax.params import Config
+from igtrack_jax.simulate import simulate_batch_jit
+from igtrack_jax.simulate import trial_keys as _trial_keys
+from igtrack_jax.params import Config, PlannerConfig
 
 __all__ = ["Sizes", "FULL", "QUICK", "TARGETS", "run_bench", "format_summary"]
 
@@ -74,6 +76,9 @@ OBJECTIVE_NAMES = ("ig", "kf")
 
 #: SciPy's random starts, off: both solvers start from the same sequences.
 REFERENCE_RANDOM_STARTS = 0
+
+#: The earlier planner the default is timed against (section 0), side by side.
+BASELINE_PRESET = "v0.1"
 
 #: "Within 1%": ``J_jax >= (1 - tol) J_scipy`` (maximised) or ``<= (1 + tol) J_scipy``.
 QUALITY_TOLERANCE = 0.01
@@ -129,6 +134,7 @@ class Sizes(NamedTuple):
     fit_min_trials: int
     objective_batch: int
     objective_repeats: int
+    preset_repeats: int = 5
 
 
 #: The full benchmark (the paper's Monte Carlo size in section 1).
@@ -153,7 +159,10 @@ TARGETS = {
     "single_decision_latency": "single warm decision (median) <= 2 ms (each objective)",
     "compile_time": "compile <= 15 s per configuration (the slowest one)",
     "scaling_exponents": "scaling exponents near 1 (0.8 <= exponent <= 1.2, N and H)",
+    "speedup_vs_baseline": "default planner >= 2.3x the v0.1 preset's ig decisions/s "
+                           "(section 0, wall), at no fewer problems within 1% of SLSQP",
 }
+TARGET_BASELINE_SPEEDUP = 2.3
 TARGET_DECISIONS_PER_S = 10_000.0
 TARGET_SPEEDUP = 100.0
 TARGET_LATENCY_S = 2e-3
@@ -309,6 +318,10 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     compile_s, jax_time, res = engine.time_compiled(planner.decide_many_jit, args, repeats, config)
     J_jax = np.asarray(res.value, dtype=float)
     actions_jax = np.asarray(res.actions, dtype=float)
+    base_config = config.replace(planner=PlannerConfig.preset(BASELINE_PRESET))
+    _, base_time, base_res = engine.time_compiled(planner.decide_many_jit, args, repeats,
+                                                  base_config)
+    J_base = np.asarray(base_res.value, dtype=float)
 
     # SciPy: the same problems and the same starts (zero warm start + bank fractions).
     problems = [dict(mean=mean[j], cov=cov[j], uav=uav[j], horizon=HORIZON, params=params)
@@ -334,6 +347,8 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
         mean_ok = float(np.mean(J_jax)) <= (1.0 + QUALITY_TOLERANCE) * float(np.mean(J_ref))
     jax_dps = _ratio(n, jax_time)
     scipy_dps = _ratio(n, many.time_s)
+    base_within = (J_base >= (1.0 - QUALITY_TOLERANCE) * J_ref if maximize
+                   else J_base <= (1.0 + QUALITY_TOLERANCE) * J_ref)
     return {
         "problems": int(n), "sense": "maximise" if maximize else "minimise",
         "starts": config.planner.starts,
@@ -350,6 +365,11 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
         "share_jax_better_by_1pct": float(np.mean(better)),
         "mean_value_equal_or_better": bool(mean_ok),
         "jax_value_check_max_rel_err": check_err,
+        "baseline": {"preset": BASELINE_PRESET, "time_s": float(base_time),
+                     "decisions_per_s": _ratio(n, base_time),
+                     "mean_value": float(np.mean(J_base)),
+                     "median_value_ratio": float(np.median(J_base / J_ref)),
+                     "share_within_1pct": float(np.mean(base_within))},
     }
 
 
@@ -447,6 +467,53 @@ def _cost_ratios(eng, lat, evals) -> dict[str, Any]:
     }
 
 
+def _versus_baseline(sizes: Sizes, eng: dict, ref: dict) -> dict[str, Any]:
+    """Section 0: the batched engine (group I, ``sizes.trials x steps``) with the
+    default planner and with :data:`BASELINE_PRESET`, both compiled first, then
+    timed in alternation (``sizes.preset_repeats`` warm runs each, process CPU time
+    beside wall time); the ratio of the medians is the speed-up. Quality: the
+    section-3 problems solved by both, against SLSQP."""
+    scenario, params = scenarios.group_scenario(GROUP), scenarios.group_params(GROUP)
+    out: dict[str, Any] = {"baseline_preset": BASELINE_PRESET}
+    for o in OBJECTIVE_NAMES:
+        base = _engine_config(o, sizes.trials, sizes.steps, HORIZON)
+        configs = {"default": base,
+                   BASELINE_PRESET: base.replace(planner=PlannerConfig.preset(BASELINE_PRESET))}
+        args = engine._as_arrays((_trial_keys(SEED, sizes.trials), scenario, params,
+                                  jnp.asarray(HORIZON)))
+        exes = {k: engine.compiled(simulate_batch_jit, args, c) for k, c in configs.items()}
+        wall = {k: [] for k in configs}
+        cpu = {k: [] for k in configs}
+        for k, (exe, _, _) in exes.items():  # one untimed warm-up each
+            jax.block_until_ready(exe(*args))
+        for _ in range(sizes.preset_repeats):
+            for k, (exe, _, _) in exes.items():
+                t0, c0 = time.perf_counter(), time.process_time()
+                jax.block_until_ready(exe(*args))
+                wall[k].append(time.perf_counter() - t0)
+                cpu[k].append(time.process_time() - c0)
+        decisions = sizes.trials * sizes.steps
+        row: dict[str, Any] = {}
+        for k in configs:
+            w, c = float(np.median(wall[k])), float(np.median(cpu[k]))
+            row[k] = {"decisions_per_s": _ratio(decisions, w),
+                      "decisions_per_cpu_s": _ratio(decisions, c),
+                      "median_wall_s": w, "median_cpu_s": c,
+                      "wall_s": wall[k], "cpu_s": cpu[k],
+                      "compile_time_s": float(exes[k][1])}
+        row["default"]["share_within_1pct"] = ref[o]["share_within_1pct"]
+        row["default"]["median_value_ratio"] = ref[o]["median_value_ratio"]
+        row[BASELINE_PRESET]["share_within_1pct"] = ref[o]["baseline"]["share_within_1pct"]
+        row[BASELINE_PRESET]["median_value_ratio"] = ref[o]["baseline"]["median_value_ratio"]
+        row["speedup_wall"] = _ratio(row["default"]["decisions_per_s"],
+                                     row[BASELINE_PRESET]["decisions_per_s"])
+        row["speedup_cpu"] = _ratio(row["default"]["decisions_per_cpu_s"],
+                                    row[BASELINE_PRESET]["decisions_per_cpu_s"])
+        row["decisions"] = decisions
+        out[o] = row
+    return out
+
+
 #: Planner ablations of the breakdown (section 6): name -> PlannerConfig changes. Each
 #: adds one stage to the previous, so the differences are the stages' costs.
 BREAKDOWN = (
@@ -455,8 +522,8 @@ BREAKDOWN = (
     ("+ projected Adam (all starts)", dict(newton_iterations=0)),
     ("+ Newton polish if the objective has one (the default planner)", dict()),
 )
-#: The float32 search (``PlannerConfig.dtype``), an opt-in speed mode.
-SPEED_MODE = ("default planner, float32 search", dict(dtype="float32"))
+#: The default planner with a float64 search (``PlannerConfig.dtype``).
+SPEED_MODE = ("default planner, float64 search", dict(dtype="float64"))
 
 
 def _breakdown(sizes: Sizes, eng: dict, objectives: Sequence[str], speed_mode: bool,
@@ -505,6 +572,7 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
     lo, hi = TARGET_EXPONENT
     exps = {"N": sc["trials"]["exponent"], "H": sc["horizon"]["exponent"]}
     dps = eng["ig"]["decisions_per_s"]
+    vs = result["versus_baseline"]
     return [
         {"key": "batched_ig_decisions_per_s", "target": TARGETS["batched_ig_decisions_per_s"],
          "measured": f"{dps:,.0f} decisions/s", "met": bool(dps >= TARGET_DECISIONS_PER_S)},
@@ -517,6 +585,15 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
          "met": bool(all(t <= TARGET_LATENCY_S for t in lat_s.values()))},
         {"key": "compile_time", "target": TARGETS["compile_time"],
          "measured": f"{worst:.1f} s ({worst_name})", "met": bool(worst <= TARGET_COMPILE_S)},
+        {"key": "speedup_vs_baseline", "target": TARGETS["speedup_vs_baseline"],
+         "measured": ", ".join(
+             f"{o}: {vs[o]['speedup_wall']:.2f}x wall, {vs[o]['speedup_cpu']:.2f}x CPU, within "
+             f"1% {100 * vs[o]['default']['share_within_1pct']:.0f}% vs "
+             f"{100 * vs[o][vs['baseline_preset']]['share_within_1pct']:.0f}%"
+             for o in OBJECTIVE_NAMES),
+         "met": bool(vs["ig"]["speedup_wall"] >= TARGET_BASELINE_SPEEDUP and all(
+             vs[o]["default"]["share_within_1pct"]
+             >= vs[o][vs["baseline_preset"]]["share_within_1pct"] for o in OBJECTIVE_NAMES))},
         {"key": "scaling_exponents", "target": TARGETS["scaling_exponents"],
          "measured": ", ".join(f"{k}: {v:.2f}" for k, v in exps.items()),
          "met": bool(all(lo <= v <= hi for v in exps.values()))},
@@ -552,7 +629,7 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
     n_scaling = len(sizes.scaling_trials) + len(sizes.scaling_horizons)
     # the stage breakdown costs three compilations per objective: full mode only
     breakdown_objectives = () if quick or _sizes is not None else OBJECTIVE_NAMES
-    stages = 2 + 2 + 2 + n_scaling + 1 + len(breakdown_objectives)
+    stages = 2 + 2 + 2 + 1 + n_scaling + 1 + len(breakdown_objectives)
     bar = tqdm(total=stages, desc="igtrack bench", unit="stage", leave=False,
                disable=bool(quiet) or not sys.stderr.isatty())
     try:
@@ -570,6 +647,9 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
             ref[o] = _reference(eng[o]["_trajectory"], o, sizes.reference_problems,
                                 sizes.jax_repeats, rng)
             bar.update(1)
+        bar.set_postfix_str(f"default vs {BASELINE_PRESET}")
+        versus = _versus_baseline(sizes, eng, ref)
+        bar.update(1)
         scaling = _scaling(sizes, cache, bar)
         bar.set_postfix_str("objective evaluations")
         evals = _objective_costs(eng["ig"]["_trajectory"], sizes.objective_batch,
@@ -593,6 +673,7 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
         "planner": planner_info(Config()),
         "sizes": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in sizes._asdict().items()},
+        "versus_baseline": versus,
         "engine": engine_out,
         "latency": lat,
         "reference": ref,
@@ -686,6 +767,23 @@ def _markdown(r: dict[str, Any]) -> str:
     ]
     L += [f"| {t['target']} | {t['measured']} | {'met' if t['met'] else 'not met'} |"
           for t in r["targets"]]
+    vs = r["versus_baseline"]
+    b = vs["baseline_preset"]
+    L += ["", f"## 0. Default planner vs the `{b}` preset (same process, alternating runs)", "",
+          "| objective | planner | decisions/s (wall) | decisions per CPU-s | "
+          "speed-up wall / CPU | within 1% of SLSQP (section 3) | median J ratio |",
+          "|---|---|---|---|---|---|---|"]
+    for o in OBJECTIVE_NAMES:
+        x = vs[o]
+        for k in ("default", b):
+            y = x[k]
+            sp = (f"**{x['speedup_wall']:.2f}x / {x['speedup_cpu']:.2f}x**" if k == "default"
+                  else "1")
+            L.append(f"| {o} | {k} | {_int(y['decisions_per_s'])} | "
+                     f"{_int(y['decisions_per_cpu_s'])} | {sp} | "
+                     f"{100 * y['share_within_1pct']:.0f}% | {y['median_value_ratio']:.4f} |")
+    L += ["", f"Group I, {vs['ig']['decisions']} decisions per run, medians of the timed "
+          "runs; the CPU-time rate is the steadier figure on a shared machine.", ""]
     L += ["", "## 1. Batched engine (warm run; compile apart)", "",
           "| objective | N x K | decisions/s | time per decision [ms] | warm run [s] | "
           "compile [s] | avg tracking error [m] |", "|---|---|---|---|---|---|---|"]
@@ -782,9 +880,15 @@ def format_summary(result: dict[str, Any]) -> str:
     eng, lat, ref, sc, cr = (result["engine"], result["latency"], result["reference"],
                              result["scaling"], result["cost_ratio"])
     met = sum(t["met"] for t in result["targets"])
+    vs = result["versus_baseline"]
     lines = [
         f"igtrack bench ({result['mode']} mode): {result['wall_time_s']:.1f} s; "
         f"{met}/{len(result['targets'])} targets met",
+        f"  default vs {vs['baseline_preset']}: " + "; ".join(
+            f"{o} {vs[o]['speedup_wall']:.2f}x (wall), {vs[o]['speedup_cpu']:.2f}x (CPU), "
+            f"{_int(vs[o]['default']['decisions_per_s'])} vs "
+            f"{_int(vs[o][vs['baseline_preset']]['decisions_per_s'])} decisions/s"
+            for o in OBJECTIVE_NAMES),
         "  batched engine: " + "; ".join(
             f"{o} {_int(e['decisions_per_s'])} decisions/s (compile {e['compile_time_s']:.1f} s)"
             for o, e in eng.items()),

@@ -41,6 +41,36 @@ STUDY_DEFAULTS = dict(trials=PAPER_TRIALS, steps=PAPER_STEPS, seed=PAPER_SEED, h
 SWEEP_DEFAULT_GROUPS = "I,III"  # the paper's horizon study: linear and circular target
 
 
+#: Setting this environment variable (to anything but ``""`` or ``"0"``) turns the
+#: persistent compilation cache off, like ``--no-compile-cache``.
+NO_COMPILE_CACHE_ENV = "IGTRACK_NO_COMPILE_CACHE"
+
+
+def compile_cache_dir() -> Path:
+    """Where compiled programs are kept between invocations:
+    ``$XDG_CACHE_HOME/igtrack``, else ``~/.cache/igtrack``."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / PROG
+
+
+def enable_compile_cache(path: Path) -> None:
+    """Turn on JAX's persistent compilation cache in ``path`` for every program,
+    however small or fast to compile (a second invocation loads instead of compiling)."""
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def _compile_cache_wanted(args) -> bool:
+    import os
+
+    if getattr(args, "no_compile_cache", False):
+        return False
+    return os.environ.get(NO_COMPILE_CACHE_ENV, "") in ("", "0")
+
+
 class _UsageError(Exception):
     """Raised by :meth:`_Parser.error` instead of printing usage and exiting."""
 
@@ -63,10 +93,15 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser (values stay strings; :mod:`igtrack_jax.app.inputs` checks them,
     so that every error names its field the same way)."""
     parser = _Parser(prog=PROG, description="Information-geometry UAV target tracking "
-                     "(JAX Monte Carlo engine).")
+                     "(JAX Monte Carlo engine).",
+                     epilog=f"Compiled programs are cached in {compile_cache_dir()} "
+                     f"($XDG_CACHE_HOME/{PROG}, else ~/.cache/{PROG}); --no-compile-cache "
+                     f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.")
     from igtrack_jax import __version__
 
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help=f"do not use the persistent compilation cache ({compile_cache_dir()})")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
@@ -309,6 +344,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as e:  # --help, --version
         return int(e.code or 0) if not isinstance(e.code, str) else 2
+    if _compile_cache_wanted(args):
+        enable_compile_cache(compile_cache_dir())
     try:
         return args.handler(args, t_start)
     except ConfigError as e:
