@@ -54,5 +54,5 @@ def test_cache_can_be_turned_off(tmp_path):
 def test_help_names_the_cache_directory(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert cli.main(["--help"]) == 0
-    out = " ".join(capsys.readouterr().out.split())
+    out = "".join(capsys.readouterr().out.split())  # argparse wraps lines, at hyphens too
     assert str(tmp_path / "igtrack") in out and "--no-compile-cache" in out
