@@ -48,6 +48,36 @@ STUDY_DEFAULTS = dict(trials=PAPER_TRIALS, steps=PAPER_STEPS, seed=PAPER_SEED, h
 SWEEP_DEFAULT_GROUPS = "I,III"  # the paper's horizon study: linear and circular target
 
 
+#: Setting this environment variable (to anything but ``""`` or ``"0"``) turns the
+#: persistent compilation cache off, like ``--no-compile-cache``.
+NO_COMPILE_CACHE_ENV = "IGTRACK_NO_COMPILE_CACHE"
+
+
+def compile_cache_dir() -> Path:
+    """Where compiled programs are kept between invocations:
+    ``$XDG_CACHE_HOME/igtrack``, else ``~/.cache/igtrack``."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / PROG
+
+
+def enable_compile_cache(path: Path) -> None:
+    """Turn on JAX's persistent compilation cache in ``path`` for every program,
+    however small or fast to compile (a second invocation loads instead of compiling)."""
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def _compile_cache_wanted(args) -> bool:
+    import os
+
+    if getattr(args, "no_compile_cache", False):
+        return False
+    return os.environ.get(NO_COMPILE_CACHE_ENV, "") in ("", "0")
+
+
 class _UsageError(Exception):
     """Raised by :meth:`_Parser.error` instead of printing usage and exiting."""
 
@@ -100,8 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "engine): plan, run, reproduce the paper's Table 2 and horizon study, "
                      "sweep parameter grids, benchmark.",
                      epilog="run 'igtrack COMMAND --help' for a command's options, examples "
-                     "and the files it writes; docs/formats.md describes every file.")
+                     "and the files it writes; docs/formats.md describes every file.\n\n"
+                     f"Compiled programs are cached in {compile_cache_dir()} "
+                     f"($XDG_CACHE_HOME/{PROG}, else ~/.cache/{PROG}); --no-compile-cache "
+                     f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help=f"do not use the persistent compilation cache ({compile_cache_dir()})")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=_Parser)
 
@@ -739,6 +774,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as e:  # --help, --version
         return int(e.code or 0) if not isinstance(e.code, str) else 2
+    if _compile_cache_wanted(args):
+        enable_compile_cache(compile_cache_dir())
     try:
         with signals.interrupts_raise():
             return args.handler(args, t_start)
