@@ -39,9 +39,9 @@ from igtrack_jax.params import ValidationError
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 TINY = ["--trials", "2", "--steps", "3"]
-TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz",
-                "trajectories_rectilinear.png", "trajectories_circular.png",
-                "rmse_per_step.png", "decision_time.png"]
+TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz"] + [
+    f"{stem}.{ext}" for stem in ("trajectories_rectilinear", "trajectories_circular",
+                                 "rmse_per_step", "decision_time") for ext in ("png", "pdf")]
 
 
 def call(argv, capsys):

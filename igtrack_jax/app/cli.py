@@ -363,6 +363,12 @@ def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
                    help="discard the units saved in DIR by an unfinished run")
 
 
+def _given(value, default):
+    """A flag's text, or ``default`` when the flag was not given (an empty text is
+    given, and then refused by its parser)."""
+    return default if value is None else value
+
+
 def _int_flag(text: str | None, field: str, default: int | None = None, **bounds) -> int | None:
     if text is None:
         return default
@@ -528,9 +534,9 @@ def cmd_configs(args, t_start: float) -> int:
 def cmd_table2(args, t_start: float) -> int:
     """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
-    objectives = inputs.parse_name_list(args.objectives or "ig,kf", "objectives",
+    objectives = inputs.parse_name_list(_given(args.objectives, "ig,kf"), "objectives",
                                         inputs.check_objective)
-    filt = inputs.check_filter(args.filter or "cmkf", "filter")
+    filt = inputs.check_filter(_given(args.filter, "cmkf"), "filter")
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"])
     study = _lazy("table2", "table2")
@@ -563,8 +569,8 @@ def cmd_sweep(args, t_start: float) -> int:
                           "needs --grid (the horizon study does not take it)")
     horizons = inputs.parse_horizon_list(args.horizons, "horizons")
     counts = _count_flags(args, STUDY_DEFAULTS)
-    groups = inputs.parse_group_list(args.groups or SWEEP_DEFAULT_GROUPS, "groups")
-    objective = inputs.check_objective(args.objective or "ig", "objective")
+    groups = inputs.parse_group_list(_given(args.groups, SWEEP_DEFAULT_GROUPS), "groups")
+    objective = inputs.check_objective(_given(args.objective, "ig"), "objective")
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"], grid=len(horizons))
     study = _lazy("sweep", "sweep")
@@ -574,7 +580,7 @@ def cmd_sweep(args, t_start: float) -> int:
     study.sweep(out_dir, horizons=horizons, trials=counts["trials"],
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet,
-                      filter=inputs.check_filter(args.filter or "cmkf", "filter"),
+                      filter=inputs.check_filter(_given(args.filter, "cmkf"), "filter"),
                       resume=args.resume, overwrite=args.overwrite)
     _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
@@ -659,9 +665,9 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
 
     specs = inputs.parse_grid_specs(args.grid)
     counts = _count_flags(args, STUDY_DEFAULTS)
-    groups = inputs.parse_group_list(args.groups or "I", "groups")
-    horizons = inputs.parse_horizon_list(args.horizons or str(PAPER_HORIZON), "horizons")
-    objectives = inputs.parse_name_list(args.objectives or args.objective or "ig",
+    groups = inputs.parse_group_list(_given(args.groups, "I"), "groups")
+    horizons = inputs.parse_horizon_list(_given(args.horizons, str(PAPER_HORIZON)), "horizons")
+    objectives = inputs.parse_name_list(_given(args.objectives, _given(args.objective, "ig")),
                                         "objectives", inputs.check_objective)
     scaling = _scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
     grid = make_grid(specs, groups=groups, horizons=horizons)
@@ -669,7 +675,7 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
     if study is None:
         return 1
     out_dir = _out_for_writer(args.out)
-    filters = [inputs.check_filter(args.filter or "cmkf", "filter")]
+    filters = [inputs.check_filter(_given(args.filter, "cmkf"), "filter")]
     res = study.grid_sweep(out_dir, grid, objectives=objectives, filters=filters,
                            trials=counts["trials"],
                            steps=counts["steps"], seed=counts["seed"],
@@ -720,7 +726,7 @@ def cmd_timing(args, t_start: float) -> int:
 def cmd_sensitivity(args, t_start: float) -> int:
     """``igtrack sensitivity``: validate, then ``igtrack_jax.app.sensitivity.sensitivity``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
-    groups = inputs.parse_group_list(args.groups or "I,II,III,IV", "groups")
+    groups = inputs.parse_group_list(_given(args.groups, "I,II,III,IV"), "groups")
     study = _lazy("sensitivity", "sensitivity")
     if study is None:
         return 1
