@@ -198,7 +198,8 @@ def resolved_newton_iterations(config: Config) -> int:
     return int(config.newton_iterations)
 
 
-def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
+def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Config, *,
+              differentiable: bool = False) -> PlanResult:
     """One decision (pure, unjitted; ``vmap`` it for many). See :func:`plan`.
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
@@ -211,6 +212,13 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     earliest (a start before its refinement, the warm start first), so the
     result is never worse than a start and a constant objective (``H = 1``)
     returns the warm start (SPEC section 2). ``value`` is the exact SPEC ``J``.
+
+    Derivatives (see :func:`_decision`): by default ``actions`` carry no
+    gradient and ``jax.grad`` of ``value`` is the envelope gradient (the
+    objective's derivative at the chosen actions held fixed). With the static
+    ``differentiable=True`` the search itself is differentiated (Adam with a
+    safe square root; used by ``gradients.closed_loop_gradient(...,
+    through_planner=True)``).
     """
     loss = planning_loss(config.objective)
     newton_iterations = resolved_newton_iterations(config)
@@ -227,7 +235,7 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
     def loss_x(x):
         return loss(x * scale_s, mean_s, cov_s, uav_s, horizon, params_s)
 
-    optimizer = make_optimizer(config)
+    optimizer = make_optimizer(config) if not differentiable else make_safe_optimizer(config, dt)
     x0s = starts(warm, params, config.bank_starts)
     best_x, best_loss, best_J, loss0, J0 = jax.vmap(
         lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
@@ -250,7 +258,51 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
         cand_loss, cand_J = jax.vmap(loss_exact)(cands)
     cand_loss = jnp.where(jnp.isnan(cand_loss), jnp.inf, cand_loss)
     k = jnp.argmin(cand_loss)  # first minimiser
-    return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
+    return _decision(cands, cand_J, k, x0s.shape[0], scale, loss_exact, differentiable)
+
+
+def make_safe_optimizer(config: Config, dtype) -> optax.GradientTransformation:
+    """:func:`make_optimizer` whose square root is differentiable at a zero moment.
+
+    Adam's ``sqrt(nu)`` has an infinite derivative at ``nu = 0``, which occurs on
+    the rows whose gradient is zero by design (masked rows, the inert last
+    action); reverse mode then multiplies ``inf`` by a zero cotangent (NaN).
+    ``eps_root = finfo(dtype).tiny`` (the smallest normal number) makes that
+    derivative finite; it changes the forward iterates only where
+    ``nu < ~tiny / eps_machine`` (gradients below ~1e-146 in float64), i.e. it
+    leaves them bit-identical in practice, and on the zero rows exactly.
+    """
+    schedule = optax.cosine_decay_schedule(
+        config.learning_rate, max(config.iterations, 1), alpha=config.final_lr_fraction
+    )
+    return optax.adam(schedule, eps_root=float(jnp.finfo(dtype).tiny))
+
+
+def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> PlanResult:
+    """The :class:`PlanResult` of candidate ``k``, with well-defined derivatives.
+
+    Forward values are bit-identical to ``(cands[k] * scale, cand_J[k])``. The
+    value is ``stop_gradient(cand_J[k]) + (J - stop_gradient(J))`` with
+    ``J = J(x_k, params)`` re-evaluated at the chosen normalised actions: its
+    forward part adds an exact zero, its derivative is that of ``J``. Unless
+    ``differentiable``, ``x_k`` is held fixed (``stop_gradient``), so
+    ``jax.grad`` of the value is the envelope-theorem gradient
+    ``dJ/dp (x*, p)`` at fixed *normalised* actions (for ``accel_max`` and
+    ``bank_max`` this includes the shadow price of the box bounds), and the
+    returned actions carry no gradient: the argmin selection is piecewise
+    constant and an iterative solver's derivative is not that of its optimum.
+    """
+    x = cands[k]
+    if not differentiable:
+        x = jax.lax.stop_gradient(x)
+    _, J = loss_exact(x)
+    delta = J - jax.lax.stop_gradient(J)
+    delta = jnp.where(delta == 0.0, delta, 0.0)  # a non-finite J leaves the value as is
+    value = jax.lax.stop_gradient(cand_J[k]) + delta
+    actions = x * scale
+    if not differentiable:
+        actions = jax.lax.stop_gradient(actions)
+    return PlanResult(actions, value, cand_J[:n_starts])
 
 
 _plan_jit = jax.jit(plan_impl, static_argnames=("config",))

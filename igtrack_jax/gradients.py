@@ -1,0 +1,284 @@
+"""Derivatives with respect to :class:`~igtrack_jax.params.Params`: planning values and
+closed-loop tracking metrics.
+
+Three derivatives, each checked against central finite differences of the same
+function in ``tests/test_gradients.py`` (see ``docs/objectives.md``):
+
+* :func:`value_gradient` -- the envelope-theorem gradient of a decision's value,
+  ``dV/dp = dJ/dp (x*, p)``: the objective's derivative with the chosen
+  (normalised) actions ``x*`` held fixed. This is also what
+  ``jax.grad(lambda p: plan(..., p).value)`` returns (the planner re-evaluates
+  its reported value at ``stop_gradient(x*)``, see ``planner._decision``).
+* :func:`closed_loop_gradient` with ``through_planner=False`` -- the
+  *fixed-flight* sensitivity of a closed-loop metric: the derivative of the
+  metric with the action sequence the planner chose held fixed ("how tracking
+  changes with the sensor along the same flight"). It is the derivative of
+  :func:`replay` along the recorded actions, whose finite differences are its
+  oracle (finite differences of the closed loop itself would re-plan and
+  measure a different quantity).
+* :func:`closed_loop_gradient` with ``through_planner=True`` -- the derivative of
+  the closed loop *including* the planner's reaction, by differentiating the
+  unrolled search (Adam with a safe square root, the Newton polish, the argmin
+  selection as piecewise constant). Meaningful only over short loops (the
+  receding-horizon loop is chaotic; see ``docs/objectives.md`` for the measured
+  horizon of validity).
+
+Everything here is pure JAX and imports only core modules.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from igtrack_jax.dynamics import truth_step, uav_step
+from igtrack_jax.kalman import get_filter
+from igtrack_jax.params import Config, Params, Scenario
+from igtrack_jax.planner import plan_impl, shift_plan
+from igtrack_jax.radar import measure
+from igtrack_jax.simulate import LoopState, initial_state, run_batch
+
+Array = jnp.ndarray
+
+
+# ------------------------------------------------------------------ value gradient
+
+
+def _plan_value(params, mean, cov, uav_state, warm, horizon, config):
+    return plan_impl(mean, cov, uav_state, warm, horizon, params, config).value
+
+
+_value_grad_jit = jax.jit(jax.value_and_grad(_plan_value), static_argnames=("config",))
+
+
+def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
+                   config: Config = Config(), warm: Array | None = None,
+                   horizon: Array | int | None = None) -> Params:
+    """Envelope-theorem gradient of the planner's value ``V(p) = J(x*(p), p)``.
+
+    ``dV/dp = dJ/dp`` at the planner's chosen normalised actions ``x*``
+    (``u = x* (accel_max, bank_max)``) held fixed. At an exact optimum this is
+    the derivative of the optimal value (the envelope theorem, with the box
+    bounds' shadow prices entering through ``accel_max`` and ``bank_max``);
+    for the planner's approximate optimum it is exactly the derivative of the
+    objective at the returned actions, which is what the tests check against
+    central differences of ``J(x* scale(p), p)``.
+
+    Args: as :func:`igtrack_jax.planner.plan`.
+    Returns:
+      A :class:`Params` pytree of ``dV/dp`` (zero for leaves the objective does
+      not use, e.g. ``q_truth``; ``q_filter`` only for covariance-based objectives).
+    """
+    return value_and_gradient(mean, cov, uav_state, params, config=config, warm=warm,
+                              horizon=horizon)[1]
+
+
+def value_and_gradient(mean, cov, uav_state, params: Params, *, config: Config = Config(),
+                       warm=None, horizon=None) -> tuple[Array, Params]:
+    """``(V, dV/dp)`` of :func:`value_gradient` in one jitted call."""
+    mean = jnp.asarray(mean)
+    dtype = jnp.result_type(mean, float)
+    if warm is None:
+        warm = jnp.zeros((config.max_horizon, 2), dtype)
+    if horizon is None:
+        horizon = config.max_horizon
+    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
+    return _value_grad_jit(params, mean, jnp.asarray(cov), jnp.asarray(uav_state),
+                           jnp.asarray(warm), jnp.asarray(horizon), config)
+
+
+# ------------------------------------------------------------------------- replay
+
+
+class Replay(NamedTuple):
+    """Per-step records of :func:`replay` (leading axis K; more under ``vmap``):
+    truth (K, 4), estimate (K, 4), estimate_cov (K, 4, 4), uav (K, 4),
+    measurements (K, 2), error ``|mu_k[:2] - truth_k[:2]|`` (K,)."""
+
+    truth: Array
+    estimate: Array
+    estimate_cov: Array
+    uav: Array
+    measurements: Array
+    error: Array
+
+
+def replay(key: Array, scenario: Scenario, params: Params, actions: Array,
+           config: Config) -> Replay:
+    """The closed loop of one trial along a *given* action sequence (no planner).
+
+    Same random numbers as :func:`igtrack_jax.simulate.simulate_trial` (the
+    same key schedule), so replaying a trial's recorded ``actions`` (K, 2) at
+    the same ``params`` reproduces its truth, measurements, estimates and
+    errors exactly, when ``K == config.steps``. Only ``config.filter`` is used.
+    Differentiable in ``params``: this is the fixed-flight closed loop.
+    """
+    filt = get_filter(config.filter)
+    init_key, steps_key = jax.random.split(key)
+    step_keys = jax.random.split(steps_key, actions.shape[0])
+    init = initial_state(init_key, scenario, config)
+
+    def step(carry, inp):
+        uav, truth, mean, cov = carry
+        k_key, u0 = inp
+        meas_key, motion_key = jax.random.split(k_key)
+        z = measure(meas_key, truth[:2], uav[:2], params)
+        mean, cov = filt.update(mean, cov, z, uav[:2], params)
+        err = jnp.linalg.norm(mean[:2] - truth[:2])
+        rec = Replay(truth, mean, cov, uav, z, err)
+        uav_next = uav_step(uav, u0, params)
+        truth_next = truth_step(motion_key, truth, scenario, params)
+        mean_p, cov_p = filt.predict(mean, cov, params)
+        return (uav_next, truth_next, mean_p, cov_p), rec
+
+    _, rec = jax.lax.scan(step, (init.uav, init.truth, init.mean, init.cov),
+                          (step_keys, actions))
+    return rec
+
+
+def replay_batch(keys, scenario, params, actions, config: Config) -> Replay:
+    """``vmap`` of :func:`replay` over trials: keys (N,), actions (N, K, 2)."""
+    return jax.vmap(replay, in_axes=(0, None, None, 0, None))(keys, scenario, params,
+                                                              actions, config)
+
+
+# ------------------------------------------------------- closed loop through planner
+
+
+def closed_loop(key: Array, scenario: Scenario, params: Params, horizon: Array,
+                config: Config, *, differentiable: bool = False):
+    """One trial of the closed loop returning ``(errors (K,), actions (K, 2))``.
+
+    With ``differentiable=False`` it computes exactly what
+    :func:`igtrack_jax.simulate.simulate_trial` computes (tested bit for bit);
+    with ``differentiable=True`` the planner's search is differentiated
+    (``plan_impl(..., differentiable=True)``) so that ``jax.grad`` sees the
+    planner's reaction to ``params`` through the actions.
+    """
+    filt = get_filter(config.filter)
+    init_key, steps_key = jax.random.split(key)
+    step_keys = jax.random.split(steps_key, config.steps)
+
+    def step(state: LoopState, k_key):
+        meas_key, motion_key = jax.random.split(k_key)
+        z = measure(meas_key, state.truth[:2], state.uav[:2], params)
+        mean, cov = filt.update(state.mean, state.cov, z, state.uav[:2], params)
+        err = jnp.linalg.norm(mean[:2] - state.truth[:2])
+        res = plan_impl(mean, cov, state.uav, state.warm, horizon, params, config,
+                        differentiable=differentiable)
+        u0 = res.actions[0]
+        uav_next = uav_step(state.uav, u0, params)
+        truth_next = truth_step(motion_key, state.truth, scenario, params)
+        mean_p, cov_p = filt.predict(mean, cov, params)
+        nxt = LoopState(uav_next, truth_next, mean_p, cov_p, shift_plan(res.actions, horizon))
+        return nxt, (err, u0)
+
+    _, (err, actions) = jax.lax.scan(step, initial_state(init_key, scenario, config),
+                                     step_keys)
+    return err, actions
+
+
+# ------------------------------------------------------------------------ metrics
+
+
+def mean_error(error: Array) -> Array:
+    """Average tracking error ``mean_n mean_k e[n, k]`` [m] of errors (N, K)."""
+    return jnp.mean(error)
+
+
+def final_rmse(error: Array) -> Array:
+    """Final-step RMSE ``sqrt(mean_n e[n, K-1]^2)`` [m] of errors (N, K)."""
+    return jnp.sqrt(jnp.mean(error[:, -1] ** 2))
+
+
+METRICS: dict[str, Callable] = {"mean_error": mean_error, "final_rmse": final_rmse}
+
+
+def _metric_fn(metric) -> Callable:
+    if callable(metric):
+        return metric
+    try:
+        return METRICS[metric]
+    except KeyError:
+        raise ValueError(
+            f"metric: unknown metric {metric!r}; expected one of {sorted(METRICS)} or a callable"
+        ) from None
+
+
+def _fixed_flight(metric, keys, scenario, params, actions, config):
+    return metric(replay_batch(keys, scenario, params, actions, config).error)
+
+
+def _through_planner(metric, keys, scenario, params, horizon, config):
+    err, _ = jax.vmap(
+        lambda k: closed_loop(k, scenario, params, horizon, config, differentiable=True)
+    )(keys)
+    return metric(err)
+
+
+_fixed_jit = jax.jit(jax.value_and_grad(_fixed_flight, argnums=3),
+                     static_argnames=("metric", "config"))
+_through_jit = jax.jit(jax.value_and_grad(_through_planner, argnums=3),
+                       static_argnames=("metric", "config"))
+_replay_metric_jit = jax.jit(_fixed_flight, static_argnames=("metric", "config"))
+
+
+def closed_loop_actions(keys, scenario, params, horizon, config: Config) -> Array:
+    """The actions (N, K, 2) the closed loop applies (``run_batch``, forward only)."""
+    return run_batch(keys, scenario, params, jnp.asarray(horizon), config).actions
+
+
+def closed_loop_gradient(metric, keys: Array, scenario: Scenario, params: Params,
+                         horizon, config: Config, *, through_planner: bool = False,
+                         actions: Array | None = None) -> tuple[Array, Params]:
+    """Value and ``Params`` gradient of a closed-loop metric.
+
+    Args:
+      metric: ``"mean_error"``, ``"final_rmse"`` (see :data:`METRICS`) or a
+        hashable callable ``errors (N, K) -> scalar``.
+      keys: trial keys (N,) (e.g. ``simulate.trial_keys(seed, N)``).
+      scenario, params, horizon, config: as :func:`igtrack_jax.simulate.run_batch`.
+      through_planner: ``False`` (default): the fixed-flight derivative, with the
+        planner's action sequence held fixed (computed once by the closed
+        loop at ``params``, then :func:`replay` is differentiated). ``True``:
+        differentiate through the planner's unrolled search as well (short loops
+        only; ``actions`` must then be ``None``).
+      actions: optional recorded actions (N, K, 2) to hold fixed instead of
+        re-running the closed loop.
+
+    Returns:
+      ``(metric value, Params of d metric / d p)``. The value is the closed loop's
+      metric at ``params`` (the same number either way: replaying the recorded
+      actions reproduces the closed loop exactly).
+    """
+    metric = _metric_fn(metric)
+    dtype = jnp.result_type(scenario.target0, float)
+    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
+    horizon = jnp.asarray(horizon)
+    if through_planner:
+        if actions is not None:
+            raise ValueError("actions: not used with through_planner=True")
+        return _through_jit(metric, keys, scenario, params, horizon, config)
+    if actions is None:
+        actions = closed_loop_actions(keys, scenario, params, horizon, config)
+    return _fixed_jit(metric, keys, scenario, params, jnp.asarray(actions), config)
+
+
+def replay_metric(metric, keys, scenario, params, actions, config: Config) -> Array:
+    """The metric of :func:`replay_batch` along fixed ``actions`` (N, K, 2), jitted:
+    the function whose central differences check the fixed-flight derivative."""
+    return _replay_metric_jit(_metric_fn(metric), keys, scenario, params, actions, config)
+
+
+# ---------------------------------------------------------------- finite differences
+
+
+def central_difference(fn: Callable[[Params], Array], params: Params, leaf: str,
+                       step: float) -> Array:
+    """``(fn(p + step e_leaf) - fn(p - step e_leaf)) / (2 step)`` for one Params leaf."""
+    base = getattr(params, leaf)
+    up = fn(params._replace(**{leaf: base + step}))
+    down = fn(params._replace(**{leaf: base - step}))
+    return (up - down) / (2.0 * step)
