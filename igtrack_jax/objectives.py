@@ -258,3 +258,190 @@ def planning_loss(name: str) -> Callable:
         return sign * jnp.log(jnp.maximum(J, tiny)), J
 
     return loss
+
+
+# ----------------------------------------------------------------- more objectives
+#
+# Three further criteria on the same nominal belief (research options; the two
+# above are the paper's). Each masks the terms i > horizon with jnp.where so a
+# masked term adds an exact zero, and each returns a positive J.
+
+
+def _prior_position_cov(cov: Array) -> tuple[Array, Array, Array]:
+    """Entries ``(p00, p01, p11)`` of the symmetrised position block ``P_k[:2, :2]``."""
+    return cov[0, 0], 0.5 * (cov[0, 1] + cov[1, 0]), cov[1, 1]
+
+
+def ig_logdet_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
+    """Bayesian log-det criterion: ``J = sum_{i=1..H} log det(I + P G_i)``. Maximised.
+
+    ``P = P_k[:2, :2]`` (the posterior position covariance), ``G_i`` the
+    cumulative position FIM of :func:`ig_objective`. With the prior position
+    information ``J0 = P^{-1}`` this is
+
+        ``J = sum_{i=1..H} log det(J0 + G_i) - H log det J0``,
+
+    the criterion ``sum_i log det(J0 + G_i)`` shifted by a term that depends on
+    no action (so the same argmax), chosen so that ``J >= 0`` (``= 0`` only if
+    every ``G_i = 0``) and the planner's ``-log J`` applies as for the other
+    objectives; the reported value is this ``J`` [nats x 2: ``log det(I + P G_i)``
+    is twice the Gaussian information gain about the position]. Evaluated as
+    ``log1p(tr(P G) + det P det G)`` (``det(I + M) = 1 + tr M + det M`` for 2x2),
+    whose terms are all ``>= 0``: no cancellation, exactly 0 for ``G = 0``.
+    """
+    p00, p01, p11 = _prior_position_cov(cov)
+    detP = p00 * p11 - p01 * p01
+    d = nominal_offsets(actions, mean, uav_state, params)
+    idx = jnp.arange(1, actions.shape[0] + 1)
+    horizon = jnp.asarray(horizon, idx.dtype)
+
+    def step(carry, inp):
+        G00, G01, G11, J = carry
+        di, i = inp
+        F00, F01, F11 = fisher_entries(di[0], di[1], params)
+        G00, G01, G11 = G00 + F00, G01 + F01, G11 + F11
+        trPG = p00 * G00 + 2.0 * p01 * G01 + p11 * G11
+        term = jnp.log1p(trPG + detP * (G00 * G11 - G01 * G01))
+        J = J + jnp.where(i <= horizon, term, 0.0)
+        return (G00, G01, G11, J), None
+
+    zero = jnp.zeros((), mean.dtype)
+    carry, _ = jax.lax.scan(step, (zero, zero, zero, zero), (d, idx))
+    return carry[-1]
+
+
+def _solve2_sym(S00, S01, S11, b0, b1):
+    """``S^{-1} b`` for a symmetric 2x2 ``S`` (closed form)."""
+    det = S00 * S11 - S01 * S01
+    return (S11 * b0 - S01 * b1) / det, (S00 * b1 - S01 * b0) / det
+
+
+def pcrlb_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
+    """Posterior Cramer-Rao bound: ``J = sum_{i=1..H} tr([J_i^{-1}]_pos)``. Minimised.
+
+    The PCRLB recursion on the 4-state CV target (Tichavsky et al. 1998),
+
+        ``J_i = (A J_{i-1}^{-1} A^T + Q)^{-1} + H^T F(d_i) H``,  ``J_0 = P_k^{-1}``,
+
+    with ``F(d_i)`` the radar's 2x2 position FIM (``information.fisher_information``,
+    including the range-variance term ``8/r^4``) at the nominal offset. In the
+    covariance form ``P_i = J_i^{-1}`` this is (no 4x4 inverse, and valid for a
+    singular ``F``, e.g. 0 directly overhead):
+
+        ``Pb = A P_{i-1} A^T + Q``, ``M = Pb H^T``, ``S = H Pb H^T``,
+        ``P_i = Pb - M (I + F S)^{-1} F M^T``,
+
+    using ``(Pb^{-1} + H^T F H)^{-1} = Pb - M (F^{-1} + S)^{-1} M^T`` and
+    ``(F^{-1} + S)^{-1} = (I + F S)^{-1} F`` (symmetric). ``I + F S`` is
+    invertible (``F S`` has non-negative eigenvalues); its inverse is the 2x2
+    closed form. The value is the position-block trace ``P_i[0,0] + P_i[1,1]``
+    [m^2], summed; ``P_i`` is symmetrised each step.
+    """
+    A = transition_matrix(params.dt)
+    Q = process_noise(params.q_filter, params.dt)
+    d = nominal_offsets(actions, mean, uav_state, params)
+    idx = jnp.arange(1, actions.shape[0] + 1)
+    horizon = jnp.asarray(horizon, idx.dtype)
+    eye2 = jnp.eye(2, dtype=cov.dtype)
+
+    def step(carry, inp):
+        P, J = carry
+        di, i = inp
+        Pb = symmetrize(A @ P @ A.T + Q)
+        M = Pb[:, :2]
+        S = Pb[:2, :2]
+        F = fisher_information(di, params)
+        B = eye2 + F @ S  # I + F S
+        detB = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+        Binv = jnp.stack([jnp.stack([B[1, 1], -B[0, 1]]), jnp.stack([-B[1, 0], B[0, 0]])]) / detB
+        W = symmetrize(Binv @ F)  # (F^-1 + S)^-1
+        P = symmetrize(Pb - M @ W @ M.T)
+        J = J + jnp.where(i <= horizon, P[0, 0] + P[1, 1], 0.0)
+        return (P, J), None
+
+    zero = jnp.zeros((), mean.dtype)
+    (_, J), _ = jax.lax.scan(step, (symmetrize(cov), zero), (d, idx))
+    return J
+
+
+def _det4_sym_blocks(A, B, C):
+    """Determinant of the symmetric 4x4 ``[[A, B], [B, C]]`` from the 2x2 blocks
+    ``A, B, C`` given as entry triples ``(x00, x01, x11)`` (each block symmetric).
+
+    Laplace expansion along the first two rows: a polynomial in the entries (no
+    division, no pivoting), so it is finite with a finite gradient everywhere,
+    including at singular matrices (where ``jnp.linalg.det``'s derivative is not).
+    """
+    a00, a01, a11 = A
+    b00, b01, b11 = B
+    c00, c01, c11 = C
+    # rows 0,1 = [a00 a01 b00 b01; a01 a11 b01 b11]; rows 2,3 = [b00 b01 c00 c01; b01 b11 c01 c11]
+    top = ((a00, a01, b00, b01), (a01, a11, b01, b11))
+    bot = ((b00, b01, c00, c01), (b01, b11, c01, c11))
+
+    def minor(rows, j, k):
+        return rows[0][j] * rows[1][k] - rows[0][k] * rows[1][j]
+
+    # (S, complement, sign) with sign (-1)^(0+1+j+k) for 0-based columns j < k
+    pairs = (((0, 1), (2, 3), 1.0), ((0, 2), (1, 3), -1.0), ((0, 3), (1, 2), 1.0),
+             ((1, 2), (0, 3), 1.0), ((1, 3), (0, 2), -1.0), ((2, 3), (0, 1), 1.0))
+    total = 0.0
+    for (j, k), (l, m), sign in pairs:
+        total = total + sign * minor(top, j, k) * minor(bot, l, m)
+    return total
+
+
+def ig4_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
+    """4-state IG criterion: ``J = sum_{i=2..H} det(G4_i)``. Maximised.
+
+    Eqs. 20-24 read as information about the *whole* current state
+    ``x_k = (x, y, vx, vy)`` instead of its position only. The noise-free
+    measurement at step ``k + i`` depends on ``x_k`` through the predicted
+    position ``H A^i x_k = pos + i T vel`` (``A^i = [[I, iT I], [0, I]]``), so
+    by the chain rule (eq. 26 with ``s = x_k``) one measurement adds
+
+        ``(H A^i)^T F(d_i) (H A^i) = [[F, t_i F], [t_i F, t_i^2 F]] = (c_i c_i^T) kron F(d_i)``,
+
+    ``c_i = (1, t_i)``, ``t_i = i T``, and the cumulative 4x4 FIM is
+    ``G4_i = sum_{j<=i} (c_j c_j^T) kron F(d_j)`` (``G4_0 = 0``), i.e. the blocks
+    ``[[sum F_j, sum t_j F_j], [sum t_j F_j, sum t_j^2 F_j]]``.
+
+    ``G4_1`` has rank 2 (one measurement cannot observe the velocity), so
+    ``det G4_1 = 0`` identically; the sum therefore starts at ``i = 2`` (the
+    ``i = 1`` term is an exact 0 instead of rounding noise). No prior is added:
+    like ``ig`` the criterion depends on geometry only (not on ``cov``). For
+    ``H = 1`` the value is 0 and the objective is constant (the planner
+    returns its warm start, as for ``ig`` at ``H = 1``); for ``H >= 2``
+    ``det G4_H > 0`` whenever two offsets carry full-rank FIMs. ``det`` is the
+    polynomial Laplace expansion (:func:`_det4_sym_blocks`) [m^-4 (m/s)^-4].
+    """
+    del cov
+    d = nominal_offsets(actions, mean, uav_state, params)
+    idx = jnp.arange(1, actions.shape[0] + 1)
+    horizon = jnp.asarray(horizon, idx.dtype)
+    T = params.dt
+
+    def step(carry, inp):
+        A, B, C, J = carry
+        di, i = inp
+        t = i.astype(mean.dtype) * T
+        F00, F01, F11 = fisher_entries(di[0], di[1], params)
+        A = (A[0] + F00, A[1] + F01, A[2] + F11)
+        B = (B[0] + t * F00, B[1] + t * F01, B[2] + t * F11)
+        C = (C[0] + t * t * F00, C[1] + t * t * F01, C[2] + t * t * F11)
+        term = _det4_sym_blocks(A, B, C)
+        J = J + jnp.where((i <= horizon) & (i >= 2), term, 0.0)
+        return (A, B, C, J), None
+
+    zero = jnp.zeros((), mean.dtype)
+    z3 = (zero, zero, zero)
+    carry, _ = jax.lax.scan(step, (z3, z3, z3, zero), (d, idx))
+    return carry[-1]
+
+
+register("ig-logdet", ig_logdet_objective, maximize=True, newton_iterations=0,
+         description="sum of log det(I + P_pos G_i): Bayesian D-optimal information gain")
+register("pcrlb", pcrlb_objective, maximize=False, newton_iterations=0,
+         description="sum of position traces of the posterior Cramer-Rao bound")
+register("ig-4x4", ig4_objective, maximize=True, newton_iterations=0,
+         description="sum of det of the cumulative 4x4 FIM about (position, velocity)")

@@ -431,3 +431,61 @@ def sample_problems(seed: int, n: int, *, horizon: int | Sequence[int] = 6,
         h = int(horizon) if np.ndim(horizon) == 0 else int(rng.choice(np.asarray(horizon)))
         out.append(dict(group=group, geometry=geometry, mean=mean, cov=cov, uav=uav, horizon=h))
     return out
+
+
+# ------------------------------------------------------- further objectives (NumPy)
+#
+# Oracles of the research objectives registered after ``ig`` and ``kf`` in
+# :mod:`igtrack_jax.objectives`, written from their formulas as stated there (the
+# direct forms, not the JAX code's rearrangements), vectorised over leading axes.
+
+
+def ig_logdet_value(actions, mean, cov, uav, p: dict) -> np.ndarray:
+    """``J = sum_{i=1..H} log det(I + P G_i)``, ``P = cov[:2, :2]``, ``G_i = sum_{j<=i} F(d_j)``.
+
+    Equal to ``sum_i log det(P^-1 + G_i) - H log det P^-1``; here via ``slogdet``
+    of the 2x2 matrix ``I + P G_i``. Returns ``(...)``.
+    """
+    F = fisher(offsets(actions, mean, uav, p), p)
+    G = np.cumsum(F, axis=-3)
+    P = np.asarray(cov, dtype=float)[:2, :2]
+    _, logdet = np.linalg.slogdet(np.eye(2) + P @ G)
+    return np.sum(logdet, axis=-1)
+
+
+def pcrlb_value(actions, mean, cov, uav, p: dict) -> np.ndarray:
+    """PCRLB ``J = sum_{i=1..H} tr([J_i^-1]_pos)`` in the information form as written:
+
+    ``J_i = (A J_{i-1}^-1 A^T + Q)^-1 + H^T F(d_i) H``, ``J_0 = cov^-1`` (explicit inverses).
+    """
+    d = offsets(actions, mean, uav, p)
+    F = fisher(d, p)  # (..., H, 2, 2)
+    A, Q = _cv_matrices(p)
+    info = np.broadcast_to(np.linalg.inv(np.asarray(cov, dtype=float)), d.shape[:-2] + (4, 4))
+    total = np.zeros(d.shape[:-2])
+    for i in range(d.shape[-2]):
+        info = np.array(np.linalg.inv(A @ np.linalg.inv(info) @ A.T + Q))
+        info[..., :2, :2] += F[..., i, :, :]
+        P = np.linalg.inv(info)
+        total = total + P[..., 0, 0] + P[..., 1, 1]
+    return total
+
+
+def ig4_value(actions, mean, cov, uav, p: dict) -> np.ndarray:
+    """``J = sum_{i=1..H} det(G4_i)``, ``G4_i = sum_{j<=i} (H A^j)^T F(d_j) (H A^j)``,
+    ``H A^j = [I, jT I]``, with generic 4x4 ``det`` (the ``i = 1`` term is 0 up to
+    rounding: ``G4_1`` has rank 2)."""
+    del cov
+    F = fisher(offsets(actions, mean, uav, p), p)
+    H = F.shape[-3]
+    G4 = np.zeros(F.shape[:-3] + (4, 4))
+    total = np.zeros(F.shape[:-3])
+    for i in range(H):
+        HA = np.hstack([np.eye(2), (i + 1) * p["dt"] * np.eye(2)])  # (2, 4)
+        G4 = G4 + HA.T @ F[..., i, :, :] @ HA
+        total = total + np.linalg.det(G4)
+    return total
+
+
+VALUE_FNS.update({"ig-logdet": ig_logdet_value, "pcrlb": pcrlb_value, "ig-4x4": ig4_value})
+MAXIMIZE.update({"ig-logdet": True, "pcrlb": False, "ig-4x4": True})
