@@ -179,3 +179,79 @@ def get_filter(name: str) -> Filter:
         raise ValueError(
             f"filter: unknown filter {name!r}; expected one of {sorted(FILTERS)}"
         ) from None
+
+
+# --------------------------------------------------------------- further filters
+#
+# Options beside the paper's converted-measurement filter (the default). Both keep
+# the Filter(predict, update) shape and the linear CV prediction above.
+
+
+def wrap_to_pi(b: Array) -> Array:
+    """Wrap an angle to ``(-pi, pi]`` (the bearing innovation of :func:`ekf_update`)."""
+    return jnp.pi - jnp.mod(jnp.pi - b, 2 * jnp.pi)
+
+
+def predicted_measurement(mean: Array, uav_pos: Array, params: Params):
+    """Predicted ``(r, b)`` at the predicted position and its Jacobian ``(2, 4)``.
+
+    ``d = mean[:2] - uav_pos``, ``r = sqrt(|d|^2 + h^2)``, ``b = atan2(d_y, d_x)``;
+    rows ``dr/dx = (d/r, 0, 0)`` and ``db/dx = (-d_y, d_x, 0, 0) / (|d|^2 + eps^2)``
+    (the bearing row regularised as the FIM's bearing term, so it is finite,
+    and 0 exactly overhead, where the bearing carries no information about the
+    position). Within :data:`DIRECTION_GUARD_M` of overhead the bearing is
+    evaluated at a fixed direction so that its derivative stays finite.
+    """
+    dx, dy = mean[0] - uav_pos[0], mean[1] - uav_pos[1]
+    n2 = dx * dx + dy * dy
+    r = jnp.sqrt(n2 + params.altitude**2)
+    far = n2 > DIRECTION_GUARD_M**2
+    b = jnp.arctan2(jnp.where(far, dy, 0.0), jnp.where(far, dx, 1.0))
+    q = n2 + params.eps**2
+    zero = jnp.zeros((), mean.dtype)
+    Hx = jnp.stack([jnp.stack([dx / r, dy / r, zero, zero]),
+                    jnp.stack([-dy / q, dx / q, zero, zero])])
+    return r, b, Hx
+
+
+def ekf_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
+               params: Params) -> tuple[Array, Array]:
+    """EKF update on the raw ``(r_m, b_m)`` measurement (an option; not the paper's filter).
+
+    Measurement model ``z = (r, b) + v``, ``v ~ N(0, C(r))``,
+    ``C = diag(sigma_r^2 r^4, sigma_phi^2)`` evaluated at the *predicted* slant range
+    ``r(mean)``; innovation ``nu = (r_m - r, wrap(b_m - b))`` with the bearing
+    wrapped to ``(-pi, pi]``; linearisation ``Hx`` of :func:`predicted_measurement`;
+    ``S = Hx P Hx^T + C``, ``K = P Hx^T S^-1``, Joseph-form covariance
+    ``(I - K Hx) P (I - K Hx)^T + K C K^T``, symmetrised. Finite everywhere:
+    ``r >= h > 0``, the bearing row is regularised, and ``S >= C`` is positive definite.
+    """
+    r, b, Hx = predicted_measurement(mean, uav_pos, params)
+    C = jnp.diag(jnp.stack([params.sigma_r**2 * r**4, params.sigma_phi**2]))
+    nu = jnp.stack([measurement[0] - r, wrap_to_pi(measurement[1] - b)])
+    PHt = cov @ Hx.T
+    K = PHt @ inv2_sym(Hx @ PHt + C)
+    mean_new = mean + K @ nu
+    IKH = jnp.eye(4, dtype=cov.dtype) - K @ Hx
+    cov_new = IKH @ cov @ IKH.T + K @ C @ K.T
+    return mean_new, symmetrize(cov_new)
+
+
+def cmkf_pred_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
+                     params: Params) -> tuple[Array, Array]:
+    """Converted-measurement update with ``R`` at the *predicted* position.
+
+    The converted position ``z`` is :func:`convert`'s; its covariance is
+    :func:`predicted_cov` of the predicted offset ``mean[:2] - uav_pos`` (the
+    noise-free measurement there) instead of the measured range. This removes
+    the paper filter's overconfidence when the measured slant range falls
+    below the altitude (``z`` is then put 1 m from the UAV, but ``R`` keeps the
+    predicted cross-range spread).
+    """
+    z, _ = convert(measurement, uav_pos, params)
+    R = predicted_cov(mean[:2] - uav_pos, params)
+    return linear_update(mean, cov, z, R)
+
+
+FILTERS["ekf"] = Filter(predict, ekf_update)
+FILTERS["cmkf-pred"] = Filter(predict, cmkf_pred_update)
