@@ -36,7 +36,8 @@ import jax.numpy as jnp
 from igtrack_jax.dynamics import truth_step, uav_step
 from igtrack_jax.kalman import get_filter
 from igtrack_jax.params import Config, Params, Scenario
-from igtrack_jax.planner import plan_impl, shift_plan
+from igtrack_jax.objectives import get_objective
+from igtrack_jax.planner import action_scale, plan, plan_impl, shift_plan
 from igtrack_jax.radar import measure
 from igtrack_jax.simulate import LoopState, initial_state, run_batch
 
@@ -46,11 +47,30 @@ Array = jnp.ndarray
 # ------------------------------------------------------------------ value gradient
 
 
-def _plan_value(params, mean, cov, uav_state, warm, horizon, config):
-    return plan_impl(mean, cov, uav_state, warm, horizon, params, config).value
+def _fixed_action_value(params, actions, mean, cov, uav_state, horizon, objective):
+    fn = get_objective(objective).fn
+    scale = action_scale(params)
+    x = jax.lax.stop_gradient(actions / scale)  # the decision, in normalised units, held fixed
+    return fn(x * scale, mean, cov, uav_state, horizon, params)
 
 
-_value_grad_jit = jax.jit(jax.value_and_grad(_plan_value), static_argnames=("config",))
+_fixed_action_grad_jit = jax.jit(jax.value_and_grad(_fixed_action_value),
+                                 static_argnames=("objective",))
+
+
+def fixed_action_gradient(actions: Array, mean: Array, cov: Array, uav_state: Array,
+                          horizon, params: Params, objective: str) -> tuple[Array, Params]:
+    """``(J, dJ/dp)`` of ``objective`` at the *normalised* actions
+    ``x = actions / (accel_max, bank_max)`` held fixed: ``J(x scale(p), p)``.
+
+    For every leaf but ``accel_max`` and ``bank_max`` this is the derivative at
+    fixed physical actions; for those two it moves the actions with the box
+    (an action at a bound stays at the bound), which is what the envelope
+    theorem needs (:func:`value_gradient`).
+    """
+    return _fixed_action_grad_jit(params, jnp.asarray(actions), jnp.asarray(mean),
+                                  jnp.asarray(cov), jnp.asarray(uav_state),
+                                  jnp.asarray(horizon), objective)
 
 
 def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
@@ -63,8 +83,11 @@ def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
     the derivative of the optimal value (the envelope theorem, with the box
     bounds' shadow prices entering through ``accel_max`` and ``bank_max``);
     for the planner's approximate optimum it is exactly the derivative of the
-    objective at the returned actions, which is what the tests check against
-    central differences of ``J(x* scale(p), p)``.
+    objective at the returned actions, which the tests check against central
+    differences of ``J(x* scale(p), p)``. It equals
+    ``jax.grad(lambda p: plan(..., p).value)`` (to rounding: here ``x*`` is
+    recovered as ``actions / scale``), but compiles only the jitted ``plan``
+    (cached) and one objective gradient.
 
     Args: as :func:`igtrack_jax.planner.plan`.
     Returns:
@@ -77,16 +100,16 @@ def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
 
 def value_and_gradient(mean, cov, uav_state, params: Params, *, config: Config = Config(),
                        warm=None, horizon=None) -> tuple[Array, Params]:
-    """``(V, dV/dp)`` of :func:`value_gradient` in one jitted call."""
+    """``(V, dV/dp)`` of :func:`value_gradient`; ``V`` is ``plan(...).value``."""
     mean = jnp.asarray(mean)
     dtype = jnp.result_type(mean, float)
-    if warm is None:
-        warm = jnp.zeros((config.max_horizon, 2), dtype)
+    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
     if horizon is None:
         horizon = config.max_horizon
-    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
-    return _value_grad_jit(params, mean, jnp.asarray(cov), jnp.asarray(uav_state),
-                           jnp.asarray(warm), jnp.asarray(horizon), config)
+    res = plan(mean, cov, uav_state, params, config=config, warm=warm, horizon=horizon)
+    _, grad = fixed_action_gradient(res.actions, mean, cov, uav_state, horizon, params,
+                                    config.objective)
+    return res.value, grad
 
 
 # ------------------------------------------------------------------------- replay

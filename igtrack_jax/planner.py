@@ -229,7 +229,10 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
 
     dt = jnp.dtype(config.planner_dtype)
     cast = lambda t: jax.tree.map(lambda a: jnp.asarray(a).astype(dt), t)  # noqa: E731
-    mean_s, cov_s, uav_s, params_s = cast((mean, cov, uav_state, params))
+    search_inputs = (mean, cov, uav_state, params)
+    if not differentiable:  # the search is not differentiated: do not even trace its tangents
+        search_inputs = jax.lax.stop_gradient(search_inputs)
+    mean_s, cov_s, uav_s, params_s = cast(search_inputs)
     scale_s = action_scale(params_s)
 
     def loss_x(x):
@@ -237,6 +240,8 @@ def plan_impl(mean, cov, uav_state, warm, horizon, params: Params, config: Confi
 
     optimizer = make_optimizer(config) if not differentiable else make_safe_optimizer(config, dt)
     x0s = starts(warm, params, config.bank_starts)
+    if not differentiable:
+        x0s = jax.lax.stop_gradient(x0s)
     best_x, best_loss, best_J, loss0, J0 = jax.vmap(
         lambda x0: _solve_from(x0, loss_x, optimizer, config.iterations)
     )(x0s.astype(dt))
@@ -299,10 +304,10 @@ def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> 
     delta = J - jax.lax.stop_gradient(J)
     delta = jnp.where(delta == 0.0, delta, 0.0)  # a non-finite J leaves the value as is
     value = jax.lax.stop_gradient(cand_J[k]) + delta
-    actions = x * scale
+    actions, start_values = x * scale, cand_J[:n_starts]
     if not differentiable:
-        actions = jax.lax.stop_gradient(actions)
-    return PlanResult(actions, value, cand_J[:n_starts])
+        actions, start_values = jax.lax.stop_gradient((actions, start_values))
+    return PlanResult(actions, value, start_values)
 
 
 _plan_jit = jax.jit(plan_impl, static_argnames=("config",))
