@@ -439,9 +439,13 @@ def ig4_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arr
     return carry[-1]
 
 
+# newton_iterations measured against multi-start SLSQP (reference.solve) on 48
+# seeded problems per objective (horizons 3 and 6, all groups, near/far/overhead):
+# ig-logdet and pcrlb are smooth (48/48 within 1% with Adam alone, 0 polish);
+# ig-4x4 has the IG ridges, squared (47/48 with 6 Newton steps, 48/48 with 12).
 register("ig-logdet", ig_logdet_objective, maximize=True, newton_iterations=0,
          description="sum of log det(I + P_pos G_i): Bayesian D-optimal information gain")
 register("pcrlb", pcrlb_objective, maximize=False, newton_iterations=0,
          description="sum of position traces of the posterior Cramer-Rao bound")
-register("ig-4x4", ig4_objective, maximize=True, newton_iterations=0,
+register("ig-4x4", ig4_objective, maximize=True, newton_iterations=12,
          description="sum of det of the cumulative 4x4 FIM about (position, velocity)")
