@@ -52,7 +52,6 @@ results are dropped (masked out of the sums).
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NamedTuple

@@ -264,7 +264,8 @@ def resolved_newton_iterations(config: Config) -> int:
     return int(config.planner.newton_iterations)
 
 
-def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
+def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, *,
+           differentiable: bool = False) -> PlanResult:
     """One decision (pure; ``vmap`` it for many, :func:`decide_jit` compiles it). See :func:`plan`.
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
@@ -277,6 +278,13 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) 
     earliest (a start before its refinement, the warm start first), so the
     result is never worse than a start and a constant objective (``H = 1``)
     returns the warm start (docs/theory.md). ``value`` is the exact ``J``.
+
+    Derivatives (see :func:`_decision`): by default ``actions`` carry no
+    gradient and ``jax.grad`` of ``value`` is the envelope gradient (the
+    objective's derivative at the chosen actions held fixed). With the static
+    ``differentiable=True`` the search itself is differentiated (Adam with a
+    safe square root; used by ``gradients.closed_loop_gradient(...,
+    through_planner=True)``).
     """
     loss = planning_loss(config.objective)
     newton_iterations = resolved_newton_iterations(config)
@@ -288,14 +296,19 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) 
     pc = config.planner
     dt = jnp.dtype(pc.dtype)
     cast = lambda t: jax.tree.map(lambda a: jnp.asarray(a).astype(dt), t)  # noqa: E731
-    mean_s, cov_s, uav_s, params_s = cast((mean, cov, uav_state, params))
+    search_inputs = (mean, cov, uav_state, params)
+    if not differentiable:  # the search is not differentiated: do not even trace its tangents
+        search_inputs = jax.lax.stop_gradient(search_inputs)
+    mean_s, cov_s, uav_s, params_s = cast(search_inputs)
     scale_s = action_scale(params_s)
 
     def loss_x(x):
         return loss(x * scale_s, mean_s, cov_s, uav_s, horizon, params_s)
 
-    optimizer = make_optimizer(pc)
+    optimizer = make_optimizer(pc) if not differentiable else make_safe_optimizer(pc, dt)
     x0s = starts(warm, params, pc.bank_starts)
+    if not differentiable:
+        x0s = jax.lax.stop_gradient(x0s)
     keep = x0s.shape[0] if pc.keep is None else min(pc.keep, x0s.shape[0])
     if keep < x0s.shape[0]:
         best_x, best_loss, best_J, loss0, J0 = _screened_search(
@@ -324,7 +337,51 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config) 
         cand_loss, cand_J = jax.vmap(loss_exact)(cands)
     cand_loss = jnp.where(jnp.isnan(cand_loss), jnp.inf, cand_loss)
     k = jnp.argmin(cand_loss)  # first minimiser
-    return PlanResult(cands[k] * scale, cand_J[k], cand_J[: x0s.shape[0]])
+    return _decision(cands, cand_J, k, x0s.shape[0], scale, loss_exact, differentiable)
+
+
+def make_safe_optimizer(pc: PlannerConfig, dtype) -> optax.GradientTransformation:
+    """:func:`make_optimizer` whose square root is differentiable at a zero moment.
+
+    Adam's ``sqrt(nu)`` has an infinite derivative at ``nu = 0``, which occurs on
+    the rows whose gradient is zero by design (masked rows, the inert last
+    action); reverse mode then multiplies ``inf`` by a zero cotangent (NaN).
+    ``eps_root = finfo(dtype).tiny`` (the smallest normal number) makes that
+    derivative finite; it changes the forward iterates only where
+    ``nu < ~tiny / eps_machine`` (gradients below ~1e-146 in float64), i.e. it
+    leaves them bit-identical in practice, and on the zero rows exactly.
+    """
+    schedule = optax.cosine_decay_schedule(
+        pc.learning_rate, max(pc.iterations, 1), alpha=pc.final_lr_fraction
+    )
+    return optax.adam(schedule, eps_root=float(jnp.finfo(dtype).tiny))
+
+
+def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> PlanResult:
+    """The :class:`PlanResult` of candidate ``k``, with well-defined derivatives.
+
+    Forward values are bit-identical to ``(cands[k] * scale, cand_J[k])``. The
+    value is ``stop_gradient(cand_J[k]) + (J - stop_gradient(J))`` with
+    ``J = J(x_k, params)`` re-evaluated at the chosen normalised actions: its
+    forward part adds an exact zero, its derivative is that of ``J``. Unless
+    ``differentiable``, ``x_k`` is held fixed (``stop_gradient``), so
+    ``jax.grad`` of the value is the envelope-theorem gradient
+    ``dJ/dp (x*, p)`` at fixed *normalised* actions (for ``accel_max`` and
+    ``bank_max`` this includes the shadow price of the box bounds), and the
+    returned actions carry no gradient: the argmin selection is piecewise
+    constant and an iterative solver's derivative is not that of its optimum.
+    """
+    x = cands[k]
+    if not differentiable:
+        x = jax.lax.stop_gradient(x)
+    _, J = loss_exact(x)
+    delta = J - jax.lax.stop_gradient(J)
+    delta = jnp.where(delta == 0.0, delta, 0.0)  # a non-finite J leaves the value as is
+    value = jax.lax.stop_gradient(cand_J[k]) + delta
+    actions, start_values = x * scale, cand_J[:n_starts]
+    if not differentiable:
+        actions, start_values = jax.lax.stop_gradient((actions, start_values))
+    return PlanResult(actions, value, start_values)
 
 
 #: Jitted :func:`decide` (``config`` static).

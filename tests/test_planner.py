@@ -5,7 +5,7 @@ groups, near / far / overhead geometries, horizons 1, 3, 6). The JAX planner sol
 each (objective, horizon) batch in one vmapped, jitted call of ``decide`` with the
 default :class:`Config` (``max_horizon = 6``, the actual horizon traced, as in the
 closed loop), so there is one compilation per objective. The reference is
-:func:`igtrack_jax.reference.solve` (5 fixed + 4 random starts, SLSQP, central
+:func:`igtrack_jax.app.reference.solve` (5 fixed + 4 random starts, SLSQP, central
 finite differences). "Within 1%" means ``value >= 0.99 ref`` for ``ig`` (maximised)
 and ``value <= 1.01 ref`` for ``kf`` (minimised); the bar is 95% of the problems
 of each objective. Run with ``pytest -s`` to see the shares and ratios.

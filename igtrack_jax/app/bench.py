@@ -15,9 +15,9 @@ through :mod:`igtrack_jax.io`). Five measurements:
    (compilation) is reported apart.
 3. **SciPy reference at equal quality**: a sample of decision problems (belief
    mean and covariance, UAV state at random ``(trial, step)`` of the warm run),
-   solved by :func:`igtrack_jax.reference.solve_many` (multi-start SLSQP, one
+   solved by :func:`igtrack_jax.app.reference.solve_many` (multi-start SLSQP, one
    problem after another) and by ONE jitted ``vmap`` of
-   :func:`igtrack_jax.planner.plan_impl` (compiled apart). Both solvers get the
+   :func:`igtrack_jax.planner.decide` (compiled apart). Both solvers get the
    *same starts*: the zero warm start (the closed loop's shifted previous plan is
    not recorded) and the constant bank fractions ``Config.bank_starts``; SciPy's
    random starts are switched off (``n_random = 0``, :data:`REFERENCE_RANDOM_STARTS`).
