@@ -39,7 +39,7 @@ from igtrack_jax.params import Config, Params, Scenario
 from igtrack_jax.objectives import get_objective
 from igtrack_jax.planner import action_scale, plan, decide, shift_plan
 from igtrack_jax.radar import measure
-from igtrack_jax.simulate import LoopState, initial_state, run_batch
+from igtrack_jax.simulate import LoopState, initial_state, simulate_batch_jit
 
 Array = jnp.ndarray
 
@@ -249,8 +249,8 @@ _replay_metric_jit = jax.jit(_fixed_flight, static_argnames=("metric", "config")
 
 
 def closed_loop_actions(keys, scenario, params, horizon, config: Config) -> Array:
-    """The actions (N, K, 2) the closed loop applies (``run_batch``, forward only)."""
-    return run_batch(keys, scenario, params, jnp.asarray(horizon), config).actions
+    """The actions (N, K, 2) the closed loop applies (``simulate_batch_jit``, forward only)."""
+    return simulate_batch_jit(keys, scenario, params, jnp.asarray(horizon), config).actions
 
 
 def closed_loop_gradient(metric, keys: Array, scenario: Scenario, params: Params,
@@ -262,7 +262,7 @@ def closed_loop_gradient(metric, keys: Array, scenario: Scenario, params: Params
       metric: ``"mean_error"``, ``"final_rmse"`` (see :data:`METRICS`) or a
         hashable callable ``errors (N, K) -> scalar``.
       keys: trial keys (N,) (e.g. ``simulate.trial_keys(seed, N)``).
-      scenario, params, horizon, config: as :func:`igtrack_jax.simulate.run_batch`.
+      scenario, params, horizon, config: as :func:`igtrack_jax.simulate.simulate_batch_jit`.
       through_planner: ``False`` (default): the fixed-flight derivative, with the
         planner's action sequence held fixed (computed once by the closed
         loop at ``params``, then :func:`replay` is differentiated). ``True``:

@@ -106,3 +106,27 @@ def test_sensitivity_grid_equals_separate_runs(tmp_path):
     # the tornado ranks by swing, largest first
     swings = [x["swing_m"] for x in r["tornado"]["I"]["ig"]]
     assert swings == sorted(swings, reverse=True)
+
+
+@pytest.mark.slow
+def test_objectives_study_small(tmp_path):
+    """``igtrack objectives`` at a tiny size: a Table 2 run per filter, one combined
+    table, the targets evaluated from the rows."""
+    import json
+
+    from igtrack_jax.app import cli
+
+    out = tmp_path / "obj"
+    assert cli.main(["objectives", "--objectives", "ig,kf,pcrlb", "--filters", "cmkf",
+                     "--trials", "2", "--steps", "3", "--horizon", "2", "--quiet",
+                     "--out", str(out)]) == 0
+    r = json.loads((out / "objectives.json").read_text())
+    assert len(r["rows"]) == 3 * 4
+    assert (out / "cmkf" / "table2.json").is_file()
+    t = r["targets"]["objective"]["per_objective"]["pcrlb / cmkf"]
+    for g in ("I", "II", "III", "IV"):
+        cell = {x["objective"]: x for x in r["rows"] if x["group"] == g}
+        assert t["at_least_as_accurate"][g] == (
+            cell["pcrlb"]["mean_error_m"] <= min(cell["ig"]["mean_error_m"],
+                                                 cell["kf"]["mean_error_m"]))
+    assert "Targets" in (out / "objectives.md").read_text()

@@ -23,7 +23,7 @@ from igtrack_jax.objectives import get_objective
 from igtrack_jax.params import Config
 from igtrack_jax.planner import action_scale, plan, decide
 from igtrack_jax.scenarios import group_params, group_scenario
-from igtrack_jax.simulate import run_batch, simulate_batch, trial_keys
+from igtrack_jax.simulate import simulate_batch_jit, simulate_batch, trial_keys
 
 LEAVES = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_max", "accel_max",
           "bank_max", "q_filter", "eps")
@@ -98,7 +98,7 @@ def recorded():
     out = {}
     for group in ("I", "II"):
         p = group_params(group)
-        traj = run_batch(CL_KEYS, group_scenario(group), p, jnp.asarray(4), CL_CONFIG)
+        traj = simulate_batch_jit(CL_KEYS, group_scenario(group), p, jnp.asarray(4), CL_CONFIG)
         out[group] = (p, traj)
     return out
 
@@ -150,9 +150,9 @@ def test_plain_closed_loop_gradient_is_the_fixed_flight_gradient(recorded):
 @pytest.mark.slow
 def test_through_planner_gradient_matches_closed_loop_differences():
     """through_planner=True on a 5-step loop (group I, kf planner, 2 trials): the
-    differentiable loop's forward equals run_batch exactly, and its gradient w.r.t.
+    differentiable loop's forward equals simulate_batch_jit exactly, and its gradient w.r.t.
     altitude and sigma_r equals central differences of the re-planning closed loop
-    (run_batch), step 1e-6 |p|, rtol 1e-6 (measured ~1e-8; over 50 steps the loop
+    (simulate_batch_jit), step 1e-6 |p|, rtol 1e-6 (measured ~1e-8; over 50 steps the loop
     is chaotic and the derivative is local to steps below ~1e-8 |p|, see
     docs/objectives.md)."""
     config = Config(objective="kf", trials=2, steps=5)
@@ -161,10 +161,10 @@ def test_through_planner_gradient_matches_closed_loop_differences():
     loop = jax.jit(jax.vmap(lambda k, pp: G.closed_loop(k, sc, pp, jnp.asarray(6), config,
                                                         differentiable=True)[0],
                             in_axes=(0, None)))
-    ref = run_batch(keys, sc, p, jnp.asarray(6), config)
+    ref = simulate_batch_jit(keys, sc, p, jnp.asarray(6), config)
     assert np.array_equal(loop(keys, p), ref.error)
     val, g = G.closed_loop_gradient("mean_error", keys, sc, p, 6, config, through_planner=True)
-    f = jax.jit(lambda pp: jnp.mean(run_batch(keys, sc, pp, jnp.asarray(6), config).error))
+    f = jax.jit(lambda pp: jnp.mean(simulate_batch_jit(keys, sc, pp, jnp.asarray(6), config).error))
     assert float(val) == pytest.approx(float(f(p)), rel=1e-10)
     for leaf in ("altitude", "sigma_r"):
         fd = float(G.central_difference(f, p, leaf, 1e-6 * float(getattr(p, leaf))))

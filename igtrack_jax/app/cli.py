@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=_Parser)
 
     for add in (_add_plan, _add_run, _add_plot, _add_configs, _add_table2, _add_sweep,
-                _add_sensitivity, _add_timing, _add_bench):
+                _add_sensitivity, _add_objectives, _add_timing, _add_bench):
         add(sub)
     return parser
 
@@ -328,6 +328,24 @@ def _add_timing(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     p.set_defaults(handler=cmd_timing)
+
+
+def _add_objectives(sub) -> None:
+    p = _sub(sub, "objectives", "every objective x the four groups, with each filter",
+             "Run every registered objective (or --objectives) on the four groups with the "
+             "paper's filter and the radar-aware EKF (or --filters): accuracy with 95% CIs, "
+             "position NEES with its chi-square band, decision time, and the targets.",
+             ["igtrack objectives --out out/objectives",
+              "igtrack objectives --objectives ig,kf,pcrlb --filters cmkf --trials 50 "
+              "--out out/o"],
+             ["DIR/objectives.md, DIR/objectives.json, DIR/<filter>/ (a Table 2 run each)"])
+    _study_flags(p, horizon=True)
+    p.add_argument("--objectives", metavar="NAME,...",
+                   help=_h(f"objectives ({_objective_names()}; must include ig and kf)",
+                           "all registered"))
+    p.add_argument("--filters", metavar="NAME,...",
+                   help=_h(f"filters ({_filter_names()})", "cmkf,ekf"))
+    p.set_defaults(handler=cmd_objectives)
 
 
 def _add_sensitivity(sub) -> None:
@@ -720,6 +738,29 @@ def cmd_timing(args, t_start: float) -> int:
     out_dir = prepare_out_dir(args.out)
     study.timing(out_dir, problems=problems, repeats=repeats, seed=seed, quiet=args.quiet)
     _report(out_dir, "timing.md", args.quiet, t_start)
+    return 0
+
+
+def cmd_objectives(args, t_start: float) -> int:
+    """``igtrack objectives``: validate, then the objectives-and-filters study."""
+    from igtrack_jax.objectives import OBJECTIVES
+
+    counts = _count_flags(args, STUDY_DEFAULTS)
+    objectives = inputs.parse_name_list(_given(args.objectives, ",".join(OBJECTIVES.names())),
+                                        "objectives", inputs.check_objective)
+    filters = inputs.parse_name_list(_given(args.filters, "cmkf,ekf"), "filters",
+                                     inputs.check_filter)
+    _resume_flags(args)
+    inputs.check_memory(counts["trials"], counts["steps"])
+    study = _lazy("objectives_study", "objectives")
+    if study is None:
+        return 1
+    out_dir = prepare_out_dir(args.out)
+    study.objectives_study(out_dir, objectives=objectives, filters=filters,
+                           trials=counts["trials"], steps=counts["steps"], seed=counts["seed"],
+                           horizon=counts["horizon"], quiet=args.quiet, resume=args.resume,
+                           overwrite=args.overwrite)
+    _report(out_dir, "objectives.md", args.quiet, t_start)
     return 0
 
 
