@@ -34,12 +34,19 @@ GEOMETRIES = [  # (mean, cov diag, uav): near, crossing, 1.5 km
 ]
 
 
+#: Relative finite-difference steps: AD must agree with the best of them. Small
+#: steps lose to rounding (worst for ig-4x4, whose 4x4 determinant cancels to
+#: ~1e-13, and for derivatives far below the value's scale), large ones to
+#: truncation (the IG ridges), so no single step suits every leaf and geometry.
+STEPS = (1e-3, 1e-4, 1e-5, 1e-6)
+
+
 def _check_value_gradient(objective, group="II"):
     """jax.jacrev of plan's (value, actions) w.r.t. Params: the value's gradient is
-    finite, equals value_gradient (rtol 1e-12) and equals central differences of
-    J(x* scale(p), p) at the planner's normalised actions x* held fixed (step
-    1e-6 |p| per leaf; tolerance 1e-6 |fd| plus the rounding bound 1e-9 |J| / |p|,
-    i.e. ~4 eps_machine |J| / step); the actions' Jacobian is exactly zero
+    finite, equals value_gradient (rtol 1e-10) and equals central differences of
+    J(x* scale(p), p) at the planner's normalised actions x* held fixed: at the
+    best of the steps h = STEPS x |p|, |AD - FD| <= 1e-6 |FD| + 1e-14 |J| / h (the
+    second term: the quotient's rounding level); the actions' Jacobian is exactly zero
     (stop_gradient), and the forward result under differentiation equals the
     plain jitted plan exactly."""
     params = group_params(group)
@@ -59,21 +66,27 @@ def _check_value_gradient(objective, group="II"):
         assert float(V) == float(res.value)
         x = res.actions / action_scale(params)
         for leaf in params._fields:
+            # the same derivative from two compiled programs (and x* recovered as
+            # actions / scale): rounding only, ~1e-15, ~4e-12 for ig-4x4
             np.testing.assert_allclose(float(getattr(g2, leaf)), float(getattr(g, leaf)),
-                                       rtol=1e-12, atol=1e-300)
+                                       rtol=1e-10, atol=1e-300)
         for leaf in LEAVES:
             v = float(getattr(params, leaf))
-            h = 1e-6 * abs(v)
-            fp = J_fixed(params._replace(**{leaf: jnp.asarray(v + h)}), x, mean, cov, uav)
-            fm = J_fixed(params._replace(**{leaf: jnp.asarray(v - h)}), x, mean, cov, uav)
-            fd = float((fp - fm) / (2 * h))
             ad = float(getattr(g, leaf))
-            tol = 1e-6 * abs(fd) + 1e-9 * abs(float(V)) / abs(v)
-            assert abs(ad - fd) <= tol, (objective, leaf, ad, fd)
-            if abs(fd) > 1e-6 * abs(float(V)) / abs(v):  # report leaves above rounding level
-                worst = max(worst, abs(ad - fd) / abs(fd))
+            errs, fds = [], []
+            for r in STEPS:
+                h = r * abs(v)
+                fp = J_fixed(params._replace(**{leaf: jnp.asarray(v + h)}), x, mean, cov, uav)
+                fm = J_fixed(params._replace(**{leaf: jnp.asarray(v - h)}), x, mean, cov, uav)
+                fds.append(float((fp - fm) / (2 * h)))
+                # excess over the rounding level of the quotient, 1e-14 |J| / h
+                errs.append(abs(ad - fds[-1]) - 1e-14 * abs(float(V)) / h)
+            i = int(np.argmin(errs))
+            assert errs[i] <= 1e-6 * abs(fds[i]), (objective, leaf, ad, fds)
+            if fds[i] != 0.0:
+                worst = max(worst, abs(ad - fds[i]) / abs(fds[i]))
         assert float(g.q_truth) == 0.0  # no objective uses the truth noise
-    print(f"\n[value gradient] {objective}: worst relative |AD - FD| {worst:.1e}")
+    print(f"\n[value gradient] {objective}: worst relative |AD - FD| (best step) {worst:.1e}")
 
 
 def test_plan_value_gradient_ig():
