@@ -20,7 +20,7 @@ import pytest
 
 from igtrack_jax import gradients as G
 from igtrack_jax.objectives import get_objective
-from igtrack_jax.params import Config
+from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.planner import action_scale, plan, decide
 from igtrack_jax.scenarios import group_params, group_scenario
 from igtrack_jax.simulate import simulate_batch_jit, simulate_batch, trial_keys
@@ -45,7 +45,7 @@ def _check_value_gradient(objective, group="II"):
     """jax.jacrev of plan's (value, actions) w.r.t. Params: the value's gradient is
     finite, equals value_gradient (rtol 1e-10) and equals central differences of
     J(x* scale(p), p) at the planner's normalised actions x* held fixed: at the
-    best of the steps h = STEPS x |p|, |AD - FD| <= 1e-6 |FD| + 1e-14 |J| / h (the
+    best of the steps h = STEPS x |p|, |AD - FD| <= 1e-6 |FD| + 1e-13 |J| / h (the
     second term: the quotient's rounding level); the actions' Jacobian is exactly zero
     (stop_gradient), and the forward result under differentiation equals the
     plain jitted plan exactly."""
@@ -79,8 +79,10 @@ def _check_value_gradient(objective, group="II"):
                 fp = J_fixed(params._replace(**{leaf: jnp.asarray(v + h)}), x, mean, cov, uav)
                 fm = J_fixed(params._replace(**{leaf: jnp.asarray(v - h)}), x, mean, cov, uav)
                 fds.append(float((fp - fm) / (2 * h)))
-                # excess over the rounding level of the quotient, 1e-14 |J| / h
-                errs.append(abs(ad - fds[-1]) - 1e-14 * abs(float(V)) / h)
+                # excess over the rounding level of the quotient, 1e-13 |J| / h
+                # (about 500 ulp of J: the value's own rounding is a few ulp, and the
+                # default planner's float32 search moves the actions at ulp level)
+                errs.append(abs(ad - fds[-1]) - 1e-13 * abs(float(V)) / h)
             i = int(np.argmin(errs))
             assert errs[i] <= 1e-6 * abs(fds[i]), (objective, leaf, ad, fds)
             if fds[i] != 0.0:
@@ -168,7 +170,9 @@ def test_through_planner_gradient_matches_closed_loop_differences():
     (simulate_batch_jit), step 1e-6 |p|, rtol 1e-6 (measured ~1e-8; over 50 steps the loop
     is chaotic and the derivative is local to steps below ~1e-8 |p|, see
     docs/objectives.md)."""
-    config = Config(objective="kf", trials=2, steps=5)
+    # a float64 search: differentiating through the default float32 search gives
+    # derivatives of float32 accuracy (docs/objectives.md)
+    config = Config(objective="kf", trials=2, steps=5, planner=PlannerConfig(dtype="float64"))
     keys = trial_keys(0, 2)
     sc, p = group_scenario("I"), group_params("I")
     loop = jax.jit(jax.vmap(lambda k, pp: G.closed_loop(k, sc, pp, jnp.asarray(6), config,
