@@ -21,6 +21,8 @@ nav:
   - Performance: performance.md
   - Scaling: scaling.md
   - Reliability: reliability.md
+  - Sensitivity: sensitivity.md
+  - Objective research: objectives.md
   - API reference:
       - Core: api.md
       - Application: api_app.md

@@ -262,7 +262,10 @@ def closed_loop_gradient(metric, keys: Array, scenario: Scenario, params: Params
       metric: ``"mean_error"``, ``"final_rmse"`` (see :data:`METRICS`) or a
         hashable callable ``errors (N, K) -> scalar``.
       keys: trial keys (N,) (e.g. ``simulate.trial_keys(seed, N)``).
-      scenario, params, horizon, config: as :func:`igtrack_jax.simulate.simulate_batch_jit`.
+      scenario: initial conditions (as :func:`igtrack_jax.simulate.simulate_batch_jit`).
+      params: model parameters, the point of the derivative.
+      horizon: planning horizon.
+      config: static settings.
       through_planner: ``False`` (default): the fixed-flight derivative, with the
         planner's action sequence held fixed (computed once by the closed
         loop at ``params``, then :func:`replay` is differentiated). ``True``:
