@@ -10,3 +10,5 @@ import os
 # In-process CLI calls (tests/test_cli.py) must not write to the user's compile cache;
 # tests/test_compile_cache.py turns it on explicitly in its subprocesses.
 os.environ.setdefault("IGTRACK_NO_COMPILE_CACHE", "1")
+# ... and nothing in this process uses JAX's persistent cache at all.
+jax.config.update("jax_enable_compilation_cache", False)
