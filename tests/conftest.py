@@ -12,3 +12,17 @@ import os
 os.environ.setdefault("IGTRACK_NO_COMPILE_CACHE", "1")
 # ... and nothing in this process uses JAX's persistent cache at all.
 jax.config.update("jax_enable_compilation_cache", False)
+
+import pytest
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop every compiled program after each test module: the suite compiles
+    hundreds of programs, and keeping all of them alive (JAX's caches and the
+    engine's) exhausts the process's memory mappings on a 2-core CI machine."""
+    yield
+    from igtrack_jax import engine
+
+    engine._COMPILED.clear()
+    jax.clear_caches()

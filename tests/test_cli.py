@@ -127,15 +127,17 @@ def test_plan_many_batched_matches_single_planner(tmp_path, capsys):
     assert rc == 0 and err == ""
     doc = json.loads(out)
     check_plan_output(doc, MANY)
-    # vmap over problems == one jitted plan per problem, in input order
+    # vmap over problems == one jitted plan per problem, in input order (the default
+    # planner's float32 search rounds differently batched and alone: 1e-4 on the
+    # actions, 1e-6 relative on the values, as tests/test_planner.py::VMAP_TOL)
     for res, prob in zip(doc["results"], MANY):
         H = prob["horizon"]
         ref = plan(jnp.asarray(prob["target_mean"]), jnp.asarray(P0),
                    jnp.asarray(prob["uav_state"]), group_params("I", **prob.get("params", {})),
                    config=Config(objective=prob["objective"], max_horizon=H))
-        np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-9,
-                                   atol=1e-12)
-        assert res["value"] == pytest.approx(float(ref.value), rel=1e-9)
+        np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-4,
+                                   atol=1e-4)
+        assert res["value"] == pytest.approx(float(ref.value), rel=1e-6)
     # the per-problem params reach their problem: different problems, different plans
     assert doc["results"][0]["value"] != doc["results"][2]["value"]
 
