@@ -127,8 +127,13 @@ def test_masked_horizon_is_bit_identical_over_a_long_run(group_one):
     max_horizon 9 and a traced horizon of 6: bit-identical (tolerance 0). Sixty closed-loop
     steps amplify any rounding difference (e.g. a size-dependent linear solve in the
     Newton polish) into visibly different paths, so this guards the one-compile sweep."""
-    obj, params, traj = group_one
-    config = ACCEPT.replace(objective=obj, max_horizon=9)
+    obj, params, _ = group_one
+    # bit-identity holds for a float64 search; the default float32 search rounds
+    # differently at another static size (docs/architecture.md)
+    config = ACCEPT.replace(objective=obj, planner=PlannerConfig(dtype="float64"))
+    traj = jax.tree.map(np.asarray, simulate_batch_jit(
+        trial_keys(0, config.trials), group_scenario("I"), params, jnp.asarray(6), config=config))
+    config = config.replace(max_horizon=9)
     grid = simulate_grid_jit(trial_keys(0, config.trials), stack([group_scenario("I")]),
                     stack([params]), jnp.asarray([6]), config=config)
     for name in ("truth", "estimate", "uav", "actions", "error", "plan_value"):
