@@ -31,19 +31,21 @@ class NonFinite(NamedTuple):
       trial: the trial index ``n``.
       step: the closed-loop step ``k``.
       grid: the grid point ``g`` for ``(G, N, K, ...)`` arrays, else ``None``.
-      value: the offending number (``nan``, ``inf`` or ``-inf``).
+      value: the offending number (``nan``, ``inf`` or ``-inf``), or ``None`` where
+        only its location was kept (a metrics-only chunk of :mod:`igtrack_jax.grid`).
     """
 
     field: str
     trial: int
     step: int
     grid: int | None
-    value: float
+    value: float | None
 
     def describe(self) -> str:
         """``"trial 3, step 7, field actions (value nan)"`` (grid point first if any)."""
         where = f"grid point {self.grid}, " if self.grid is not None else ""
-        return f"{where}trial {self.trial}, step {self.step}, field {self.field} (value {self.value})"
+        value = "" if self.value is None else f" (value {self.value})"
+        return f"{where}trial {self.trial}, step {self.step}, field {self.field}{value}"
 
 
 class NonFiniteError(FloatingPointError):

@@ -47,6 +47,21 @@ the device, so host memory grows with ``trials`` (a few floats each), not with
 :func:`igtrack_jax.parallel.initialize`, every process's devices. A chunk's trial
 count is padded to a multiple of the device count with repeats of key 0 whose
 results are dropped (masked out of the sums).
+
+**Non-finite numbers are loud.** Every chunk also returns, per trial, the first step
+at which any field of the closed loop (state, belief, action, measurement, error,
+plan value) held a NaN or an infinity, and which fields did (a bit mask computed on
+the device, so a metrics-only chunk needs no trajectory for it). The host checks it
+as soon as the chunk finishes and raises :class:`~igtrack_jax.finite.NonFiniteError`
+naming the grid point, the trial and the step; nothing non-finite is returned.
+
+**Saved chunks (resume).** ``store`` (a :class:`ChunkStore`: ``load(tag)`` and
+``save(tag, arrays)``) receives every finished chunk's host arrays under a tag naming
+its objective, filter, point range and trial range, and is asked for each chunk before
+it is computed; a chunk it returns is not computed again. The results are the same
+arrays either way (the saved ones are the computed ones, reduced in the same order).
+The store is the caller's: the command line keeps one on disk
+(:mod:`igtrack_jax.app.checkpoint`).
 """
 
 from __future__ import annotations
@@ -54,13 +69,14 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from igtrack_jax import engine, parallel
+from igtrack_jax.finite import NonFinite, NonFiniteError
 from igtrack_jax.metrics import mean_confidence_interval, position_nees
 from igtrack_jax.params import (
     PAPER_HORIZON,
@@ -87,6 +103,7 @@ from igtrack_jax.simulate import Trajectory, simulate_batch, simulate_trial, tri
 
 __all__ = [
     "CHUNK_BYTES", "GRID_FIELDS", "Grid", "SweepResult", "ChunkedRun", "TrialSummaries",
+    "ChunkStore",
     "make_grid", "run_sweep", "sweep_grid", "run_chunked", "default_chunk_size",
 ]
 
@@ -282,7 +299,10 @@ class TrialSummaries(NamedTuple):
 
     ``trial_mean_error`` (G, N): ``mean_k error``; ``trial_final_error`` (G, N);
     ``trial_mean_nees`` (G, N): ``mean_k NEES_k``; ``sq_error_sum`` (G, K):
-    ``sum_n mask_n error^2``; ``nees_sum`` (G, K): ``sum_n mask_n NEES``.
+    ``sum_n mask_n error^2``; ``nees_sum`` (G, K): ``sum_n mask_n NEES``;
+    ``first_bad_step`` (G, N) int32: the first step with a non-finite number in any
+    :class:`~igtrack_jax.simulate.Trajectory` field (-1: none); ``bad_fields``
+    (G, N) int32: at that step, bit ``i`` set when field ``i`` held one.
     """
 
     trial_mean_error: Any
@@ -290,6 +310,22 @@ class TrialSummaries(NamedTuple):
     trial_mean_nees: Any
     sq_error_sum: Any
     nees_sum: Any
+    first_bad_step: Any
+    bad_fields: Any
+
+
+class ChunkStore(Protocol):
+    """Where finished chunks are kept and found again (resume; see the module docstring).
+
+    ``tag`` is a JSON-able dict (``objective``, ``filter``, ``points``, ``trials``:
+    ``[start, stop)`` ranges) that, with the run's settings, identifies a chunk.
+    """
+
+    def load(self, tag: Mapping[str, Any]) -> Mapping[str, np.ndarray] | None:
+        """The saved arrays of the chunk ``tag``, or ``None`` (compute it)."""
+
+    def save(self, tag: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
+        """Keep the finished chunk ``tag``."""
 
 
 class _Spec(NamedTuple):
@@ -303,20 +339,40 @@ class _Spec(NamedTuple):
     devices: tuple
 
 
+def _bad_bits(rec: Trajectory, lead: int):
+    """int32 bit mask over the leading ``lead`` axes: bit ``i`` set where field ``i`` of
+    ``rec`` holds a NaN or an infinity (its trailing axes reduced)."""
+    bits = None
+    for i, x in enumerate(rec):
+        bad = ~jnp.isfinite(x)
+        if bad.ndim > lead:
+            bad = jnp.any(bad.reshape(bad.shape[:lead] + (-1,)), axis=-1)
+        b = bad.astype(jnp.int32) << i
+        bits = b if bits is None else bits | b
+    return bits
+
+
 def _step_metrics(rec: Trajectory):
-    """What a metrics-only step keeps: its error [m] and position NEES."""
-    return rec.error, position_nees(rec.estimate, rec.estimate_cov, rec.truth)
+    """What a metrics-only step keeps: its error [m], position NEES and non-finite bits."""
+    return (rec.error, position_nees(rec.estimate, rec.estimate_cov, rec.truth),
+            _bad_bits(rec, 0))
 
 
-def _summaries(error, nees, mask) -> TrialSummaries:
-    """Reductions of (G, N, K) errors and NEES; ``mask`` (N,) drops padded trials."""
+def _summaries(error, nees, bits, mask) -> TrialSummaries:
+    """Reductions of (G, N, K) errors, NEES and non-finite bits; ``mask`` (N,) drops
+    padded trials."""
     w = mask[None, :, None]
+    any_bad = bits != 0
+    first = jnp.argmax(any_bad, axis=-1)
+    found = jnp.any(any_bad, axis=-1)
     return TrialSummaries(
         trial_mean_error=jnp.mean(error, axis=-1),
         trial_final_error=error[..., -1],
         trial_mean_nees=jnp.mean(nees, axis=-1),
         sq_error_sum=jnp.sum(w * error**2, axis=1),
         nees_sum=jnp.sum(w * nees, axis=1),
+        first_bad_step=jnp.where(found, first, -1).astype(jnp.int32),
+        bad_fields=jnp.take_along_axis(bits, first[..., None], axis=-1)[..., 0],
     )
 
 
@@ -324,7 +380,8 @@ def _chunk(key_data, mask, scenarios, params, horizons, config: _Spec):
     """One chunk: ``vmap`` over the chunk's points (swept leaves only) of the trials
     (:func:`~igtrack_jax.simulate.simulate_trial` under ``vmap`` over the chunk's
     keys), then the reductions. ``config`` is the static :class:`_Spec`. Metrics-only
-    chunks stack only each step's error and NEES (``record=``), not the trajectory."""
+    chunks stack only each step's error, NEES and non-finite bits (``record=``), not
+    the trajectory."""
     spec = config
     keys = jax.random.wrap_key_data(key_data)
 
@@ -338,8 +395,27 @@ def _chunk(key_data, mask, scenarios, params, horizons, config: _Spec):
         scenarios, params, horizons)
     if spec.keep:
         nees = position_nees(out.estimate, out.estimate_cov, out.truth)
-        return out, _summaries(out.error, nees, mask)
-    return None, _summaries(out[0], out[1], mask)
+        return out, _summaries(out.error, nees, _bad_bits(out, 3), mask)
+    return None, _summaries(out[0], out[1], out[2], mask)
+
+
+def _chunk_nonfinite(piece: Mapping[str, np.ndarray], p0: int, t0: int) -> NonFinite | None:
+    """The first non-finite number of a finished chunk (host arrays of
+    :data:`_PIECE` names): earliest step, then lowest point, then lowest trial."""
+    first = piece["first_bad_step"]
+    if not np.any(first >= 0):
+        return None
+    steps = np.where(first >= 0, first, np.iinfo(np.int32).max)
+    k = int(steps.min())
+    g, n = (int(i) for i in np.argwhere(steps == k)[0])
+    bits = int(piece["bad_fields"][g, n])
+    field = next(i for i in range(len(Trajectory._fields)) if bits >> i & 1)
+    name = Trajectory._fields[field]
+    value = None
+    if "traj_" + name in piece:
+        cell = np.asarray(piece["traj_" + name][g, n, k]).reshape(-1)
+        value = float(cell[~np.isfinite(cell)][0])
+    return NonFinite(name, t0 + n, k, p0 + g, value)
 
 
 _chunk_jit = jax.jit(_chunk, static_argnames=("config",))
@@ -362,10 +438,40 @@ def _chunk_shape(P: int, N: int, chunk_size: int) -> tuple[int, int]:
     return -(-N // n_chunks), 1
 
 
+#: Per-chunk host arrays (what a :class:`ChunkStore` keeps; ``traj_<field>`` too in
+#: full mode).
+_PIECE = ("trial_mean_error", "trial_final_error", "trial_mean_nees", "sq_error_sum",
+          "nees_sum", "first_bad_step", "bad_fields")
+
+
+def _valid_piece(piece, real_p: int, real_t: int, K: int, keep: bool) -> bool:
+    """Whether a stored chunk has every array with the chunk's shapes (else recompute)."""
+    try:
+        shapes = {name: (real_p, K) if name in ("sq_error_sum", "nees_sum") else (real_p, real_t)
+                  for name in _PIECE}
+        ok = all(np.shape(piece[n]) == shp for n, shp in shapes.items())
+        ok = ok and np.shape(piece["run_time_s"]) == ()
+        if keep:
+            ok = ok and all(np.shape(piece["traj_" + f])[:3] == (real_p, real_t, K)
+                            for f in Trajectory._fields)
+        return bool(ok)
+    except (KeyError, TypeError):
+        return False
+
+
 def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config: Config, *,
               seed: int, chunk_size: int | None, metrics_only: bool,
-              devices: int | None) -> dict:
-    """All points x trials of one config, chunk by chunk; host NumPy results."""
+              devices: int | None, store: ChunkStore | None = None,
+              tag: Mapping[str, Any] | None = None, progress=None) -> dict:
+    """All points x trials of one config, chunk by chunk; host NumPy results.
+
+    ``store`` keeps and returns finished chunks (tagged ``{**tag, points, trials}``);
+    ``progress(done, total)`` is called after each chunk.
+
+    Raises:
+      NonFiniteError: naming the grid point, trial and step of the first non-finite
+        number of the first chunk that has one (before that chunk is stored).
+    """
     P, N, K = len(horizons), config.trials, config.steps
     chunk = (default_chunk_size(K, metrics_only) if chunk_size is None
              else check_int(chunk_size, "chunk_size", 1))
@@ -393,39 +499,73 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
                trial_mean_nees=np.zeros((P, N), dtype), sq_error_sum=np.zeros((P, K), dtype),
                nees_sum=np.zeros((P, K), dtype))
     traj_host = None
-    run_s, compile_s, compiled_now, calls = 0.0, 0.0, False, 0
-    for p0 in range(0, P, gp):
-        real_p = min(gp, P - p0)
+    run_s, compile_s, compiled_now, calls, computed = 0.0, 0.0, False, 0, 0
+    total = -(-P // gp) * -(-N // nt)
+
+    def compute(p0, t0, real_p, real_t):
+        nonlocal compile_s, compiled_now, computed
         idx = np.minimum(np.arange(p0, p0 + gp), P - 1)
         sc_c, p_c = pick(scenarios, sc_axes, idx), pick(params, p_axes, idx)
         h_c = parallel.put(horizons[idx] if h_axis == 0 else horizons[0], rep)
+        sel = np.arange(t0, t0 + nt_pad)
+        sel[real_t:] = 0
+        mask = (np.arange(nt_pad) < real_t).astype(dtype)
+        args = (parallel.put(keys[sel], shd), parallel.put(mask, shd), sc_c, p_c, h_c)
+        exe, c_s, now = engine.compiled(_chunk_jit, args, spec)
+        if computed == 0:
+            compile_s, compiled_now = c_s, now
+        t = time.perf_counter()
+        res = jax.block_until_ready(exe(*args))
+        dt = time.perf_counter() - t
+        computed += 1
+        traj, st = parallel.gather(res)
+        piece = {name: np.asarray(getattr(st, name))[:real_p, :real_t]
+                 for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees",
+                              "first_bad_step", "bad_fields")}
+        piece["sq_error_sum"] = np.asarray(st.sq_error_sum)[:real_p]
+        piece["nees_sum"] = np.asarray(st.nees_sum)[:real_p]
+        if traj is not None:
+            for name, x in zip(Trajectory._fields, traj):
+                piece["traj_" + name] = np.asarray(x)[:real_p, :real_t]
+        piece["run_time_s"] = np.asarray(dt, np.float64)
+        return piece
+
+    for p0 in range(0, P, gp):
+        real_p = min(gp, P - p0)
         for t0 in range(0, N, nt):
             real_t = min(nt, N - t0)
-            sel = np.arange(t0, t0 + nt_pad)
-            sel[real_t:] = 0
-            mask = (np.arange(nt_pad) < real_t).astype(dtype)
-            args = (parallel.put(keys[sel], shd), parallel.put(mask, shd), sc_c, p_c, h_c)
-            exe, c_s, now = engine.compiled(_chunk_jit, args, spec)
-            if calls == 0:
-                compile_s, compiled_now = c_s, now
-            t = time.perf_counter()
-            res = jax.block_until_ready(exe(*args))
-            run_s += time.perf_counter() - t
+            ctag = {**(tag or {}), "points": [p0, p0 + real_p], "trials": [t0, t0 + real_t]}
+            piece = store.load(ctag) if store is not None else None
+            if piece is not None and not _valid_piece(piece, real_p, real_t, K, spec.keep):
+                piece = None
+            if piece is None:
+                piece = compute(p0, t0, real_p, real_t)
+                where = _chunk_nonfinite(piece, p0, t0)
+                if where is not None:
+                    raise NonFiniteError(where, "")
+                if store is not None:
+                    store.save(ctag, piece)
+            elif _chunk_nonfinite(piece, p0, t0) is not None:  # never stored; be sure
+                raise NonFiniteError(_chunk_nonfinite(piece, p0, t0), "saved chunk")
             calls += 1
-            traj, st = parallel.gather(res)
+            run_s += float(piece["run_time_s"])
             ps, ts = slice(p0, p0 + real_p), slice(t0, t0 + real_t)
             for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees"):
-                out[name][ps, ts] = getattr(st, name)[:real_p, :real_t]
-            out["sq_error_sum"][ps] += st.sq_error_sum[:real_p]
-            out["nees_sum"][ps] += st.nees_sum[:real_p]
-            if traj is not None:
+                out[name][ps, ts] = piece[name]
+            out["sq_error_sum"][ps] += piece["sq_error_sum"]
+            out["nees_sum"][ps] += piece["nees_sum"]
+            if spec.keep:
                 if traj_host is None:
-                    traj_host = Trajectory(*[np.zeros((P, N) + x.shape[2:], x.dtype) for x in traj])
-                for dst, src in zip(traj_host, traj):
-                    dst[ps, ts] = src[:real_p, :real_t]
-            del traj, st, res
+                    traj_host = Trajectory(*[
+                        np.zeros((P, N) + piece["traj_" + f].shape[2:], piece["traj_" + f].dtype)
+                        for f in Trajectory._fields])
+                for f, dst in zip(Trajectory._fields, traj_host):
+                    dst[ps, ts] = piece["traj_" + f]
+            del piece
+            if progress is not None:
+                progress(calls, total)
     out.update(trajectory=traj_host, compile_time_s=compile_s, compiled_now=compiled_now,
-               run_time_s=run_s, decisions=P * N * K,
+               run_time_s=run_s, decisions=P * N * K, computed_chunks=computed,
                chunk=dict(chunk_size=chunk, trials_per_chunk=nt, padded_trials_per_chunk=nt_pad,
                           points_per_chunk=gp, calls=calls, **parallel.info(m)))
     return out
@@ -501,7 +641,8 @@ def _check_names(values, field: str, registry) -> list[str]:
 def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Sequence[str] = ("cmkf",),
               trials: int = PAPER_TRIALS, steps: int = PAPER_STEPS, seed: int = PAPER_SEED,
               planner: PlannerConfig | None = None, chunk_size: int | None = None,
-              metrics_only: bool = False, devices: int | None = None) -> SweepResult:
+              metrics_only: bool = False, devices: int | None = None,
+              store: ChunkStore | None = None, progress=None) -> SweepResult:
     """Run a :class:`Grid` for every objective and filter (one compiled program each,
     see the module docstring), chunked and sharded.
 
@@ -517,9 +658,14 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
         :func:`default_chunk_size`).
       metrics_only: keep only the summaries (``trajectory = None``).
       devices: local devices per process to shard the trials over (default all).
+      store: a :class:`ChunkStore` that keeps finished chunks and returns them on a
+        later call (resume); its tags carry ``objective`` and ``filter``.
+      progress: ``progress(objective, filter, done, total)`` after every chunk.
 
     Raises:
       ValidationError: naming the field, before any work.
+      NonFiniteError: naming the objective, filter, grid point (its coordinates),
+        trial and step of the first non-finite number.
     """
     from igtrack_jax.kalman import FILTERS
     from igtrack_jax.objectives import OBJECTIVES
@@ -537,8 +683,17 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
                for o in objs for f in fils]
     parts, coords, calls = [], [], []
     for o, f, cfg in configs:
-        r = _evaluate(grid.scenarios, grid.params, grid.horizons, cfg, seed=seed,
-                      chunk_size=chunk_size, metrics_only=metrics_only, devices=devices)
+        try:
+            r = _evaluate(grid.scenarios, grid.params, grid.horizons, cfg, seed=seed,
+                          chunk_size=chunk_size, metrics_only=metrics_only, devices=devices,
+                          store=store, tag={"objective": o, "filter": f},
+                          progress=None if progress is None else
+                          (lambda d, t, o=o, f=f: progress(o, f, d, t)))
+        except NonFiniteError as e:
+            point = ", ".join(f"{k}={v if isinstance(v, str) else _show(v)}"
+                              for k, v in grid.coords[e.where.grid].items())
+            raise NonFiniteError(e.where, f"grid sweep (objective {o}, filter {f}; "
+                                          f"{point})") from None
         parts.append(r)
         coords += [{"objective": o, "filter": f, **c} for c in grid.coords]
         calls.append({"objective": o, "filter": f, "compile_time_s": r["compile_time_s"],
@@ -625,13 +780,19 @@ class ChunkedRun(NamedTuple):
 
 def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
                 horizon: int | None = None, chunk_size: int | None = None,
-                metrics_only: bool = False, devices: int | None = None) -> ChunkedRun:
+                metrics_only: bool = False, devices: int | None = None,
+                store: ChunkStore | None = None, progress=None) -> ChunkedRun:
     """:func:`igtrack_jax.run` in bounded memory: the same trials (same keys), in
     chunks of at most ``chunk_size`` trials, sharded over ``devices`` local devices
     per process (and every process after :func:`igtrack_jax.parallel.initialize`).
 
+    ``store`` (a :class:`ChunkStore`) keeps finished chunks and returns them on a
+    later call (resume); ``progress(done, total)`` is called after every chunk.
+
     Raises:
       ValidationError: naming the bad field, before any work.
+      NonFiniteError: naming the trial and step of the first non-finite number
+        (``grid`` is ``None``).
     """
     validate_config(config)
     validate_scenario(scenario)
@@ -645,8 +806,13 @@ def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int
     sc = jax.tree.map(lambda x: np.asarray(x)[None], scenario)
     p = jax.tree.map(lambda x: np.asarray(x, dtype=np.asarray(scenario.target0).dtype)[None],
                      params)
-    r = _evaluate(sc, p, np.asarray([h]), config, seed=seed, chunk_size=chunk_size,
-                  metrics_only=metrics_only, devices=devices)
+    try:
+        r = _evaluate(sc, p, np.asarray([h]), config, seed=seed, chunk_size=chunk_size,
+                      metrics_only=metrics_only, devices=devices, store=store,
+                      tag={"objective": config.objective, "filter": config.filter},
+                      progress=progress)
+    except NonFiniteError as e:
+        raise NonFiniteError(e.where._replace(grid=None), "") from None
     N = config.trials
     traj = None if r["trajectory"] is None else Trajectory(*[x[0] for x in r["trajectory"]])
     return ChunkedRun(

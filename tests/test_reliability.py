@@ -508,3 +508,189 @@ def test_same_inputs_same_arrays_across_processes(tmp_path):
         for k in ("decision_time_s", "compile_time_s", "wall_time_s"):
             s.pop(k)
     assert sa == sb
+
+
+# --------------------------------------------------------------------------- resume: chunks
+
+#: A CLI whose chunk saves take 0.4 s, so that a signal lands between two chunks of a
+#: tiny run (the closed loop of a chunk takes milliseconds).
+SLOW_SAVES = """
+import sys, time
+from igtrack_jax.app import checkpoint
+_save = checkpoint.ChunkUnits.save
+def slow(self, tag, arrays):
+    _save(self, tag, arrays)
+    time.sleep(0.4)
+checkpoint.ChunkUnits.save = slow
+from igtrack_jax.app.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+GRID = ["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "4", "--steps", "3",
+        "--horizons", "2", "--chunk-size", "2", "--quiet"]
+GRID_FILES = ["sweep.csv", "sweep.json", "sweep.npz", "sweep.png"]
+
+
+def _count_saves(monkeypatch):
+    saves = []
+    real = checkpoint.ChunkUnits.save
+    monkeypatch.setattr(checkpoint.ChunkUnits, "save",
+                        lambda self, tag, arrays: saves.append(dict(tag)) or real(self, tag, arrays))
+    return saves
+
+
+def _sweep_without_timings(path: Path) -> dict:
+    doc = json.loads(path.read_text())
+    for k in ("wall_time_s", "machine"):
+        doc.pop(k)
+    for row in doc["rows"]:
+        row.pop("decision_time_s")
+    for c in doc["calls"]:
+        for k in ("compile_time_s", "compiled_now", "run_time_s", "decision_time_s"):
+            c.pop(k)
+    return doc
+
+
+def test_interrupted_grid_sweep_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
+    out_dir = tmp_path / "grid"
+    argv = [*GRID, "--out", out_dir]
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_SAVES, *map(str, argv)], cwd=ROOT,
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    units = out_dir / ".units"
+    _wait_for(lambda: checkpoint.saved_units(out_dir) >= 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("igtrack: interrupted by SIGINT"), err
+    assert "--resume" in lines[0] and str(units) in lines[0]
+    assert all(p.startswith(".units") for p in tree(out_dir)), tree(out_dir)
+    saved = checkpoint.saved_units(out_dir)
+    assert 2 <= saved < 4                               # 2 points x 2 chunks of trials
+
+    # refused without --resume and with other settings; nothing touched
+    before = tree(out_dir)
+    rc, _, err = call(argv, capsys)
+    assert rc == 2 and "--resume" in one_error_line(err, "out")
+    rc, _, err = call([*argv, "--resume", "--chunk-size", "1"], capsys)
+    assert rc == 2 and "has 2, requested 1" in one_error_line(err, "chunk_size")
+    assert tree(out_dir) == before
+
+    # a truncated chunk is recomputed, the others loaded
+    victim = sorted(units.glob("*.npz"))[0]
+    victim.write_bytes(victim.read_bytes()[:-7])
+    saves = _count_saves(monkeypatch)
+    rc, _, err = call([*argv, "--resume"], capsys)
+    assert rc == 0, err
+    assert len(saves) == 4 - saved + 1
+    assert tree(out_dir) == GRID_FILES                  # .units/ removed
+
+    ref_dir = tmp_path / "ref"
+    rc, _, err = call([*GRID, "--out", ref_dir], capsys)
+    assert rc == 0, err
+    with np.load(out_dir / "sweep.npz") as a, np.load(ref_dir / "sweep.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and "estimate_cov" in a.files
+        for k in set(a.files) - {"decision_time_s"}:                # a timing
+            assert a[k].tobytes() == b[k].tobytes(), k
+    assert (_sweep_without_timings(out_dir / "sweep.json")
+            == _sweep_without_timings(ref_dir / "sweep.json"))
+
+
+CHUNKED_RUN = ["run", "--trials", "5", "--steps", "3", "--horizon", "2", "--chunk-size", "2",
+               "--metrics-only", "--quiet"]
+
+
+def test_interrupted_chunked_run_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
+    """An interrupt (raised in-process after the second saved chunk) leaves the saved
+    chunks only; ``--resume`` computes the third and writes what an uninterrupted run
+    writes."""
+    out_dir = tmp_path / "run"
+    argv = [*CHUNKED_RUN, "--out", out_dir]
+    real = checkpoint.ChunkUnits.save
+
+    def interrupt_after_two(self, tag, arrays):
+        real(self, tag, arrays)
+        if checkpoint.saved_units(out_dir) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint.ChunkUnits, "save", interrupt_after_two)
+    rc, out, err = call(argv, capsys)
+    assert rc == 130 and out == ""
+    line = err.strip()
+    assert line.startswith("igtrack: interrupted by SIGINT: no partial file was left; "
+                           "2 finished units saved in"), err
+    assert line.endswith("--resume") and "\n" not in line
+    assert all(p.startswith(".units") for p in tree(out_dir))
+    monkeypatch.setattr(checkpoint.ChunkUnits, "save", real)
+
+    saves = _count_saves(monkeypatch)
+    rc, _, err = call([*argv, "--resume"], capsys)
+    assert rc == 0, err
+    assert [s["trials"] for s in saves] == [[4, 5]]     # only the missing chunk
+    assert tree(out_dir) == ["summaries.npz", "summary.json"]
+
+    ref_dir = tmp_path / "ref"
+    rc, _, err = call([*CHUNKED_RUN, "--out", ref_dir], capsys)
+    assert rc == 0, err
+    with np.load(out_dir / "summaries.npz") as a, np.load(ref_dir / "summaries.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            assert a[k].tobytes() == b[k].tobytes(), k
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (out_dir, ref_dir))
+    for s in (sa, sb):
+        for k in ("decision_time_s", "compile_time_s", "wall_time_s"):
+            s.pop(k)
+    assert sa == sb
+
+
+def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
+    """The horizon study saves one unit per group: interrupted after group I, the
+    resumed run computes group III only and writes the uninterrupted run's arrays."""
+    from igtrack_jax.app import sweep as sweep_study
+
+    argv = ["sweep", "--horizons", "1,2", *TINY, "--groups", "I,III",
+            "--quiet"]
+    out_dir = tmp_path / "sw"
+    real = UnitStore.save
+
+    def interrupt_after_one(self, settings, arrays, meta):
+        key = real(self, settings, arrays, meta)
+        raise KeyboardInterrupt
+        return key
+
+    monkeypatch.setattr(UnitStore, "save", interrupt_after_one)
+    rc, _, err = call([*argv, "--out", out_dir], capsys)
+    assert rc == 130 and "1 finished unit saved" in err, err
+    monkeypatch.setattr(UnitStore, "save", real)
+    groups = []
+    real_group = sweep_study._sweep_group
+    monkeypatch.setattr(sweep_study, "_sweep_group",
+                        lambda g, *a, **k: groups.append(g) or real_group(g, *a, **k))
+    rc, _, err = call([*argv, "--out", out_dir, "--resume"], capsys)
+    assert rc == 0, err
+    assert groups == ["III"]
+    ref_dir = tmp_path / "ref"
+    rc, _, err = call([*argv, "--out", ref_dir], capsys)
+    assert rc == 0, err
+    assert sorted(tree(out_dir)) == sorted(tree(ref_dir))
+    with np.load(out_dir / "sweep_errors.npz") as a, np.load(ref_dir / "sweep_errors.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            assert a[k].tobytes() == b[k].tobytes(), k
+
+
+NAN_GRID = NAN_OBJECTIVE
+
+
+@pytest.mark.parametrize("mode", [[], ["--metrics-only"]], ids=["full", "metrics_only"])
+def test_nonfinite_grid_sweep_exits_3_naming_point_trial_and_step(tmp_path, mode):
+    out_dir = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-c", NAN_GRID, "sweep", "--grid",
+                           "sigma_r=1e-4,8e-4", "--objectives", "kf,nan_after_start", *TINY,
+                           "--horizons", "2", "--chunk-size", "1", *mode, "--out", out_dir],
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 3, proc.stderr
+    line = one_error_line(proc.stderr, "grid sweep (objective nan_after_start, filter cmkf; "
+                                       "group=I, sigma_r=0.0001, horizon=2)")
+    assert "non-finite value at grid point 0, trial 0, step 1, field plan_value" in line
+    assert tree(out_dir) == []              # the kf chunks saved before are removed too

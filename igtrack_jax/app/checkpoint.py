@@ -1,7 +1,8 @@
 """Saved units of work, so that an interrupted study can be resumed.
 
 A long command is split into *units* (a Table 2 cell, one group of the horizon
-sweep; later a grid point or a chunk of trials). Each finished unit is saved at
+sweep, one setting of the sensitivity study, a chunk of (grid point, trial) pairs of a
+grid sweep or of a chunked ``igtrack run``). Each finished unit is saved at
 once in the output directory, and ``--resume`` loads the units that are there
 and valid instead of computing them again.
 
@@ -64,7 +65,7 @@ from igtrack_jax.app.formats import json_dumps, npz_bytes, write_bytes, write_te
 from igtrack_jax.params import ValidationError
 
 __all__ = ["UNITS_DIR", "MANIFEST", "Unit", "unit_key", "save_unit", "load_unit",
-           "unit_state", "saved_units", "UnitStore"]
+           "unit_state", "saved_units", "UnitStore", "ChunkUnits"]
 
 #: Sub-directory of the output directory that holds the saved units.
 UNITS_DIR = ".units"
@@ -211,6 +212,8 @@ class UnitStore:
         self.loaded = 0
         self.computed = 0
         manifest = {"study": study, "version": version, "settings": json.loads(json_dumps(settings))}
+        #: Whether this store started an empty ``.units/`` (see :meth:`abandon`).
+        self.created = not self.dir.exists() or overwrite
         if self.dir.exists():
             if overwrite:
                 shutil.rmtree(self.dir)
@@ -253,3 +256,38 @@ class UnitStore:
     def finish(self) -> None:
         """Delete ``.units/``: the final outputs are written."""
         shutil.rmtree(self.dir, ignore_errors=True)
+
+    def abandon(self) -> None:
+        """After a refused input or a non-finite result: delete ``.units/`` if this
+        store started it, so that the directory is left as it was (a run that met a
+        non-finite number is not worth resuming); the saved units of an earlier run
+        (``resume``) are kept."""
+        if self.created:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class ChunkUnits:
+    """A :class:`UnitStore` as the :class:`igtrack_jax.grid.ChunkStore` of a grid sweep
+    or a chunked run: each chunk is a unit whose settings are the run's resolved
+    ``settings`` plus the chunk's tag (objective, filter, point and trial ranges).
+
+    Args:
+      store: the command's :class:`UnitStore`.
+      settings: the run's resolved settings (JSON-able), part of every chunk's key.
+    """
+
+    def __init__(self, store: UnitStore, settings: Mapping[str, Any]):
+        self.store = store
+        self.settings = json.loads(json_dumps(dict(settings)))
+
+    def _unit(self, tag: Mapping[str, Any]) -> dict[str, Any]:
+        return {**self.settings, "chunk": dict(tag)}
+
+    def load(self, tag: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+        """The saved arrays of chunk ``tag`` if valid, else ``None``."""
+        unit = self.store.load(self._unit(tag))
+        return None if unit is None else unit.arrays
+
+    def save(self, tag: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
+        """Save the finished chunk ``tag`` (atomically)."""
+        self.store.save(self._unit(tag), arrays, {})

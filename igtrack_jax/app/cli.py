@@ -206,6 +206,11 @@ def _add_run(sub) -> None:
                    help="print nothing on success (no status lines either)")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     _scaling_flags(p)
+    p.add_argument("--resume", action="store_true",
+                   help="run in chunks, reusing the chunks saved in DIR by an interrupted "
+                        "chunked run")
+    p.add_argument("--overwrite", action="store_true",
+                   help="discard the chunks saved in DIR by an unfinished chunked run")
     p.set_defaults(handler=cmd_run)
 
 
@@ -448,7 +453,10 @@ def cmd_run(args, t_start: float) -> int:
     from igtrack_jax.app.status import Status
     from igtrack_jax.scenarios import group_scenario
 
+    _resume_flags(args)
     scaling = _scaling_args(args)
+    if scaling is None and (args.resume or args.overwrite):
+        scaling = dict(chunk_size=None, devices=None, metrics_only=False, distributed=False)
     if scaling is not None:
         return _cmd_run_scaled(args, scaling, t_start)
 
@@ -639,8 +647,9 @@ def _out_for_writer(path: str):
 
 
 def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
-    """``igtrack run`` chunked, sharded, metrics-only or in several processes."""
-    from igtrack_jax import __version__, grid, parallel
+    """``igtrack run`` chunked, sharded, metrics-only or in several processes; each
+    finished chunk saved in ``DIR/.units`` (``--resume``)."""
+    from igtrack_jax import parallel
     from igtrack_jax.app import grid_sweep
     from igtrack_jax.scenarios import group_scenario
 
@@ -649,19 +658,18 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
                      **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
     out_dir = _out_for_writer(args.out)
-    res = grid.run_chunked(group_scenario(settings.group), settings.model_params(),
-                           settings.config(), seed=settings.seed, **{
-                               k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")})
+    try:
+        res, files = grid_sweep.chunked_run(
+            out_dir, group_scenario(settings.group), settings.model_params(), settings.config(),
+            settings.to_dict(), seed=settings.seed, quiet=args.quiet, resume=args.resume,
+            overwrite=args.overwrite, t_start=t_start,
+            **{k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")})
+    except NonFiniteError as e:
+        raise NonFiniteError(e.where, f"run (group {settings.group}, objective "
+                                      f"{settings.objective}, H = {settings.horizon}, "
+                                      f"seed {settings.seed})") from None
     if not parallel.is_writer():
         return 0
-    wall = time.perf_counter() - t_start
-    if scaling["metrics_only"]:
-        files = grid_sweep.metrics_run_files(out_dir, res, settings.to_dict(), __version__,
-                                             wall_time_s=wall)
-    else:
-        files = formats.run_files(out_dir, res.as_run_output(), settings.to_dict(),
-                                  __version__, wall_time_s=wall)
-    formats.write_files(files)
     if not args.quiet:
         c = res.chunk
         print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
@@ -681,6 +689,7 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
     from igtrack_jax import parallel
     from igtrack_jax.grid import make_grid
 
+    _resume_flags(args)
     specs = inputs.parse_grid_specs(args.grid)
     counts = _count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(_given(args.groups, "I"), "groups")
@@ -698,7 +707,8 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
                            trials=counts["trials"],
                            steps=counts["steps"], seed=counts["seed"],
                            chunk_size=scaling["chunk_size"], devices=scaling["devices"],
-                           metrics_only=scaling["metrics_only"], quiet=args.quiet)
+                           metrics_only=scaling["metrics_only"], quiet=args.quiet,
+                           resume=args.resume, overwrite=args.overwrite)
     if parallel.is_writer() and not args.quiet:
         for row in res.rows():
             coords = ", ".join(f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
@@ -835,8 +845,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (signals.Interrupted, KeyboardInterrupt) as e:
         from igtrack_jax.app.checkpoint import saved_units
 
-        resumable = args.command in ("table2", "sweep")
         out = getattr(args, "out", None)
+        resumable = out is not None and (Path(out) / ".units").is_dir()
         print(signals.interrupt_line(PROG, argv, e, out, saved_units(out) if out else 0,
                                      resumable), file=sys.stderr)
         return e.status if isinstance(e, signals.Interrupted) else 130

@@ -20,22 +20,36 @@
 * ``sweep.png``: mean error with its 95% interval against each swept field.
 
 In several processes only process 0 writes.
+
+**Resume.** In one process, every finished chunk is saved at once in ``DIR/.units/``
+(:class:`igtrack_jax.app.checkpoint.ChunkUnits`: keyed by the hash of the run's fully
+resolved settings, the chunk's objective, filter, point and trial ranges, and the
+package version); ``--resume`` loads the valid ones and computes the rest, and the
+final files are those of an uninterrupted run (timings aside). ``.units/`` is deleted
+once the final files are written. Several processes (``jax.distributed``) do not save
+chunks: every process must compute the same chunks, and a shared view of one
+directory cannot be assumed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import time
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from igtrack_jax import grid as grid_mod
 from igtrack_jax import parallel
 from igtrack_jax.app import formats
-from igtrack_jax.app.common import _version, machine_info
+from igtrack_jax.app.checkpoint import ChunkUnits, UnitStore
+from igtrack_jax.app.common import _progress, _version, machine_info
+from igtrack_jax.finite import NonFiniteError
+from igtrack_jax.params import PlannerConfig, ValidationError
 
 SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.npz", "sweep.png"
 
@@ -43,18 +57,129 @@ SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.
 SUMMARIES_FILE = "summaries.npz"
 
 
+def _store(out_dir, study: str, settings: dict, *, resume: bool, overwrite: bool,
+           devices: int | None):
+    """The chunk store of a one-process run (``None`` in several processes, where
+    ``resume`` is refused). ``settings`` gain what else changes a chunk's arrays: the
+    resolved device count, the planner, x64."""
+    if jax.process_count() > 1:
+        if resume:
+            raise ValidationError("resume", "needs a single process (chunks are not saved "
+                                            "when the run spans several processes)")
+        return None, None
+    full = {**settings, "devices": int(devices or jax.local_device_count()),
+            "planner": PlannerConfig().to_dict(), "x64": bool(jax.config.jax_enable_x64)}
+    units = UnitStore(out_dir, study, full, _version(), resume=resume, overwrite=overwrite)
+    return units, ChunkUnits(units, full)
+
+
+@contextlib.contextmanager
+def _abandon_on_failure(units: UnitStore | None):
+    """A refused input or a non-finite number leaves no ``.units/`` this run started
+    (:meth:`UnitStore.abandon`); an interrupt or a crash keeps what was saved."""
+    try:
+        yield
+    except (ValidationError, NonFiniteError):
+        if units is not None and parallel.is_writer():
+            units.abandon()
+        raise
+
+
+def _grid_settings(grid: grid_mod.Grid) -> dict:
+    return {"names": list(grid.names), "coords": [dict(c) for c in grid.coords]}
+
+
 def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), trials: int,
                steps: int, seed: int, chunk_size: int | None = None, metrics_only: bool = False,
-               devices: int | None = None, quiet: bool = False) -> grid_mod.SweepResult:
-    """Run ``grid`` and write the four files into ``out_dir`` (process 0 only)."""
+               devices: int | None = None, quiet: bool = False, resume: bool = False,
+               overwrite: bool = False) -> grid_mod.SweepResult:
+    """Run ``grid`` and write the four files into ``out_dir`` (process 0 only).
+
+    Args:
+      out_dir: the output directory (exists).
+      grid: from :func:`igtrack_jax.grid.make_grid`.
+      objectives, filters: registered names.
+      trials, steps, seed: the Monte Carlo sizes and seed.
+      chunk_size, metrics_only, devices: as :func:`igtrack_jax.grid.run_sweep`.
+      quiet: no progress bar.
+      resume: load the valid chunks saved in ``out_dir/.units`` by an interrupted run
+        with the same settings.
+      overwrite: discard the chunks of an earlier unfinished run.
+
+    Raises:
+      ValidationError: an unfinished run in ``out_dir`` without ``resume`` or
+        ``overwrite``; different saved settings on ``resume``; ``resume`` in several
+        processes.
+      NonFiniteError: a non-finite number (nothing is written).
+    """
     t0 = time.perf_counter()
-    res = grid_mod.run_sweep(grid, objectives=objectives, filters=filters, trials=trials,
-                             steps=steps, seed=seed, chunk_size=chunk_size,
-                             metrics_only=metrics_only, devices=devices)
+    units, store = _store(out_dir, "grid_sweep", {
+        "grid": _grid_settings(grid), "objectives": list(objectives), "filters": list(filters),
+        "trials": trials, "steps": steps, "seed": seed, "chunk_size": chunk_size,
+        "metrics_only": bool(metrics_only)}, resume=resume, overwrite=overwrite, devices=devices)
+    pairs = [(o, f) for o in objectives for f in filters]
+    with _progress(len(pairs), "sweep", quiet) as bar:
+        def progress(o, f, done, total):
+            bar.total = total * len(pairs)
+            bar.n = pairs.index((o, f)) * total + done
+            bar.set_postfix_str(f"{o} {f}")
+            bar.refresh()
+
+        with _abandon_on_failure(units):
+            res = grid_mod.run_sweep(grid, objectives=objectives, filters=filters,
+                                     trials=trials, steps=steps, seed=seed,
+                                     chunk_size=chunk_size, metrics_only=metrics_only,
+                                     devices=devices, store=store, progress=progress)
     if parallel.is_writer():
         formats.write_files(sweep_files(Path(out_dir), res, grid,
                                         wall_time_s=time.perf_counter() - t0))
+    if units is not None:
+        units.finish()
     return res
+
+
+def chunked_run(out_dir, scenario, params, config, run_settings: dict, *, seed: int,
+                chunk_size: int | None, metrics_only: bool, devices: int | None,
+                quiet: bool = False, resume: bool = False, overwrite: bool = False,
+                t_start: float | None = None) -> tuple[grid_mod.ChunkedRun, list[Path]]:
+    """``igtrack run`` in chunks (:func:`igtrack_jax.grid.run_chunked`), each finished
+    chunk saved in ``out_dir/.units`` (one process), then the final files (process 0).
+
+    Args:
+      run_settings: the resolved run configuration (``summary.json``'s ``config``).
+      t_start: the command's start (for ``wall_time_s``).
+
+    Returns:
+      The run and the paths written (empty on processes other than 0).
+
+    Raises:
+      As :func:`grid_sweep`.
+    """
+    t0 = time.perf_counter() if t_start is None else t_start
+    units, store = _store(out_dir, "run", {
+        "run": dict(run_settings), "chunk_size": chunk_size,
+        "metrics_only": bool(metrics_only)}, resume=resume, overwrite=overwrite, devices=devices)
+    with _progress(1, "run", quiet) as bar:
+        def progress(done, total):
+            bar.total, bar.n = total, done
+            bar.refresh()
+
+        with _abandon_on_failure(units):
+            res = grid_mod.run_chunked(scenario, params, config, seed=seed,
+                                       chunk_size=chunk_size, metrics_only=metrics_only,
+                                       devices=devices, store=store, progress=progress)
+    files: dict = {}
+    if parallel.is_writer():
+        out, wall = Path(out_dir), time.perf_counter() - t0
+        if metrics_only:
+            files = metrics_run_files(out, res, run_settings, _version(), wall_time_s=wall)
+        else:
+            files = formats.run_files(out, res.as_run_output(), run_settings, _version(),
+                                      wall_time_s=wall)
+        formats.write_files(files)
+    if units is not None:
+        units.finish()
+    return res, list(files)
 
 
 def _csv_text(rows: list[dict]) -> str:

@@ -144,7 +144,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     dtype = None
     base = Config(max_horizon=horizon, trials=trials, steps=steps, filter=filter)
     common = {"trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
-              "planner": _planner_dict(base), "x64": bool(jax.config.jax_enable_x64)}
+              "filter": filter, "planner": _planner_dict(base),
+              "x64": bool(jax.config.jax_enable_x64)}
     store = UnitStore(out, "table2", {**common, "groups": groups, "objectives": objectives},
                       _version(), resume=resume, overwrite=overwrite)
     with _progress(len(groups) * len(objectives), "table2", quiet) as bar:
