@@ -9,12 +9,27 @@ field where it first appeared (:func:`igtrack_jax.finite.first_nonfinite`).
 Compile time is measured apart from run time by lowering and compiling the jitted
 closed loop explicitly (``jax.jit(...).lower(...).compile()``); the compiled
 executable is cached per (shapes, config), so repeated runs do not recompile.
+
+Across processes, a *program store* (:func:`set_executable_store`; the command line
+installs one on disk) is asked for a program before it is traced and lowered, under a
+:func:`stable_key` that names everything the program depends on (the function, the
+static config, argument shapes, dtypes and shardings, the source of this package, the
+JAX version, the backend and its devices). Programs go through ``jax.export``: a new
+one is exported (traced and lowered once) and handed to the store, a stored one is
+deserialised, and either is compiled through ``jax.jit(exported.call)``, so that JAX's
+persistent compilation cache, keyed by the same module, turns a second process's
+compilation into a load. A program that runs user code (an objective or a filter
+registered from outside this package) or spans several devices has no stable key and
+is compiled as usual. JAX's persistent cache alone would skip only XLA's compilation;
+tracing and lowering the planner take most of a compilation on the CPU.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
-from typing import NamedTuple
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -64,24 +79,134 @@ def _signature(fn, args, config):
             tuple((x.shape, str(x.dtype)) for x in leaves), jax.tree.structure(args))
 
 
+class ExecutableStore(Protocol):
+    """Keeps exported programs (``jax.export.Exported``) between processes (see the
+    module docstring)."""
+
+    def load(self, key: str) -> Any | None:
+        """The ``jax.export.Exported`` saved under ``key``, or ``None``."""
+
+    def save(self, key: str, exported: Any) -> None:
+        """Keep ``exported`` under ``key``."""
+
+
+_STORE: ExecutableStore | None = None
+_SOURCE_HASH: str | None = None
+
+
+def set_executable_store(store: ExecutableStore | None) -> ExecutableStore | None:
+    """Install ``store`` (``None``: none) for :func:`compiled`; returns the previous one."""
+    global _STORE
+    old, _STORE = _STORE, store
+    return old
+
+
+def _source_hash() -> str:
+    """SHA-256 of this package's Python sources (any change invalidates stored programs)."""
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+        _SOURCE_HASH = h.hexdigest()
+    return _SOURCE_HASH
+
+
+def _runs_user_code(fn, config) -> bool:
+    """Whether the program may run code from outside this package: a function, or a
+    registered objective or filter, defined elsewhere."""
+    from igtrack_jax.kalman import FILTERS
+    from igtrack_jax.objectives import OBJECTIVES
+
+    def outside(f) -> bool:
+        return not str(getattr(f, "__module__", "") or "").startswith("igtrack_jax")
+
+    if outside(fn):
+        return True
+    cfg = config if isinstance(config, Config) else getattr(config, "config", None)
+    if not isinstance(cfg, Config):
+        return config is not None and not isinstance(config, tuple)
+    try:
+        obj, filt = OBJECTIVES.get(cfg.objective), FILTERS.get(cfg.filter)
+    except Exception:  # noqa: BLE001 - an unknown name fails later, with its own message
+        return True
+    return outside(obj.fn) or outside(filt.predict) or outside(filt.update)
+
+
+def stable_key(fn, args, config=None) -> str | None:
+    """A key for ``fn`` compiled for ``args`` (and ``config``) that is the same in every
+    process that would compile the same program; ``None`` when the program runs user
+    code (:func:`_runs_user_code`) or spans several processes."""
+    import jaxlib
+
+    if jax.process_count() > 1 or _runs_user_code(fn, config):
+        return None
+    leaves = jax.tree.leaves(args)
+    if any(len(getattr(getattr(x, "sharding", None), "device_set", ())) > 1 for x in leaves):
+        return None
+    dev = jax.devices()
+    parts = (
+        f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}",
+        repr(config),
+        tuple((tuple(np.shape(x)), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
+               else str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves),
+        str(jax.tree.structure(args)),
+        _source_hash(), jax.__version__, getattr(jaxlib, "__version__", ""),
+        jax.default_backend(), tuple(f"{d.platform}:{d.id}:{getattr(d, 'device_kind', '')}"
+                                     for d in dev),
+        bool(jax.config.jax_enable_x64), str(jax.config.jax_default_matmul_precision),
+    )
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:40]
+
+
 def compiled(fn, args, config: Config | None = None):
     """AOT-compile the jitted ``fn`` for ``args`` (and the static ``config=config``
     keyword, unless ``None``).
 
     Returns ``(executable, compile_s, compiled_now)``; a second call with the
     same function, shapes and config returns the cached executable, its
-    original compile time and ``compiled_now = False``.
+    original compile time and ``compiled_now = False``. With a program store
+    installed (:func:`set_executable_store`), a program another process exported is
+    loaded from it instead of being traced and lowered (``compile_s`` is then the
+    load and compile-cache time, ``compiled_now = False``), and a new one is exported
+    and saved to it.
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
         exe, dt = _COMPILED[key]
         return exe, dt, False
     t0 = time.perf_counter()
-    lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
-    exe = lowered.compile()
+    skey = stable_key(fn, args, config) if _STORE is not None else None
+    exe, now = None, True
+    if skey is not None:
+        exe, now = _compile_exported(fn, args, config, skey)
+    if exe is None:
+        lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
+        exe = lowered.compile()
     dt = time.perf_counter() - t0
     _COMPILED[key] = (exe, dt)
-    return exe, dt, True
+    return exe, dt, now
+
+
+def _compile_exported(fn, args, config, skey: str):
+    """Compile through ``jax.export`` with the store: ``(executable, exported_now)``,
+    or ``(None, True)`` if the program cannot be exported (then it is compiled as usual)."""
+    from jax import export
+
+    exported = _STORE.load(skey)
+    now = exported is None
+    try:
+        if exported is None:
+            kwargs = {} if config is None else {"config": config}
+            exported = export.export(fn)(*args, **kwargs)
+        exe = jax.jit(exported.call).lower(*args).compile()
+    except Exception:  # noqa: BLE001 - e.g. a program jax.export cannot express
+        return None, True
+    if now:
+        _STORE.save(skey, exported)
+    return exe, now
 
 
 def time_calls(call, calls: int, warmup: int) -> tuple[float, list[float]]:

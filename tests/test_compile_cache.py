@@ -1,8 +1,16 @@
 """The command line's persistent compilation cache: a second invocation in a fresh
-process loads the compiled programs instead of compiling them again."""
+process loads the compiled programs instead of compiling them again.
+
+Oracles: the cache directory's files after a first invocation are the files after a
+second one (nothing was compiled and saved again); the second invocation reports
+no compile time (``compile_time_s`` counts only programs compiled in the process);
+the results are equal. Unit tests of :func:`igtrack_jax.engine.stable_key` and
+:class:`igtrack_jax.app.exe_cache.ExecutableCache` check what the key covers, that
+user code is never stored, and that a damaged file is never loaded."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -36,9 +44,35 @@ def test_second_invocation_is_a_cache_hit(tmp_path):
     first = _plan(tmp_path, problem)
     after_first = _entries(cache)
     assert after_first, "the first invocation wrote no cache entry"
+    assert _entries(cache / "programs"), "no exported program was kept"
     second = _plan(tmp_path, problem)
     assert _entries(cache) == after_first, "the second invocation compiled again"
+    assert first["compile_time_s"] > 0 and second["compile_time_s"] == 0
     assert second["results"] == first["results"]
+
+
+def test_second_run_loads_its_closed_loop_and_gives_the_same_arrays(tmp_path):
+    """The closed loop (with its LAPACK Cholesky factors) loaded in a fresh process runs
+    and gives bit-identical arrays; nothing is exported or compiled again."""
+    import numpy as np
+
+    env = {k: v for k, v in os.environ.items() if k != cli.NO_COMPILE_CACHE_ENV}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
+    cache = tmp_path / "xdg" / "igtrack"
+    summaries, entries = [], []
+    for name in ("a", "b"):
+        out = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--trials", "2",
+                              "--steps", "3", "--horizon", "2", "--quiet", "--out",
+                              str(tmp_path / name)], env=env, capture_output=True, text=True,
+                             timeout=600)
+        assert out.returncode == 0, out.stderr
+        summaries.append(json.loads((tmp_path / name / "summary.json").read_text()))
+        entries.append(_entries(cache))
+    assert entries[0] and entries[1] == entries[0]
+    assert summaries[0]["avg_tracking_error_m"] == summaries[1]["avg_tracking_error_m"]
+    with np.load(tmp_path / "a" / "results.npz") as a, np.load(tmp_path / "b" / "results.npz") as b:
+        for k in a.files:
+            assert a[k].tobytes() == b[k].tobytes(), k
 
 
 def test_cache_can_be_turned_off(tmp_path):
@@ -56,3 +90,74 @@ def test_help_names_the_cache_directory(monkeypatch, tmp_path, capsys):
     assert cli.main(["--help"]) == 0
     out = "".join(capsys.readouterr().out.split())  # argparse wraps lines, at hyphens too
     assert str(tmp_path / "igtrack") in out and "--no-compile-cache" in out
+
+
+def _program(objective="kf", n=2):
+    import jax
+    import jax.numpy as jnp
+
+    from igtrack_jax import planner
+    from igtrack_jax.params import Config, Params
+
+    config = Config(objective=objective, max_horizon=2)
+    p = jax.tree.map(lambda x: jnp.full((n,), x, jnp.float64), Params())
+    uav = jnp.tile(jnp.array([0.0, 50.0, 30.0, 0.0]), (n, 1))
+    args = (jnp.tile(jnp.array([20.0, 5.0, 15.0, 0.0]), (n, 1)), jnp.tile(jnp.eye(4), (n, 1, 1)),
+            uav, jnp.zeros((n, 2, 2)), jnp.asarray(2), p)
+    return planner.decide_many_jit, args, config
+
+
+def test_stable_key_covers_config_shapes_and_refuses_user_code():
+    import jax.numpy as jnp
+
+    from igtrack_jax import engine
+    from igtrack_jax.objectives import OBJECTIVES, kf_objective, register_objective
+
+    fn, args, config = _program()
+    key = engine.stable_key(fn, args, config)
+    assert key is not None and key == engine.stable_key(fn, args, config)
+    assert engine.stable_key(fn, args, dataclasses.replace(config, objective="ig")) != key
+    assert engine.stable_key(*_program(n=3)) != key
+    f64 = engine.stable_key(fn, args, config)
+    args32 = tuple(a.astype(jnp.float32) if hasattr(a, "dtype") and a.dtype == jnp.float64
+                   else a for a in args)
+    assert engine.stable_key(fn, args32, config) != f64
+
+    def user_kf(*a):
+        return kf_objective(*a)
+
+    register_objective("user_kf_for_key_test", user_kf, maximize=False)
+    try:
+        assert engine.stable_key(fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")) is None
+    finally:
+        OBJECTIVES.unregister("user_kf_for_key_test")
+    assert engine.stable_key(lambda *a: a, args, None) is None          # a function from here
+
+
+def test_executable_cache_round_trip_and_damaged_file(tmp_path):
+    import numpy as np
+
+    from igtrack_jax import engine
+    from igtrack_jax.app.exe_cache import ExecutableCache
+
+    fn, args, config = _program()
+    store = ExecutableCache(tmp_path / "exe")
+    old = engine.set_executable_store(store)
+    try:
+        engine._COMPILED.clear()
+        exe, _, now = engine.compiled(fn, args, config)
+        assert now and store.saved == 1
+        engine._COMPILED.clear()
+        loaded, _, now = engine.compiled(fn, args, config)
+        assert not now and store.loaded == 1
+        a, b = exe(*args), loaded(*args)
+        for x, y in zip(a, b):
+            assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
+        (f,) = (tmp_path / "exe").iterdir()
+        f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])       # truncated
+        engine._COMPILED.clear()
+        _, _, now = engine.compiled(fn, args, config)
+        assert now and store.loaded == 1 and store.saved == 2           # compiled again
+    finally:
+        engine.set_executable_store(old)
+        engine._COMPILED.clear()

@@ -64,10 +64,16 @@ def compile_cache_dir() -> Path:
 
 def enable_compile_cache(path: Path) -> None:
     """Turn on JAX's persistent compilation cache in ``path`` for every program,
-    however small or fast to compile (a second invocation loads instead of compiling)."""
+    however small or fast to compile, and keep whole compiled programs in
+    ``path/executables`` (:mod:`igtrack_jax.app.exe_cache`): a second invocation
+    loads them instead of tracing, lowering and compiling."""
+    from igtrack_jax import engine
+    from igtrack_jax.app.exe_cache import EXECUTABLES_DIR, ExecutableCache
+
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    engine.set_executable_store(ExecutableCache(path / EXECUTABLES_DIR))
 
 
 def _compile_cache_wanted(args) -> bool:
@@ -725,10 +731,13 @@ def _resume_flags(args) -> None:
 
 def cmd_bench(args, t_start: float) -> int:
     """``igtrack bench``: validate, then ``igtrack_jax.app.bench.run_bench``."""
+    from igtrack_jax import engine
+
     bench = _lazy("bench", "bench")
     if bench is None:
         return 1
     out_dir = prepare_out_dir(args.out)
+    engine.set_executable_store(None)   # the bench measures compilation: never load it
     result = bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
     fmt = getattr(bench, "format_summary", None)
     if not args.quiet and callable(fmt) and isinstance(result, dict):
