@@ -98,9 +98,15 @@ def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), t
     Args:
       out_dir: the output directory (exists).
       grid: from :func:`igtrack_jax.grid.make_grid`.
-      objectives, filters: registered names.
-      trials, steps, seed: the Monte Carlo sizes and seed.
-      chunk_size, metrics_only, devices: as :func:`igtrack_jax.grid.run_sweep`.
+      objectives: registered objective names.
+      filters: registered filter names.
+      trials: Monte Carlo trials per grid point.
+      steps: closed-loop steps per trial.
+      seed: seed of the shared trial keys.
+      chunk_size: (point, trial) pairs per compiled call (as
+        :func:`igtrack_jax.grid.run_sweep`).
+      metrics_only: keep the summaries only.
+      devices: local devices per process (default all).
       quiet: no progress bar.
       resume: load the valid chunks saved in ``out_dir/.units`` by an interrupted run
         with the same settings.
@@ -146,7 +152,19 @@ def chunked_run(out_dir, scenario, params, config, run_settings: dict, *, seed: 
     chunk saved in ``out_dir/.units`` (one process), then the final files (process 0).
 
     Args:
+      out_dir: the output directory (exists).
+      scenario: the group's scenario.
+      params: the model parameters.
+      config: the static configuration (sizes, objective, filter, planner).
       run_settings: the resolved run configuration (``summary.json``'s ``config``).
+      seed: seed of the trial keys.
+      chunk_size: trials per compiled call (default: the per-step arrays of a chunk
+        under 256 MB).
+      metrics_only: keep the summaries only.
+      devices: local devices per process (default all).
+      quiet: no progress bar.
+      resume: load the valid chunks saved in ``out_dir/.units``.
+      overwrite: discard the chunks of an earlier unfinished run.
       t_start: the command's start (for ``wall_time_s``).
 
     Returns:
