@@ -520,7 +520,6 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
       ValidationError: naming ``problems[i].<field>``.
     """
     from igtrack_jax import engine  # host-side compile cache (engine imports simulate -> planner)
-    from igtrack_jax.scenarios import stack
 
     problems = list(problems)
     if not problems:
@@ -542,18 +541,20 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
     actions: list = [None] * len(problems)
     values: list = [None] * len(problems)
     solve_s = compile_s = 0.0
-    f64 = jnp.float64
+    f64 = np.float64
     for (objective, H), idx in batches.items():
+        # stacked on the host with NumPy: no small eager JAX programs to trace and compile
         batch = [problems[i] for i in idx]
         warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start)
                          for p in batch])
         args = (
-            jnp.asarray(np.stack([np.asarray(p.target_mean) for p in batch]), dtype=f64),
-            jnp.asarray(np.stack([np.asarray(p.target_cov) for p in batch]), dtype=f64),
-            jnp.asarray(np.stack([np.asarray(p.uav_state) for p in batch]), dtype=f64),
-            jnp.asarray(warm, dtype=f64),
-            jnp.asarray(H),
-            stack([p.params for p in batch]),
+            np.stack([np.asarray(p.target_mean) for p in batch]).astype(f64),
+            np.stack([np.asarray(p.target_cov) for p in batch]).astype(f64),
+            np.stack([np.asarray(p.uav_state) for p in batch]).astype(f64),
+            warm.astype(f64),
+            np.asarray(H),
+            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
+                         *[p.params for p in batch]),
         )
         config = Config(objective=objective, max_horizon=H, planner=planner)
         out, timing = engine.call_compiled(decide_many_jit, args, config)
