@@ -4,13 +4,18 @@ Oracles:
 * bad input: exit status 2, exactly one stderr line ``igtrack: error: <field>: ...``
   naming the field, nothing on stdout, nothing created (the output directory
   does not exist afterwards, or holds what it held before).
-* resume: the final files of an interrupted (SIGINT) and resumed ``table2`` equal
-  those of an uninterrupted run: ``table2_errors.npz`` bit for bit, ``table2.json``
-  exactly once the timing fields (docs/reliability.md) are removed.
+* resume: the final files of an interrupted (SIGINT) and resumed ``table2`` and grid
+  ``sweep`` equal those of an uninterrupted run: ``table2_errors.npz`` and
+  ``sweep.npz`` bit for bit (but the latter's ``decision_time_s``), the JSON exactly
+  once the timing fields (docs/reliability.md) are removed; a corrupt saved unit is
+  recomputed (counted); a chunked ``run`` and the horizon ``sweep`` interrupted
+  in-process (an exception raised after a save) resume to the same arrays, computing
+  only the missing units.
 * non-finite: a test-only objective that returns NaN once the UAV has left its
   start (x > 1 m, i.e. from closed-loop step 1 on) makes ``igtrack run`` exit 3
-  naming trial 0 and step 1; :func:`igtrack_jax.finite.first_nonfinite` against
-  hand-placed NaNs.
+  naming trial 0 and step 1, and a grid sweep (full and metrics-only) exit 3 naming
+  the point's coordinates, trial 0 and step 1, with nothing left in the output
+  directory; :func:`igtrack_jax.finite.first_nonfinite` against hand-placed NaNs.
 * determinism: two fresh processes, same inputs and seed, bit-identical arrays.
 
 Sizes are tiny (2 trials x 3 steps, H = 2); subprocesses are used only where the
@@ -208,13 +213,21 @@ def test_read_only_output_directory(tmp_path, capsys):
     (["table2", "--trials", "100000000", "--steps", "100000"], "trials", "N*K"),
     (["sweep", "--horizons", "1,2,3", "--trials", "100000000", "--steps", "100000"],
      "trials", "G*N*K"),
+    (["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "100000000", "--steps", "100000"],
+     "trials", "G*N*K"),
+    (["sweep", "--grid", "sigma_r=1e-4,8e-4", "--metrics-only", "--trials",
+      str(10**15), "--steps", "100"], "trials", "G*N"),
+    (["run", "--chunk-size", "1000", "--trials", "1000000000", "--steps", "1000000"],
+     "trials", "N*K"),
+    (["run", "--metrics-only", "--trials", str(10**15)], "trials", "N"),
 ])
 def test_sizes_that_cannot_fit_in_memory(tmp_path, capsys, argv, field, dims):
     out_dir = tmp_path / "out"
     rc, out, err = call([*argv, "--out", out_dir], capsys)
     assert rc == 2 and out == ""
     line = one_error_line(err, field)
-    assert "GiB" in line and f"{dims}*34*8 bytes" in line and "available" in line
+    floats = 3 if dims in ("N", "G*N") else 34
+    assert "GiB" in line and f" ({dims}*{floats}*8 bytes)" in line and "available" in line
     assert not out_dir.exists()
 
 
@@ -433,10 +446,10 @@ def without_timings(doc: dict) -> dict:
     return doc
 
 
-def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
-    out_dir = tmp_path / "t2"
-    argv = ["table2", *TINY, "--horizon", "2", "--quiet", "--out", out_dir]
-    proc = igtrack(*argv)
+def _interrupt_after_two_units(proc, out_dir: Path) -> int:
+    """SIGINT ``proc`` once two units are saved in ``out_dir``; check the exit status
+    130, the one resume line, and that only ``.units/`` is left; returns the units
+    saved."""
     units = out_dir / ".units"
     _wait_for(lambda: checkpoint.saved_units(out_dir) >= 2, proc)
     proc.send_signal(signal.SIGINT)
@@ -447,7 +460,15 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
     assert "--resume" in lines[0] and str(units) in lines[0]
     # no final file, no temporary file: only the saved units and the manifest
     assert all(p.startswith(".units") for p in tree(out_dir)), tree(out_dir)
-    saved = checkpoint.saved_units(out_dir)
+    return checkpoint.saved_units(out_dir)
+
+
+def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
+    out_dir = tmp_path / "t2"
+    argv = ["table2", *TINY, "--horizon", "2", "--quiet", "--out", out_dir]
+    proc = igtrack(*argv)
+    units = out_dir / ".units"
+    saved = _interrupt_after_two_units(proc, out_dir)
     assert 2 <= saved < 8
     before = tree(out_dir)
 
@@ -557,15 +578,7 @@ def test_interrupted_grid_sweep_resumes_to_the_same_outputs(tmp_path, capsys, mo
     proc = subprocess.Popen([sys.executable, "-c", SLOW_SAVES, *map(str, argv)], cwd=ROOT,
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     units = out_dir / ".units"
-    _wait_for(lambda: checkpoint.saved_units(out_dir) >= 2, proc)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("igtrack: interrupted by SIGINT"), err
-    assert "--resume" in lines[0] and str(units) in lines[0]
-    assert all(p.startswith(".units") for p in tree(out_dir)), tree(out_dir)
-    saved = checkpoint.saved_units(out_dir)
+    saved = _interrupt_after_two_units(proc, out_dir)
     assert 2 <= saved < 4                               # 2 points x 2 chunks of trials
 
     # refused without --resume and with other settings; nothing touched

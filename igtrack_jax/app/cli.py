@@ -663,6 +663,7 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     flags = dict(group=args.group, objective=args.objective, filter=args.filter,
                      **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
+    inputs.check_memory(settings.trials, settings.steps, metrics_only=scaling["metrics_only"])
     out_dir = _out_for_writer(args.out)
     try:
         res, files = grid_sweep.chunked_run(
@@ -704,11 +705,14 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
                                         "objectives", inputs.check_objective)
     scaling = _scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
     grid = make_grid(specs, groups=groups, horizons=horizons)
+    filters = [inputs.check_filter(_given(args.filter, "cmkf"), "filter")]
+    inputs.check_memory(counts["trials"], counts["steps"],
+                        grid=len(objectives) * len(filters) * grid.size,
+                        metrics_only=scaling["metrics_only"])
     study = _lazy("grid_sweep", "sweep")
     if study is None:
         return 1
     out_dir = _out_for_writer(args.out)
-    filters = [inputs.check_filter(_given(args.filter, "cmkf"), "filter")]
     res = study.grid_sweep(out_dir, grid, objectives=objectives, filters=filters,
                            trials=counts["trials"],
                            steps=counts["steps"], seed=counts["seed"],

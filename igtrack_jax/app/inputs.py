@@ -685,6 +685,10 @@ def resolve_distributed(coordinator: str | None, num_processes: str | None,
 #: estimate_cov 16, uav 4, actions 2, measurements 2, error 1, plan_value 1.
 STEP_FLOATS = 4 + 4 + 16 + 4 + 2 + 2 + 1 + 1
 
+#: Floats per trial of a metrics-only run's summaries: mean error, final error, mean
+#: NEES.
+SUMMARY_FLOATS = 3
+
 
 def available_memory_bytes() -> int | None:
     """Memory available to a new allocation [bytes]: ``MemAvailable`` of
@@ -710,11 +714,13 @@ def _gib(n: float) -> str:
 
 
 def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials",
-                 available: int | None = None) -> int:
+                 available: int | None = None, metrics_only: bool = False) -> int:
     """Refuse sizes whose per-step arrays cannot fit in memory.
 
     The estimate is ``grid * trials * steps * STEP_FLOATS * 8`` bytes (float64),
-    a lower bound of what the run holds at once (the output arrays alone).
+    a lower bound of what the run holds at once (the output arrays alone); with
+    ``metrics_only`` (grid sweeps and chunked runs that keep summaries only) it is
+    ``grid * trials * SUMMARY_FLOATS * 8`` bytes, the per-trial summaries.
 
     Returns:
       The estimate [bytes].
@@ -723,8 +729,17 @@ def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials
       ConfigError: naming ``field`` when the estimate exceeds ``available``
         (default :func:`available_memory_bytes`).
     """
-    need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
     avail = available_memory_bytes() if available is None else available
+    if metrics_only:
+        need = int(grid) * int(trials) * SUMMARY_FLOATS * 8
+        if avail is not None and need > avail:
+            size = f"{grid} x {trials}" if grid != 1 else f"{trials}"
+            dims = "G*N" if grid != 1 else "N"
+            raise ConfigError(field, f"{size} trials need an estimated {_gib(need)} for the "
+                                     f"per-trial summaries ({dims}*{SUMMARY_FLOATS}*8 bytes), "
+                                     f"more than the {_gib(avail)} of memory available")
+        return need
+    need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
     if avail is not None and need > avail:
         size = f"{grid} x {trials} x {steps}" if grid != 1 else f"{trials} x {steps}"
         dims = "G*N*K" if grid != 1 else "N*K"
