@@ -12,6 +12,9 @@ import pytest
 from igtrack_jax.app import bench
 from igtrack_jax.app.inputs import ConfigError
 
+#: The whole module runs one quick benchmark (over a minute on 2 cores).
+pytestmark = pytest.mark.slow
+
 #: Smaller than quick mode: the batched runs double as the N = 4, H = 6 scaling point,
 #: so the scaling adds two compilations (N = 2; H = 1).
 TINY = bench.Sizes(trials=4, steps=3, latency_calls=5, reference_problems=3, jax_repeats=1,

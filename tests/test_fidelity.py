@@ -51,6 +51,7 @@ def test_comparison_statistic_by_hand():
     assert not compare_cell([m + 10.0, m + 10.2], rows)["matched"]
 
 
+@pytest.mark.slow
 def test_timing_study_small(tmp_path):
     """``igtrack timing`` at a tiny size writes its table; the sequential solver's
     one-at-a-time evaluation gives the same decision as the vectorised one."""
@@ -75,6 +76,7 @@ def test_timing_study_small(tmp_path):
     assert a.nfev == b.nfev
 
 
+@pytest.mark.slow
 def test_sensitivity_grid_equals_separate_runs(tmp_path):
     """The sensitivity study at a tiny size: its grid points equal separate
     ``ig.run`` calls with the same settings and keys (two points: a Params field

@@ -72,6 +72,7 @@ def test_seed_determinism_and_no_retrace(tiny_run):
     assert not np.allclose(traj.measurements[0], traj.measurements[1])
 
 
+@pytest.mark.slow
 def test_grid_over_horizons_equals_separate_runs():
     """simulate_grid_jit over horizons 1, 2, 3 with max_horizon 3 == simulate_batch_jit with
     max_horizon = each horizon and the same keys (the mask hides the extra rows)."""
@@ -122,6 +123,7 @@ def test_group_one_tracks_within_10m(group_one):
     assert np.all(np.isfinite(traj.plan_value)) and np.all(traj.plan_value > 0)
 
 
+@pytest.mark.slow
 def test_masked_horizon_is_bit_identical_over_a_long_run(group_one):
     """The acceptance run (max_horizon 6, 16 x 60) repeated inside a grid compiled with
     max_horizon 9 and a traced horizon of 6: bit-identical (tolerance 0). Sixty closed-loop
