@@ -732,13 +732,19 @@ def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials
     avail = available_memory_bytes() if available is None else available
     if metrics_only:
         need = int(grid) * int(trials) * SUMMARY_FLOATS * 8
-        if avail is not None and need > avail:
-            size = f"{grid} x {trials}" if grid != 1 else f"{trials}"
-            dims = "G*N" if grid != 1 else "N"
-            raise ConfigError(field, f"{size} trials need an estimated {_gib(need)} for the "
-                                     f"per-trial summaries ({dims}*{SUMMARY_FLOATS}*8 bytes), "
-                                     f"more than the {_gib(avail)} of memory available")
-        return need
+        size, dims, floats = f"{trials}", "N", SUMMARY_FLOATS
+        what = ("trials", "per-trial summaries")
+    else:
+        need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
+        size, dims, floats = f"{trials} x {steps}", "N*K", STEP_FLOATS
+        what = ("trial-steps", "per-step arrays")
+    if avail is not None and need > avail:
+        if grid != 1:
+            size, dims = f"{grid} x {size}", f"G*{dims}"
+        raise ConfigError(field, f"{size} {what[0]} need an estimated {_gib(need)} for the "
+                                 f"{what[1]} ({dims}*{floats}*8 bytes), more than the "
+                                 f"{_gib(avail)} of memory available")
+    return need
     need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
     if avail is not None and need > avail:
         size = f"{grid} x {trials} x {steps}" if grid != 1 else f"{trials} x {steps}"
