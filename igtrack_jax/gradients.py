@@ -37,9 +37,9 @@ from igtrack_jax.dynamics import truth_step, uav_step
 from igtrack_jax.kalman import get_filter
 from igtrack_jax.params import Config, Params, Scenario
 from igtrack_jax.objectives import get_objective
-from igtrack_jax.planner import action_scale, plan, decide, shift_plan
+from igtrack_jax.planner import action_scale, plan
 from igtrack_jax.radar import measure
-from igtrack_jax.simulate import LoopState, initial_state, simulate_batch_jit
+from igtrack_jax.simulate import initial_state, simulate_batch_jit, simulate_trial
 
 Array = jnp.ndarray
 
@@ -174,33 +174,15 @@ def closed_loop(key: Array, scenario: Scenario, params: Params, horizon: Array,
                 config: Config, *, differentiable: bool = False):
     """One trial of the closed loop returning ``(errors (K,), actions (K, 2))``.
 
-    With ``differentiable=False`` it computes exactly what
-    :func:`igtrack_jax.simulate.simulate_trial` computes (tested bit for bit);
+    It is :func:`igtrack_jax.simulate.simulate_trial` keeping the errors and the
+    actions: with ``differentiable=False`` exactly what it computes (tested bit for bit);
     with ``differentiable=True`` the planner's search is differentiated
     (``decide(..., differentiable=True)``) so that ``jax.grad`` sees the
     planner's reaction to ``params`` through the actions.
     """
-    filt = get_filter(config.filter)
-    init_key, steps_key = jax.random.split(key)
-    step_keys = jax.random.split(steps_key, config.steps)
-
-    def step(state: LoopState, k_key):
-        meas_key, motion_key = jax.random.split(k_key)
-        z = measure(meas_key, state.truth[:2], state.uav[:2], params)
-        mean, cov = filt.update(state.mean, state.cov, z, state.uav[:2], params)
-        err = jnp.linalg.norm(mean[:2] - state.truth[:2])
-        res = decide(mean, cov, state.uav, state.warm, horizon, params, config,
-                        differentiable=differentiable)
-        u0 = res.actions[0]
-        uav_next = uav_step(state.uav, u0, params)
-        truth_next = truth_step(motion_key, state.truth, scenario, params)
-        mean_p, cov_p = filt.predict(mean, cov, params)
-        nxt = LoopState(uav_next, truth_next, mean_p, cov_p, shift_plan(res.actions, horizon))
-        return nxt, (err, u0)
-
-    _, (err, actions) = jax.lax.scan(step, initial_state(init_key, scenario, config),
-                                     step_keys)
-    return err, actions
+    return simulate_trial(key, scenario, params, horizon, config,
+                          record=lambda rec: (rec.error, rec.actions),
+                          differentiable=differentiable)
 
 
 # ------------------------------------------------------------------------ metrics

@@ -71,7 +71,7 @@ def initial_state(key: Array, scenario: Scenario, config: Config) -> LoopState:
 
 def simulate_trial(
     key: Array, scenario: Scenario, params: Params, horizon: Array, config: Config,
-    record=None,
+    record=None, differentiable: bool = False,
 ) -> Trajectory:
     """One Monte Carlo trial of ``config.steps`` steps (docs/theory.md).
 
@@ -86,6 +86,9 @@ def simulate_trial(
         numbers per step (``igtrack_jax.grid``'s metrics-only mode) leaves the other
         per-step arrays unstacked, so the memory of a long batch is that of the kept
         numbers.
+      differentiable: differentiate through the planner's search
+        (``decide(..., differentiable=True)``, :mod:`igtrack_jax.gradients`); the
+        default computes the same decisions without that.
     """
     filt = get_filter(config.filter)
     init_key, steps_key = jax.random.split(key)
@@ -100,7 +103,8 @@ def simulate_trial(
         # 3. tracking error
         err = jnp.linalg.norm(mean[:2] - state.truth[:2])
         # 4. plan from the posterior and apply u_0
-        res = decide(mean, cov, state.uav, state.warm, horizon, params, config)
+        res = decide(mean, cov, state.uav, state.warm, horizon, params, config,
+                     differentiable=differentiable)
         u0 = res.actions[0]
         # 5. advance UAV and truth; predict the belief to k+1
         uav_next = uav_step(state.uav, u0, params)
