@@ -538,15 +538,14 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
             piece = store.load(ctag) if store is not None else None
             if piece is not None and not _valid_piece(piece, real_p, real_t, K, spec.keep):
                 piece = None
-            if piece is None:
+            loaded = piece is not None
+            if not loaded:
                 piece = compute(p0, t0, real_p, real_t)
-                where = _chunk_nonfinite(piece, p0, t0)
-                if where is not None:
-                    raise NonFiniteError(where, "")
-                if store is not None:
-                    store.save(ctag, piece)
-            elif _chunk_nonfinite(piece, p0, t0) is not None:  # never stored; be sure
-                raise NonFiniteError(_chunk_nonfinite(piece, p0, t0), "saved chunk")
+            where = _chunk_nonfinite(piece, p0, t0)  # a stored chunk never has one; be sure
+            if where is not None:
+                raise NonFiniteError(where, "saved chunk" if loaded else "")
+            if not loaded and store is not None:
+                store.save(ctag, piece)
             calls += 1
             run_s += float(piece["run_time_s"])
             ps, ts = slice(p0, p0 + real_p), slice(t0, t0 + real_t)
