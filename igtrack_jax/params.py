@@ -92,6 +92,10 @@ MAX_SEED = 2**63 - 1
 
 PLANNER_DTYPES = ("float64", "float32")
 
+#: What the Newton polish does to its Hessian model between exact Hessians
+#: (``PlannerConfig.hessian_update``): reuse it, or a symmetric-rank-one update.
+HESSIAN_UPDATES = ("none", "sr1")
+
 
 def default_P0() -> Array:
     """The default initial belief covariance ``P0 = I`` (the 4x4 identity: 1 m^2 on
@@ -228,6 +232,10 @@ def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
         check_int(planner.keep, "planner.keep", 1)
     check_int(planner.screen_iterations, "planner.screen_iterations", 0, 100_000)
     check_int(planner.hessian_every, "planner.hessian_every", 1, 1000)
+    if planner.hessian_update not in HESSIAN_UPDATES:
+        raise ValidationError("planner.hessian_update",
+                              f"must be one of {list(HESSIAN_UPDATES)}, "
+                              f"got {_show(planner.hessian_update)}")
     if planner.newton_iterations is not None:
         check_int(planner.newton_iterations, "planner.newton_iterations", 0, 1000)
     if planner.dtype not in PLANNER_DTYPES:
@@ -394,15 +402,19 @@ class PlannerConfig:
         ``screen_iterations`` (successive halving: every start runs the screen,
         the ``keep`` best by their best loss so far go on). ``None``: all starts.
       screen_iterations: Adam iterations of the screen (of the same schedule).
-      hessian_every: the Newton polish recomputes its Hessian on every
-        ``hessian_every``-th iteration and reuses it in between (chord steps).
+      hessian_every: the Newton polish computes the exact Hessian on every
+        ``hessian_every``-th iteration.
+      hessian_update: the Hessian model between exact ones (``HESSIAN_UPDATES``):
+        ``"sr1"`` updates it with the secant pair of every trial step
+        (symmetric rank one), ``"none"`` reuses it unchanged (chord steps).
 
-    The defaults are the fast planner (one full search, float32 search, Hessian
-    every third Newton step); ``PlannerConfig.preset("v0.1")`` is the earlier
-    planner (every start searched fully in float64, Hessian every step).
+    The defaults are the fast planner (14 Adam iterations, one full search,
+    float32 search, one exact Hessian and SR1 updates in the Newton polish);
+    ``PlannerConfig.preset("v0.1")`` is the earlier planner (20 iterations, every
+    start searched fully in float64, exact Hessian every Newton step).
     """
 
-    iterations: int = 20
+    iterations: int = 14
     learning_rate: float = 0.3
     final_lr_fraction: float = 0.02
     polish: int = 1
@@ -411,7 +423,8 @@ class PlannerConfig:
     bank_starts: tuple = (0.0, 1.0, -1.0)
     keep: int | None = 1
     screen_iterations: int = 5
-    hessian_every: int = 3
+    hessian_every: int = 6
+    hessian_update: str = "sr1"
 
     def __post_init__(self):
         # keep the dataclass hashable (it is part of a static jit argument)
@@ -453,7 +466,7 @@ PLANNER_PRESETS: dict[str, dict] = {
     "default": {},
     "v0.1": dict(iterations=20, learning_rate=0.3, final_lr_fraction=0.02, polish=1,
                  newton_iterations=None, dtype="float64", bank_starts=(0.0, 1.0, -1.0),
-                 keep=None, screen_iterations=0, hessian_every=1),
+                 keep=None, screen_iterations=0, hessian_every=1, hessian_update="none"),
 }
 
 

@@ -28,6 +28,7 @@ import optax
 
 from igtrack_jax.objectives import get_objective, planning_loss
 from igtrack_jax.params import (
+    HESSIAN_UPDATES,
     Config,
     Params,
     PlannerConfig,
@@ -185,22 +186,52 @@ def _solve_in_order(A: Array, b: Array) -> Array:
     return jax.lax.fori_loop(0, n, eliminate, M)[:, n]
 
 
-def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1):
+def _sums_in_order(terms: Array) -> Array:
+    """``sum_i terms[i]`` over the leading axis, added one after another in a loop.
+
+    The loop body is the same whatever the length, so the rounding is too: trailing
+    exact zeros (the inert variables of a masked horizon) leave the sum
+    bit-identical (see :func:`_solve_in_order`). A plain chain of additions is not
+    safe here: the compiler may regroup it into a vectorised reduction whose
+    grouping depends on the length.
+    """
+    total, _ = jax.lax.scan(lambda acc, t: (acc + t, None), jnp.zeros_like(terms[0]), terms)
+    return total
+
+
+def _sr1_update(B: Array, s: Array, y: Array) -> Array:
+    """Symmetric-rank-one update of the Hessian model ``B`` (n, n) with the secant pair
+    ``(s, y)`` (n,) (Nocedal & Wright, eq. 6.24): ``B + r r^T / (r^T s)``, ``r = y - B s``;
+    skipped (``B`` returned) when ``|r^T s| < 1e-8 |r| |s|`` or the pair is not finite.
+    SR1 keeps negative curvature (the damping of the Newton step handles it)."""
+    r = y - _sums_in_order(B.T * s[:, None])  # B s, column by column
+    d, rr, ss = _sums_in_order(jnp.stack([r * s, r * r, s * s], axis=1))
+    ok = (d * d >= 1e-16 * (rr * ss)) & (d != 0)  # |d| >= 1e-8 |r| |s|, no square root
+    ok = ok & jnp.all(jnp.isfinite(r)) & jnp.isfinite(d)
+    return jnp.where(ok, B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0), B)
+
+
+def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_update="none"):
     """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
 
     Adam's fixed-size steps cannot climb the narrow ridges of the IG objective
     (a pass within ~eps of the predicted target makes ``det G`` spike), so the
-    best Adam iterates are refined with exact second-order steps (as SQP
-    would): per iteration, the gradient ``g`` and Hessian ``B`` of the loss
-    (forward-over-reverse ``jax.jacfwd`` of ``jax.grad``), the variables held at a bound by the gradient are
+    best Adam iterates are refined with second-order steps (as SQP
+    would): per iteration, the gradient ``g`` and a Hessian ``B`` of the loss, the
+    variables held at a bound by the gradient are
     frozen (projected Newton, Bertsekas 1982), ``(B_free + lam I) p = -g_free``
     is solved, ``x + p`` is projected onto the box and accepted only if the loss
     decreases; ``lam`` shrinks 4x on success and grows 4x on failure, so the
     loss never increases and an indefinite ``B`` is handled by damping.
     The last action row is left out: it affects no term (docs/theory.md).
-    With ``hessian_every = k > 1`` the Hessian is computed on every ``k``-th
-    iteration only and reused (with the current gradient) in between (a chord
-    Newton step; the acceptance test keeps the loss monotone either way).
+
+    The exact Hessian (forward-over-reverse ``jax.jacfwd`` of ``jax.grad``) is
+    computed on every ``hessian_every``-th iteration. In between,
+    ``hessian_update`` says what ``B`` is: ``"none"`` reuses it as it is (a chord
+    Newton step, with the gradient recomputed at the current point);
+    ``"sr1"`` updates it with the secant pair of every trial step, accepted or
+    not (:func:`_sr1_update`; the value and gradient at the trial point come
+    from one reverse pass).
     """
     shape = x0.shape
     last = x0[-1:]
@@ -210,6 +241,7 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1):
 
     flat_loss = lambda z: loss_x(full(z))[0]  # noqa: E731
     grad_fn = jax.grad(flat_loss)
+    value_and_grad_fn = jax.value_and_grad(lambda z: loss_x(full(z)), has_aux=True)
 
     def grad_and_hessian(z):
         # forward-over-reverse: the Hessian and (as aux) the gradient in one pass
@@ -218,21 +250,27 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1):
 
     hess_fn = jax.jacfwd(grad_and_hessian, has_aux=True)
 
-    def newton_step(x, loss, J, lam, B, g):
+    def trial_point(x, lam, B, g):
         held = ((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0))
         free = ~held
         Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
         A = Bf + jnp.diag(jnp.where(free, lam, 1.0))
         p = _solve_in_order(A, -jnp.where(free, g, 0.0))
         p = jnp.where(jnp.all(jnp.isfinite(p)), p, 0.0)  # a failed solve: no step
-        x_new = jnp.clip(x + p, -1.0, 1.0)
+        return jnp.clip(x + p, -1.0, 1.0)
+
+    def damping(ok, lam):
+        return jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10)
+
+    def newton_step(x, loss, J, lam, B, g):
+        x_new = trial_point(x, lam, B, g)
         loss_new, J_new = loss_x(full(x_new))
         ok = loss_new < loss  # False for NaN too
         return (
             jnp.where(ok, x_new, x),
             jnp.where(ok, loss_new, loss),
             jnp.where(ok, J_new, J),
-            jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10),
+            damping(ok, lam),
         )
 
     def group(carry, n):
@@ -244,16 +282,44 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1):
             x, loss, J, lam = newton_step(x, loss, J, lam, B, grad_fn(x))
         return (x, loss, J, lam)
 
+    def sr1_step(x, loss, J, lam, B, g):
+        x_new = trial_point(x, lam, B, g)
+        (loss_new, J_new), g_new = value_and_grad_fn(x_new)
+        ok = loss_new < loss  # False for NaN too
+        B = _sr1_update(B, x_new - x, g_new - g)
+        pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
+        return (pick(x_new, x), pick(loss_new, loss), pick(J_new, J), damping(ok, lam), B,
+                pick(g_new, g))
+
+    def sr1_group(carry, n):
+        x, loss, J, lam = carry
+        B, g = hess_fn(x)
+        for _ in range(n):
+            x, loss, J, lam, B, g = sr1_step(x, loss, J, lam, B, g)
+        return (x, loss, J, lam)
+
+    if hessian_update not in HESSIAN_UPDATES:
+        raise ValueError(f"hessian_update must be one of {HESSIAN_UPDATES}, got {hessian_update!r}")
+    run_group = group if hessian_update == "none" else sr1_group
     k = max(1, min(int(hessian_every), iterations))
     lam0 = jnp.ones((), x0.dtype)
     carry = (x0[:-1].ravel(), loss0, J0, lam0)
     groups, rest = divmod(iterations, k)
-    if groups:
-        carry, _ = jax.lax.scan(lambda c, _: (group(c, k), None), carry, None, length=groups)
+    if groups <= _UNROLLED_GROUPS:
+        # straight-line code: XLA:CPU runs a loop of a few trips much slower than
+        # the same work unrolled (docs/performance.md)
+        for _ in range(groups):
+            carry = run_group(carry, k)
+    else:
+        carry, _ = jax.lax.scan(lambda c, _: (run_group(c, k), None), carry, None, length=groups)
     if rest:
-        carry = group(carry, rest)
+        carry = run_group(carry, rest)
     z, loss, J, _ = carry
     return full(z), loss, J
+
+
+#: Up to this many Hessian groups the polish is unrolled (more: a ``lax.scan``).
+_UNROLLED_GROUPS = 3
 
 
 def resolved_newton_iterations(config: Config) -> int:
@@ -323,7 +389,7 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
             lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations,
-                                           pc.hessian_every)
+                                           pc.hessian_every, pc.hessian_update)
         )(best_x[top], best_loss[top], best_J[top])
         best_x = best_x.at[top].set(px)
         best_loss, best_J = best_loss.at[top].set(pl), best_J.at[top].set(pJ)
