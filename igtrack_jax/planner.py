@@ -28,7 +28,6 @@ import optax
 
 from igtrack_jax.objectives import get_objective, planning_loss
 from igtrack_jax.params import (
-    HESSIAN_UPDATES,
     Config,
     Params,
     PlannerConfig,
@@ -298,8 +297,6 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
             x, loss, J, lam, B, g = sr1_step(x, loss, J, lam, B, g)
         return (x, loss, J, lam)
 
-    if hessian_update not in HESSIAN_UPDATES:
-        raise ValueError(f"hessian_update must be one of {HESSIAN_UPDATES}, got {hessian_update!r}")
     run_group = group if hessian_update == "none" else sr1_group
     k = max(1, min(int(hessian_every), iterations))
     lam0 = jnp.ones((), x0.dtype)

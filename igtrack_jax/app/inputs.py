@@ -745,11 +745,3 @@ def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials
                                  f"{what[1]} ({dims}*{floats}*8 bytes), more than the "
                                  f"{_gib(avail)} of memory available")
     return need
-    need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
-    if avail is not None and need > avail:
-        size = f"{grid} x {trials} x {steps}" if grid != 1 else f"{trials} x {steps}"
-        dims = "G*N*K" if grid != 1 else "N*K"
-        raise ConfigError(field, f"{size} trial-steps need an estimated {_gib(need)} for the "
-                                 f"per-step arrays ({dims}*{STEP_FLOATS}*8 bytes), more than "
-                                 f"the {_gib(avail)} of memory available")
-    return need
