@@ -432,18 +432,28 @@ class PlannerConfig:
         validate_planner_config(self)
 
     @classmethod
-    def preset(cls, name: str) -> "PlannerConfig":
+    def preset(cls, name: str, field: str = "preset") -> "PlannerConfig":
         """Named settings: ``"default"`` (``PlannerConfig()``) or ``"v0.1"`` (the
-        planner of release 0.1: every start runs all 20 Adam iterations, the
-        Hessian is recomputed on every Newton iteration).
+        planner of release 0.1: every start runs all 20 Adam iterations in
+        float64, the Hessian is recomputed on every Newton iteration; about 2.5x
+        slower, and within 1% of the SLSQP reference on 2-3 points more of the
+        closed-loop decision problems, docs/performance.md).
 
         Raises:
-          ValidationError: naming ``preset`` for an unknown name.
+          ValidationError: naming ``field`` for an unknown name.
         """
-        if name not in PLANNER_PRESETS:
-            raise ValidationError("preset", f"unknown planner preset {name!r}; expected one "
-                                            f"of {list(PLANNER_PRESETS)}")
+        if not isinstance(name, str) or name not in PLANNER_PRESETS:
+            raise ValidationError(field, f"unknown planner preset {_show(name)}; expected one "
+                                         f"of {list(PLANNER_PRESETS)}")
         return cls(**PLANNER_PRESETS[name])
+
+    @property
+    def preset_name(self) -> str | None:
+        """The name of the preset these settings equal, or ``None`` (changed settings)."""
+        for name, changes in PLANNER_PRESETS.items():
+            if dataclasses.replace(PlannerConfig(), **changes) == self:
+                return name
+        return None
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` (validated again)."""

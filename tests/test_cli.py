@@ -36,7 +36,8 @@ from igtrack_jax.app import formats as io
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.planner import plan
-from igtrack_jax.scenarios import group_params
+from igtrack_jax import engine
+from igtrack_jax.scenarios import group_params, group_scenario
 
 P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
 TINY = ["--trials", "2", "--steps", "3", "--horizon", "2"]
@@ -254,6 +255,53 @@ def test_run_config_file_with_flag_override(tmp_path, capsys):
         np.testing.assert_array_equal(arrays[k], arrays_b[k])
 
 
+def test_planner_preset_by_flag_and_by_file(tmp_path, capsys):
+    """``--planner v0.1`` and ``[planner] preset = "v0.1"`` run the preset's settings
+    (recorded in full in summary.json); a file's ``iterations`` applies on top of the
+    preset, and a flag chooses the preset over the file's."""
+    v01 = PlannerConfig.preset("v0.1")
+    rc, _, _ = call(["run", *TINY, "--planner", "v0.1", "--quiet", "--out", tmp_path / "a"],
+                    capsys)
+    assert rc == 0
+    summary_a, arrays_a = load_run(tmp_path / "a")
+    assert summary_a["config"]["planner"] == {"preset": "v0.1", **v01.to_dict()}
+    toml = _write(tmp_path, "v01.toml", '[planner]\npreset = "v0.1"\n')
+    rc, _, _ = call(["run", "--config", toml, *TINY, "--quiet", "--out", tmp_path / "b"], capsys)
+    assert rc == 0
+    summary_b, arrays_b = load_run(tmp_path / "b")
+    assert summary_b["config"]["planner"] == summary_a["config"]["planner"]
+    for k in arrays_a:
+        np.testing.assert_array_equal(arrays_a[k], arrays_b[k])
+    # the run is the engine's run with the preset's settings
+    ref = engine.run(group_scenario("I"), group_params("I"),
+                     Config(max_horizon=2, trials=2, steps=3, planner=v01), seed=0).trajectory
+    np.testing.assert_array_equal(arrays_a["actions"], np.asarray(ref.actions))
+    np.testing.assert_array_equal(arrays_a["error"], np.asarray(ref.error))
+    rc, _, _ = call(["run", *TINY, "--quiet", "--out", tmp_path / "c"], capsys)
+    summary_c = load_run(tmp_path / "c")[0]
+    assert summary_c["config"]["planner"] == {"preset": "default", **PlannerConfig().to_dict()}
+    toml = _write(tmp_path, "v01_it.toml", '[planner]\npreset = "v0.1"\niterations = 7\n')
+    rc, _, _ = call(["run", "--config", toml, *TINY, "--planner", "default", "--quiet",
+                     "--out", tmp_path / "d"], capsys)
+    assert rc == 0
+    planner_d = load_run(tmp_path / "d")[0]["config"]["planner"]
+    assert planner_d == {"preset": None, **PlannerConfig(iterations=7).to_dict()}
+
+
+def test_plan_with_preset_matches_the_preset_planner(tmp_path, capsys):
+    f = tmp_path / "one.json"
+    f.write_text(json.dumps(problem()))
+    rc, out, err = call(["plan", "--planner", "v0.1", f], capsys)
+    assert rc == 0 and err == ""
+    res = json.loads(out)["results"][0]
+    ref = plan(jnp.asarray(problem()["target_mean"]), jnp.asarray(P0),
+               jnp.asarray(problem()["uav_state"]), group_params("I"),
+               config=Config(objective="ig", max_horizon=2,
+                             planner=PlannerConfig.preset("v0.1")))
+    np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-9, atol=1e-12)
+    assert res["value"] == pytest.approx(float(ref.value), rel=1e-9)
+
+
 def test_failed_run_leaves_no_files(tmp_path, capsys, monkeypatch):
     import igtrack_jax.engine as engine
 
@@ -340,6 +388,10 @@ BAD_RUN = [
     ("toml_neg_sigma_r", ["--config", "{tmp}/neg.toml"], "params.sigma_r"),
     ("toml_inverted", ["--config", "{tmp}/inverted.toml"], "params.v_min"),
     ("missing_toml", ["--config", "{tmp}/nope.toml"], "nope.toml"),
+    ("unknown_planner", ["--planner", "v0.2"], "planner"),
+    ("empty_planner", ["--planner", ""], "planner"),
+    ("toml_unknown_preset", ["--config", "{tmp}/preset.toml"], "planner.preset"),
+    ("toml_text_iterations", ["--config", "{tmp}/iters.toml"], "planner.iterations"),
 ]
 
 
@@ -349,6 +401,8 @@ def test_run_bad_input_writes_nothing(tmp_path, capsys, name, flags, field):
     _write(tmp_path, "unknown.toml", "[planner]\nrestarts = 3\n")
     _write(tmp_path, "neg.toml", "[params]\nsigma_r = -2e-4\n")
     _write(tmp_path, "inverted.toml", "[params]\nv_min = 40\n")
+    _write(tmp_path, "preset.toml", '[planner]\npreset = 1\n')
+    _write(tmp_path, "iters.toml", '[planner]\npreset = "v0.1"\niterations = "many"\n')
     out_dir = tmp_path / "out"
     argv = ["run", *[f.format(tmp=tmp_path) for f in flags], "--out", out_dir]
     rc, out, err = call(argv, capsys)
@@ -376,6 +430,7 @@ def test_run_out_is_a_file(tmp_path, capsys):
     (["table2", "--steps", "0"], "steps"),
     (["table2", "--horizon", "0"], "horizon"),
     (["table2", "--seed", "x"], "seed"),
+    (["table2", "--planner", "fast"], "planner"),
     (["bench", "--quick", "--fast"], "--fast"),
     ([], "COMMAND"),
     (["frobnicate"], "frobnicate"),
@@ -411,7 +466,7 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
     assert calls["table2"] == (tmp_path / "t", dict(trials=3, steps=100, seed=0, horizon=6,
                                                     quiet=True, resume=False,
                                                     overwrite=False, objectives=["ig", "kf"],
-                                                    filter="cmkf"))
+                                                    filter="cmkf", planner="default"))
     assert calls["sweep"] == (tmp_path / "s", dict(horizons=[1, 4, 2], trials=200, steps=7,
                                                    seed=0, groups=["III"], objective="ig",
                                                    quiet=False, resume=False,

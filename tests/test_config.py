@@ -18,7 +18,7 @@ import pytest
 from igtrack_jax import params as P
 from igtrack_jax.app import inputs as C
 from igtrack_jax.app.inputs import ConfigError
-from igtrack_jax.params import PARAM_FIELDS, Config, PlannerConfig
+from igtrack_jax.params import PARAM_FIELDS, Config, PlannerConfig, ValidationError
 from igtrack_jax.scenarios import GROUPS, group_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -386,3 +386,20 @@ def test_packaged_configs_reproduce_the_groups(group):
     # the browsable copy in the repository is the same file
     copy = REPO / "studies" / "configs" / f"group_{group}.toml"
     assert copy.read_bytes() == path.read_bytes()
+
+
+def test_planner_presets_are_named_and_checked():
+    """``PlannerConfig.preset`` returns the registered settings, ``preset_name`` finds
+    them back (``None`` once a field changes), and an unknown name is a
+    ValidationError naming the caller's field."""
+    assert PlannerConfig.preset("default") == PlannerConfig()
+    v01 = PlannerConfig.preset("v0.1")
+    assert (v01.iterations, v01.dtype, v01.keep, v01.hessian_every, v01.hessian_update) == (
+        20, "float64", None, 1, "none")
+    assert PlannerConfig().preset_name == "default" and v01.preset_name == "v0.1"
+    assert v01.replace(iterations=7).preset_name is None
+    assert PlannerConfig(iterations=20).preset_name is None
+    for bad in ("v0.2", "", None, 1):
+        with pytest.raises(ValidationError) as e:
+            PlannerConfig.preset(bad, "planner.preset")
+        assert e.value.field == "planner.preset"

@@ -477,6 +477,8 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
     assert rc == 2 and "--resume" in one_error_line(err, "out")
     rc, _, err = call([*argv, "--resume", "--seed", "1"], capsys)
     assert rc == 2 and "has 0, requested 1" in one_error_line(err, "seed")
+    rc, _, err = call([*argv, "--resume", "--planner", "v0.1"], capsys)  # another planner
+    assert rc == 2 and "has 6, requested 1" in one_error_line(err, "planner.hessian_every")
     assert tree(out_dir) == before
 
     # corrupt one saved unit (truncate its arrays): it is recomputed, the rest loaded

@@ -38,7 +38,8 @@ from igtrack_jax.app import inputs
 from igtrack_jax.app import signals
 from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.params import MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS, PAPER_TRIALS
+from igtrack_jax.params import (MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS,
+                                PAPER_TRIALS, PLANNER_PRESETS, PlannerConfig)
 from igtrack_jax.planner import solve_problems
 
 PROG = "igtrack"
@@ -175,11 +176,19 @@ def _add_plan(sub) -> None:
              "one objective and horizon in one batched compiled call; the plans go to "
              "standard output as JSON.",
              ["igtrack plan examples/problems.json",
-              "cat problem.json | igtrack plan -"],
+              "cat problem.json | igtrack plan -",
+              "igtrack plan --planner v0.1 examples/problems.json"],
              ["standard output: {\"results\": [{objective, horizon, actions, value}], "
               "\"time_s\", \"compile_time_s\"}"])
     p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads standard input")
+    _planner_flag(p)
     p.set_defaults(handler=cmd_plan)
+
+
+def _planner_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", metavar="PRESET",
+                   help=_h(f"planner settings by name ({', '.join(PLANNER_PRESETS)}; v0.1: the "
+                           "slower, earlier planner)", "default"))
 
 
 def _add_run(sub) -> None:
@@ -208,6 +217,7 @@ def _add_run(sub) -> None:
     p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100,
                                                    "steps of T = 0.5 s"))
     p.add_argument("--seed", metavar="S", help=_h("integer seed of the trial keys", 0))
+    _planner_flag(p)
     p.add_argument("--quiet", action="store_true",
                    help="print nothing on success (no status lines either)")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
@@ -261,6 +271,7 @@ def _add_table2(sub) -> None:
                    help=_h(f"objectives to compare ({_objective_names()})", "ig,kf"))
     p.add_argument("--filter", metavar="NAME",
                    help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
+    _planner_flag(p)
     p.set_defaults(handler=cmd_table2)
 
 
@@ -428,8 +439,9 @@ def prepare_out_dir(path: str, field: str = "out") -> Path:
 def cmd_plan(args, t_start: float) -> int:
     """``igtrack plan FILE|-``: JSON problems in, JSON results on stdout."""
     name = "<stdin>" if args.file == "-" else args.file
+    planner = PlannerConfig.preset(inputs.check_planner_preset(_given(args.planner, "default")))
     problems = inputs.parse_plan_input(inputs.read_text(args.file, name), args.file)
-    output = formats.plan_output(problems, solve_problems(problems))
+    output = formats.plan_output(problems, solve_problems(problems, planner=planner))
     try:
         text = formats.json_dumps(output, indent=None)
     except ValueError:
@@ -470,7 +482,7 @@ def cmd_run(args, t_start: float) -> int:
     with status.phase("resolving the configuration"):
         file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
         flags = dict(group=args.group, objective=args.objective, filter=args.filter,
-                     **_count_flags(args))
+                     planner=args.planner, **_count_flags(args))
         settings = inputs.resolve_run(file_values, flags)
         inputs.check_memory(settings.trials, settings.steps)
         out_dir = prepare_out_dir(args.out)
@@ -569,6 +581,7 @@ def cmd_table2(args, t_start: float) -> int:
     objectives = inputs.parse_name_list(_given(args.objectives, "ig,kf"), "objectives",
                                         inputs.check_objective)
     filt = inputs.check_filter(_given(args.filter, "cmkf"), "filter")
+    preset = inputs.check_planner_preset(_given(args.planner, "default"))
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"])
     study = _lazy("table2", "table2")
@@ -578,7 +591,7 @@ def cmd_table2(args, t_start: float) -> int:
     study.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
                  seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet,
                  resume=args.resume, overwrite=args.overwrite, objectives=objectives,
-                 filter=filt)
+                 filter=filt, planner=preset)
     _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
@@ -661,7 +674,7 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
 
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
     flags = dict(group=args.group, objective=args.objective, filter=args.filter,
-                     **_count_flags(args))
+                 planner=args.planner, **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
     inputs.check_memory(settings.trials, settings.steps, metrics_only=scaling["metrics_only"])
     out_dir = _out_for_writer(args.out)

@@ -83,10 +83,18 @@ def _config_dict(config: Config) -> dict[str, Any]:
 
 
 def _planner_dict(config: Config) -> dict[str, Any]:
+    """The planner settings of a study (its files' ``settings.planner``, and part of the
+    identity of its saved units): the preset's name (``None`` if changed), every
+    :class:`PlannerConfig` field, the resolved Newton iterations and the filter."""
     d = _config_dict(config)
-    return {k: d[k] for k in ("filter", "iterations", "learning_rate",
-                              "final_lr_fraction", "starts", "newton_iterations",
-                              "planner_dtype")}
+    out = {k: d[k] for k in ("filter", "iterations", "learning_rate",
+                             "final_lr_fraction", "starts", "newton_iterations",
+                             "planner_dtype")}
+    pc = config.planner
+    out.update(preset=pc.preset_name, polish=pc.polish, keep=pc.keep,
+               screen_iterations=pc.screen_iterations, hessian_every=pc.hessian_every,
+               hessian_update=pc.hessian_update, bank_starts=list(pc.bank_starts))
+    return out
 
 
 def _progress(total: int, desc: str, quiet: bool):
@@ -148,15 +156,41 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
         f"- machine: {m['platform']} ({m['processor']}), {m['cpu_count']} CPUs; "
         f"Python {m['python']}, jax {m['jax_version']}, device {m['device']}",
         f"- dtype: {s['dtype']}",
-        f"- planner: filter {p['filter']}, {p['starts']} starts x {p['iterations']} "
-        f"projected-Adam iterations (learning rate {p['learning_rate']:g}), then a "
-        f"projected-Newton polish of the best start ("
+        f"- planner: {_preset_text(p)}filter {p['filter']}, {p['starts']} starts x "
+        f"{p['iterations']} projected-Adam iterations (learning rate "
+        f"{p['learning_rate']:g}{_screen_text(p)}), then a projected-Newton polish of "
+        f"the best start ("
         + ", ".join(f"{name}: {o.newton_iterations} iterations" for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
-        + f"); search dtype {p.get('planner_dtype', 'float64')}",
+        + f"{_hessian_text(p)}); search dtype {p.get('planner_dtype', 'float64')}",
         f"- igtrack_jax {result['version']}",
         "",
     ]
     return lines
+
+
+def _preset_text(p: dict[str, Any]) -> str:
+    if "preset" not in p:  # files of earlier versions
+        return ""
+    return f"preset {p['preset']}, " if p["preset"] is not None else "changed settings, "
+
+
+def _screen_text(p: dict[str, Any]) -> str:
+    keep = p.get("keep")
+    if keep is None:
+        return ""
+    if keep == 1:
+        return f"; only the best start after a {p['screen_iterations']}-iteration screen goes on"
+    return f"; the {keep} best starts after a {p['screen_iterations']}-iteration screen go on"
+
+
+def _hessian_text(p: dict[str, Any]) -> str:
+    every, update = p.get("hessian_every"), p.get("hessian_update")
+    if every is None:
+        return ""
+    if update == "sr1":
+        return f"; exact Hessian every {every}th iteration, SR1 updates in between"
+    return "; exact Hessian every iteration" if every == 1 else (
+        f"; exact Hessian every {every}th iteration, reused in between")
 
 
 def _sep(row: dict[str, Any]) -> str:

@@ -79,6 +79,7 @@ __all__ = [
     "check_number",
     "check_objective",
     "check_params",
+    "check_planner_preset",
     "check_seed",
     "load_run_toml",
     "packaged_config_path",
@@ -104,7 +105,7 @@ RUN_DEFAULTS: dict[str, Any] = dict(
     trials=Config().trials, steps=Config().steps, seed=PAPER_SEED, filter=Config().filter,
 )
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
-PLANNER_KEYS = ("iterations", "learning_rate")
+PLANNER_KEYS = ("preset", "iterations", "learning_rate")
 
 PROBLEM_KEYS = ("objective", "horizon", "uav_state", "target_mean", "target_cov",
                 "params", "warm_start")
@@ -146,6 +147,15 @@ def _check_name(value: Any, field: str, choices, kind: str) -> str:
 def check_objective(value: Any, field: str = "objective") -> str:
     """A name in :data:`~igtrack_jax.objectives.OBJECTIVES` (``"ig"``, ``"kf"``)."""
     return _check_name(value, field, OBJECTIVES, "objective")
+
+
+def check_planner_preset(value: Any, field: str = "planner") -> str:
+    """A planner preset name (``PlannerConfig.preset``), else ``ConfigError`` naming ``field``."""
+    try:
+        PlannerConfig.preset(value, field)
+    except ValidationError as err:
+        raise ConfigError(err.field, err.message) from None
+    return value
 
 
 def check_filter(value: Any, field: str = "filter") -> str:
@@ -410,8 +420,9 @@ class RunSettings:
     Attributes:
       group, objective, horizon, trials, steps, seed, filter: as on the command line.
       params: validated Params overrides on top of the group's values.
+      planner_preset: the planner's named settings (``PlannerConfig.preset``).
       iterations, learning_rate: planner settings (projected-Adam iterations
-        per start and initial step).
+        per start and initial step); ``None`` keeps the preset's.
     """
 
     group: str
@@ -422,8 +433,9 @@ class RunSettings:
     seed: int
     filter: str = Config().filter
     params: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    iterations: int = PlannerConfig().iterations
-    learning_rate: float = PlannerConfig().learning_rate
+    planner_preset: str = "default"
+    iterations: int | None = None
+    learning_rate: float | None = None
 
     def model_params(self) -> Params:
         """The group's :class:`Params` with the overrides."""
@@ -433,8 +445,14 @@ class RunSettings:
         """The static :class:`Config` (``max_horizon = horizon``)."""
         return Config(objective=self.objective, filter=self.filter, max_horizon=self.horizon,
                       trials=self.trials, steps=self.steps,
-                      planner=PlannerConfig(iterations=self.iterations,
-                                            learning_rate=self.learning_rate))
+                      planner=self.planner())
+
+    def planner(self) -> PlannerConfig:
+        """The preset's :class:`PlannerConfig` with the ``iterations`` and
+        ``learning_rate`` given."""
+        changes = {k: v for k, v in (("iterations", self.iterations),
+                                     ("learning_rate", self.learning_rate)) if v is not None}
+        return PlannerConfig.preset(self.planner_preset).replace(**changes)
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration for ``summary.json`` (full params, planner)."""
@@ -443,7 +461,7 @@ class RunSettings:
             group=self.group, objective=self.objective, horizon=self.horizon,
             trials=self.trials, steps=self.steps, seed=self.seed,
             params=params_dict(self.model_params()),
-            planner=cfg.planner.to_dict(),
+            planner={"preset": cfg.planner.preset_name, **cfg.planner.to_dict()},
             filter=cfg.filter,
         )
 
@@ -496,15 +514,18 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
             planner = {}
             for pk, pv in value.items():
                 field = f"planner.{pk}"
-                if pk == "iterations":
+                if pk == "preset":
+                    planner["planner_preset"] = check_planner_preset(pv, field)
+                elif pk == "iterations":
                     planner[pk] = check_int(pv, field)
                 elif pk == "learning_rate":
                     planner[pk] = check_number(pv, field)
                 else:
                     raise ConfigError(field, f"unknown key in {name}; expected some of "
                                              f"{list(PLANNER_KEYS)}")
-            try:
-                PlannerConfig(**planner)  # the planner's rules (PlannerConfig's own)
+            try:  # the planner's rules (PlannerConfig's own)
+                PlannerConfig.preset(planner.get("planner_preset", "default")).replace(
+                    **{k: v for k, v in planner.items() if k != "planner_preset"})
             except ValidationError as err:
                 raise ConfigError(err.field, err.message) from None
             out["planner"] = planner
@@ -546,14 +567,20 @@ def resolve_run(file_values: Mapping[str, Any] | None = None,
     Args:
       file_values: output of :func:`parse_run_toml` (or ``None``).
       flag_values: ``{key: value}`` of the flags given (``None`` values ignored);
-        keys among ``group, objective, horizon, trials, steps, seed``.
+        keys among ``group, objective, horizon, trials, steps, seed, filter`` and
+        ``planner`` (a preset name; the file's ``iterations`` and
+        ``learning_rate``, if any, still apply on top of it).
     """
     values = dict(RUN_DEFAULTS)
     file_values = dict(file_values or {})
+    flag_values = dict(flag_values or {})
     overrides = file_values.pop("params", {})
-    planner = file_values.pop("planner", {})
+    planner = dict(file_values.pop("planner", {}))
+    if flag_values.get("planner") is not None:
+        planner["planner_preset"] = check_planner_preset(flag_values["planner"], "planner")
+    flag_values.pop("planner", None)
     values.update(file_values)
-    for key, value in (flag_values or {}).items():
+    for key, value in flag_values.items():
         if value is not None:
             if key not in RUN_DEFAULTS:
                 raise ConfigError(key, "unknown setting")

@@ -50,7 +50,7 @@ from igtrack_jax.app.checkpoint import Unit, UnitStore
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.params import Config, ValidationError as ConfigError, validate_config
+from igtrack_jax.params import Config, PlannerConfig, ValidationError as ConfigError, validate_config
 
 from igtrack_jax.app.common import (
     _check_common,
@@ -80,7 +80,7 @@ from igtrack_jax.app.common import (
 def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
            horizon: int = 6, quiet: bool = False, resume: bool = False,
            overwrite: bool = False, objectives: Sequence[str] = TABLE2_OBJECTIVES,
-           filter: str = "cmkf") -> dict[str, Any]:
+           filter: str = "cmkf", planner: str = "default") -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
     Runs the four groups x ``ig``/``kf`` (eight compiled batched runs of
@@ -116,6 +116,9 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
       resume: reuse the valid saved cells of an interrupted run with the same
         settings (recompute missing or corrupt ones).
       overwrite: discard the saved cells of an earlier unfinished run.
+      objectives: registered objective names (distinct).
+      filter: a registered filter name.
+      planner: the planner's settings by preset name (``PlannerConfig.preset``).
 
     Returns:
       The dict written to ``table2.json``.
@@ -133,6 +136,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         raise ConfigError("objectives", f"must be distinct names, got {objectives}")
     for o in objectives:
         validate_config(Config(objective=o, filter=filter))
+    planner_config = PlannerConfig.preset(planner, "planner")
     out = _out_dir(out_dir)
     _make_dir(out)
     groups = list(scenarios.GROUPS)
@@ -142,7 +146,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     cells: dict[str, dict[str, Any]] = {g: {} for g in groups}
     trajs: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     dtype = None
-    base = Config(max_horizon=horizon, trials=trials, steps=steps, filter=filter)
+    base = Config(max_horizon=horizon, trials=trials, steps=steps, filter=filter,
+                  planner=planner_config)
     common = {"trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
               "filter": filter, "planner": _planner_dict(base),
               "x64": bool(jax.config.jax_enable_x64)}
