@@ -450,10 +450,8 @@ class PlannerConfig:
     @property
     def preset_name(self) -> str | None:
         """The name of the preset these settings equal, or ``None`` (changed settings)."""
-        for name, changes in PLANNER_PRESETS.items():
-            if dataclasses.replace(PlannerConfig(), **changes) == self:
-                return name
-        return None
+        return next((name for name in PLANNER_PRESETS if PlannerConfig.preset(name) == self),
+                    None)
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` (validated again)."""

@@ -87,14 +87,12 @@ def _planner_dict(config: Config) -> dict[str, Any]:
     identity of its saved units): the preset's name (``None`` if changed), every
     :class:`PlannerConfig` field, the resolved Newton iterations and the filter."""
     d = _config_dict(config)
-    out = {k: d[k] for k in ("filter", "iterations", "learning_rate",
-                             "final_lr_fraction", "starts", "newton_iterations",
-                             "planner_dtype")}
-    pc = config.planner
-    out.update(preset=pc.preset_name, polish=pc.polish, keep=pc.keep,
-               screen_iterations=pc.screen_iterations, hessian_every=pc.hessian_every,
-               hessian_update=pc.hessian_update, bank_starts=list(pc.bank_starts))
-    return out
+    fields = config.planner.to_dict()  # every field, so that none is left out of the identity
+    del fields["dtype"], fields["newton_iterations"]  # as planner_dtype, and resolved
+    return {**{k: d[k] for k in ("filter", "iterations", "learning_rate",
+                                 "final_lr_fraction", "starts", "newton_iterations",
+                                 "planner_dtype")},
+            "preset": config.planner.preset_name, **fields}
 
 
 def _progress(total: int, desc: str, quiet: bool):

@@ -151,10 +151,7 @@ def check_objective(value: Any, field: str = "objective") -> str:
 
 def check_planner_preset(value: Any, field: str = "planner") -> str:
     """A planner preset name (``PlannerConfig.preset``), else ``ConfigError`` naming ``field``."""
-    try:
-        PlannerConfig.preset(value, field)
-    except ValidationError as err:
-        raise ConfigError(err.field, err.message) from None
+    PlannerConfig.preset(value, field)
     return value
 
 
@@ -445,14 +442,8 @@ class RunSettings:
         """The static :class:`Config` (``max_horizon = horizon``)."""
         return Config(objective=self.objective, filter=self.filter, max_horizon=self.horizon,
                       trials=self.trials, steps=self.steps,
-                      planner=self.planner())
-
-    def planner(self) -> PlannerConfig:
-        """The preset's :class:`PlannerConfig` with the ``iterations`` and
-        ``learning_rate`` given."""
-        changes = {k: v for k, v in (("iterations", self.iterations),
-                                     ("learning_rate", self.learning_rate)) if v is not None}
-        return PlannerConfig.preset(self.planner_preset).replace(**changes)
+                      planner=_run_planner(self.planner_preset, iterations=self.iterations,
+                                           learning_rate=self.learning_rate))
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration for ``summary.json`` (full params, planner)."""
@@ -480,6 +471,13 @@ def _check_run_value(key: str, value: Any, field: str) -> Any:
     if key == "filter":
         return check_filter(value, field)
     raise AssertionError(key)
+
+
+def _run_planner(planner_preset: str = "default", **changes) -> PlannerConfig:
+    """The preset's :class:`PlannerConfig` with the run config's changes
+    (``iterations``, ``learning_rate``; ``None`` keeps the preset's value)."""
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return PlannerConfig.preset(planner_preset).replace(**changes)
 
 
 def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]:
@@ -524,8 +522,7 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
                     raise ConfigError(field, f"unknown key in {name}; expected some of "
                                              f"{list(PLANNER_KEYS)}")
             try:  # the planner's rules (PlannerConfig's own)
-                PlannerConfig.preset(planner.get("planner_preset", "default")).replace(
-                    **{k: v for k, v in planner.items() if k != "planner_preset"})
+                _run_planner(**planner)
             except ValidationError as err:
                 raise ConfigError(err.field, err.message) from None
             out["planner"] = planner
@@ -576,9 +573,9 @@ def resolve_run(file_values: Mapping[str, Any] | None = None,
     flag_values = dict(flag_values or {})
     overrides = file_values.pop("params", {})
     planner = dict(file_values.pop("planner", {}))
-    if flag_values.get("planner") is not None:
-        planner["planner_preset"] = check_planner_preset(flag_values["planner"], "planner")
-    flag_values.pop("planner", None)
+    preset = flag_values.pop("planner", None)
+    if preset is not None:
+        planner["planner_preset"] = check_planner_preset(preset, "planner")
     values.update(file_values)
     for key, value in flag_values.items():
         if value is not None:
