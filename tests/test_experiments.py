@@ -289,3 +289,17 @@ def test_out_dir_that_is_a_file(tmp_path):
     with pytest.raises(ConfigError) as info:
         sweep_study.sweep(f, horizons=[1], trials=1, steps=1, quiet=True)
     assert info.value.field == "out"
+
+
+def test_header_names_the_hessian_scheme_with_ordinals():
+    text = study_common._hessian_text
+    assert text({"hessian_every": 1, "hessian_update": "sr1"}) == "; exact Hessian every iteration"
+    assert text({"hessian_every": 2, "hessian_update": "sr1"}) == (
+        "; exact Hessian every 2nd iteration, SR1 updates in between")
+    assert text({"hessian_every": 3, "hessian_update": "none"}) == (
+        "; exact Hessian every 3rd iteration, reused in between")
+    assert text({"hessian_every": 6, "hessian_update": "sr1"}) == (
+        "; exact Hessian every 6th iteration, SR1 updates in between")
+    assert [study_common._ordinal(n) for n in (11, 12, 13, 21, 112)] == [
+        "11th", "12th", "13th", "21st", "112th"]
+    assert text({}) == ""  # files of earlier versions

@@ -185,10 +185,16 @@ def _hessian_text(p: dict[str, Any]) -> str:
     every, update = p.get("hessian_every"), p.get("hessian_update")
     if every is None:
         return ""
-    if update == "sr1":
-        return f"; exact Hessian every {every}th iteration, SR1 updates in between"
-    return "; exact Hessian every iteration" if every == 1 else (
-        f"; exact Hessian every {every}th iteration, reused in between")
+    if every == 1:
+        return "; exact Hessian every iteration"
+    between = "SR1 updates" if update == "sr1" else "reused"
+    return f"; exact Hessian every {_ordinal(every)} iteration, {between} in between"
+
+
+def _ordinal(n: int) -> str:
+    """``2`` -> ``"2nd"``, ``6`` -> ``"6th"``, ``11`` -> ``"11th"``."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
 
 
 def _sep(row: dict[str, Any]) -> str:
