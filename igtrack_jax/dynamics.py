@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from igtrack_jax import trig
 from igtrack_jax.params import Params, Scenario
 
 Array = jnp.ndarray
@@ -27,14 +28,17 @@ def uav_step_entries(x, y, v, theta, a, phi, params: Params):
       *before* the update (the paper's model), so an action moves the UAV only
       from the step after next; the speed is clipped to ``[v_min, v_max]``;
       the heading is not wrapped. The objectives call this form directly, so
-      that under ``vmap`` their rollouts fuse into elementwise loops.
+      that under ``vmap`` their rollouts fuse into elementwise loops; in float32
+      (the planner's default search) the sine, cosine and tangent are the
+      vectorisable kernels of :mod:`igtrack_jax.trig`, in float64 ``jnp``'s.
     """
     T = params.dt
+    s, c = trig.sincos(theta)
     return (
-        x + v * T * jnp.cos(theta),
-        y + v * T * jnp.sin(theta),
+        x + v * T * c,
+        y + v * T * s,
         jnp.clip(v + a * T, params.v_min, params.v_max),
-        theta + params.g * T * jnp.tan(phi) / v,
+        theta + params.g * T * trig.tan(phi) / v,
     )
 
 
