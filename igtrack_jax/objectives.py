@@ -190,12 +190,28 @@ def kf_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) 
 class Objective(NamedTuple):
     """A registered objective: the value function, its sense, and how many
     projected-Newton polish iterations the planner gives it by default (0 for
-    smooth landscapes that Adam alone solves; see ``planner._newton_polish``)."""
+    smooth landscapes that Adam alone solves; see ``planner._newton_polish``).
+
+    ``newton_iterations`` counts polish iterations with an exact Hessian each
+    (``PlannerConfig.hessian_update = "none"``, the ``v0.1`` planner);
+    ``quasi_newton_iterations`` those of the default polish, one exact Hessian
+    and then symmetric-rank-one updates (``"sr1"``), whose steps are cheaper and
+    weaker, so an objective may want more of them (``None``: as many as
+    ``newton_iterations``).
+    """
 
     fn: Callable
     maximize: bool
     description: str
     newton_iterations: int = 0
+    quasi_newton_iterations: int | None = None
+
+    def polish_iterations(self, hessian_update: str) -> int:
+        """The default number of polish iterations for the planner's
+        ``hessian_update`` (``"sr1"``: ``quasi_newton_iterations`` if set)."""
+        if hessian_update == "sr1" and self.quasi_newton_iterations is not None:
+            return int(self.quasi_newton_iterations)
+        return int(self.newton_iterations)
 
 
 #: Registry of objectives: name -> :class:`Objective`.
@@ -203,7 +219,8 @@ OBJECTIVES: Registry[Objective] = Registry("objective")
 
 
 def register_objective(name: str, fn: Callable, *, maximize: bool, description: str = "",
-                       newton_iterations: int = 0) -> None:
+                       newton_iterations: int = 0,
+                       quasi_newton_iterations: int | None = None) -> None:
     """Add an objective (see the module docstring for ``fn``'s signature).
 
     Args:
@@ -213,12 +230,18 @@ def register_objective(name: str, fn: Callable, *, maximize: bool, description: 
       maximize: whether the planner maximises ``J`` (else it minimises it).
       description: one line for listings.
       newton_iterations: projected-Newton polish iterations the planner gives it
-        by default (``PlannerConfig.newton_iterations = None``).
+        by default (``PlannerConfig.newton_iterations = None``) when every
+        iteration computes the exact Hessian (``hessian_update = "none"``).
+      quasi_newton_iterations: the same for the default polish (one exact
+        Hessian, then SR1 updates, ``hessian_update = "sr1"``); ``None``: as
+        many as ``newton_iterations``.
 
     Raises:
       ValidationError: if the name is taken.
     """
-    OBJECTIVES.register(name, Objective(fn, bool(maximize), description, int(newton_iterations)))
+    quasi = None if quasi_newton_iterations is None else int(quasi_newton_iterations)
+    OBJECTIVES.register(name, Objective(fn, bool(maximize), description, int(newton_iterations),
+                                        quasi))
 
 
 def get_objective(name: str) -> Objective:
@@ -227,8 +250,10 @@ def get_objective(name: str) -> Objective:
 
 
 # The IG landscape has narrow ridges (a pass within ~eps of the predicted target
-# makes det G spike) that Adam's fixed-size steps miss: polish with Newton.
+# makes det G spike) that Adam's fixed-size steps miss: polish with Newton; the
+# SR1 polish needs 16 of its cheaper steps to match 6 exact ones (docs/performance.md).
 register_objective("ig", ig_objective, maximize=True, newton_iterations=6,
+                   quasi_newton_iterations=16,
                    description="sum of determinants of the cumulative FIM (eq. 28, 32)")
 register_objective("kf", kf_objective, maximize=False, newton_iterations=0,
                    description="sum of traces of the predicted KF covariance (eq. 19)")

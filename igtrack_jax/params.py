@@ -392,7 +392,8 @@ class PlannerConfig:
       final_lr_fraction: the cosine schedule decays to ``learning_rate * this``.
       polish: how many of the best Adam results get Newton refinement.
       newton_iterations: projected damped-Newton iterations per polished result;
-        ``None`` takes the objective's registered default (6 for ``ig``, 0 for ``kf``).
+        ``None`` takes the objective's registered default for the Hessian scheme
+        (``ig``: 16 with ``hessian_update = "sr1"``, 6 with ``"none"``; ``kf``: 0).
       dtype: dtype of the search (``"float64"`` or ``"float32"``); the filter,
         the decision among candidates and every reported value stay in the
         input dtype (float64).
@@ -409,7 +410,8 @@ class PlannerConfig:
         (symmetric rank one), ``"none"`` reuses it unchanged (chord steps).
 
     The defaults are the fast planner (14 Adam iterations, one full search,
-    float32 search, one exact Hessian and SR1 updates in the Newton polish);
+    float32 search, one exact Hessian and SR1 updates in a 16-iteration ``ig``
+    Newton polish);
     ``PlannerConfig.preset("v0.1")`` is the earlier planner (20 iterations, every
     start searched fully in float64, exact Hessian every Newton step).
     """
@@ -423,7 +425,7 @@ class PlannerConfig:
     bank_starts: tuple = (0.0, 1.0, -1.0)
     keep: int | None = 1
     screen_iterations: int = 5
-    hessian_every: int = 6
+    hessian_every: int = 16
     hessian_update: str = "sr1"
 
     def __post_init__(self):

@@ -8,8 +8,9 @@ in the box ``[-1, 1]^(H_max x 2)``. Three stages, all with static iteration coun
    ``PlannerConfig.iterations`` ``optax.adam`` steps with a cosine-decayed learning rate,
    each followed by ``optax.projections.projection_box``; the best iterate is kept;
 2. the best result is refined by projected damped Newton steps
-   (:func:`_newton_polish`; the objective's registered default: 6 for ``ig``,
-   whose ridges Adam misses, 0 for ``kf``);
+   (:func:`_newton_polish`; the objective's registered default: for ``ig``,
+   whose ridges Adam misses, 16 with one exact Hessian and SR1 updates, or 6
+   with an exact Hessian each; 0 for ``kf``);
 3. the starts and the refined candidates are re-evaluated exactly and the best
    wins (ties to the earliest), so the result is never worse than any start.
 
@@ -320,10 +321,12 @@ _UNROLLED_GROUPS = 3
 
 
 def resolved_newton_iterations(config: Config) -> int:
-    """``config.planner.newton_iterations``, or the objective's registered default
-    if ``None``."""
+    """``config.planner.newton_iterations``, or if ``None`` the objective's registered
+    default for the planner's Hessian scheme (:meth:`Objective.polish_iterations
+    <igtrack_jax.objectives.Objective.polish_iterations>`: 16 SR1 iterations or 6
+    exact-Hessian ones for ``ig``, 0 for ``kf``)."""
     if config.planner.newton_iterations is None:
-        return get_objective(config.objective).newton_iterations
+        return get_objective(config.objective).polish_iterations(config.planner.hessian_update)
     return int(config.planner.newton_iterations)
 
 

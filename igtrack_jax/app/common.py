@@ -158,7 +158,8 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
         f"{p['iterations']} projected-Adam iterations (learning rate "
         f"{p['learning_rate']:g}{_screen_text(p)}), then a projected-Newton polish of "
         f"the best start ("
-        + ", ".join(f"{name}: {o.newton_iterations} iterations" for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
+        + ", ".join(f"{name}: {o.polish_iterations(p.get('hessian_update', 'none'))} iterations"
+                    for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
         + f"{_hessian_text(p)}); search dtype {p.get('planner_dtype', 'float64')}",
         f"- igtrack_jax {result['version']}",
         "",

@@ -332,7 +332,8 @@ def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
     configured = planner.get("newton_iterations")
     objective = settings.get("objective")
     if configured is None and objective is not None:
-        resolved = get_objective(objective).newton_iterations
+        resolved = get_objective(objective).polish_iterations(planner.get("hessian_update",
+                                                                          "none"))
     else:
         resolved = configured
     planner.update(
