@@ -294,8 +294,13 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
     def sr1_group(carry, n):
         x, loss, J, lam = carry
         B, g = hess_fn(x)
-        for _ in range(n):
-            x, loss, J, lam, B, g = sr1_step(x, loss, J, lam, B, g)
+        state = (x, loss, J, lam, B, g)
+        if n <= _UNROLLED_SR1_STEPS:
+            for _ in range(n):
+                state = sr1_step(*state)
+        else:  # a loop: compile time stays flat in the number of steps (docs/performance.md)
+            state, _ = jax.lax.scan(lambda st, _: (sr1_step(*st), None), state, None, length=n)
+        x, loss, J, lam, _, _ = state
         return (x, loss, J, lam)
 
     run_group = group if hessian_update == "none" else sr1_group
@@ -318,6 +323,8 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
 
 #: Up to this many Hessian groups the polish is unrolled (more: a ``lax.scan``).
 _UNROLLED_GROUPS = 3
+#: Up to this many SR1 steps per Hessian group are unrolled (more: a ``lax.scan``).
+_UNROLLED_SR1_STEPS = 6
 
 
 def resolved_newton_iterations(config: Config) -> int:
