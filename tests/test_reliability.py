@@ -39,7 +39,7 @@ import pytest
 from igtrack_jax.app import checkpoint, cli, inputs
 from igtrack_jax.app.checkpoint import UnitStore, load_unit, save_unit, unit_key, unit_state
 from igtrack_jax.finite import NonFiniteError, check_finite, first_nonfinite
-from igtrack_jax.params import ValidationError
+from igtrack_jax.params import PlannerConfig, ValidationError
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -478,7 +478,8 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
     rc, _, err = call([*argv, "--resume", "--seed", "1"], capsys)
     assert rc == 2 and "has 0, requested 1" in one_error_line(err, "seed")
     rc, _, err = call([*argv, "--resume", "--planner", "v0.1"], capsys)  # another planner
-    assert rc == 2 and "has 6, requested 1" in one_error_line(err, "planner.hessian_every")
+    every = PlannerConfig().hessian_every  # the default's, saved; v0.1 asks for 1
+    assert rc == 2 and f"has {every}, requested 1" in one_error_line(err, "planner.hessian_every")
     assert tree(out_dir) == before
 
     # corrupt one saved unit (truncate its arrays): it is recomputed, the rest loaded
