@@ -16,9 +16,9 @@ evaluates them instead with the classic Cephes ``sinf``/``cosf`` scheme
 
 Every step is an elementwise arithmetic operation, so under ``vmap`` the whole
 rollout stays one vectorised loop. Accuracy (``tests/test_trig.py``, against
-NumPy in float64): within 2 float32 ulp of ``sin``/``cos`` ... for ``|x| <= 8192``
-(absolute error at most ``2.5e-7`` there), and relative ``2e-7`` for ``tan`` on
-``|x| <= 1.5``. The derivatives are the exact rules (``sin' = cos``,
+NumPy in float64): absolute error at most ``1.2e-7`` for ``sin`` and ``cos`` on
+``|x| <= 8192`` (measured 9.2e-8; ``jnp``'s own float32 values: 3.3e-8), and
+relative error at most ``3e-7`` for ``tan`` on ``|x| <= 1.5`` (measured 2.1e-7). The derivatives are the exact rules (``sin' = cos``,
 ``cos' = -sin``, ``tan' = 1 / cos^2``) on these same values, to any order.
 
 Float64 (and every other dtype) goes to ``jnp.sin``/``jnp.cos``/``jnp.tan``
@@ -34,7 +34,7 @@ import jax.numpy as jnp
 Array = jnp.ndarray
 
 #: Up to this ``|x|`` the float32 reduction is accurate (beyond it the error
-#: grows like ``|x| * 2^-24``; the planner wraps headings first, docs/theory.md).
+#: grows like ``|x| * 2^-24``; a float32 heading is itself only that accurate there).
 FLOAT32_ACCURATE_RANGE = 8192.0
 
 _TWO_OVER_PI = 0.636619772367581343
