@@ -163,6 +163,63 @@ def _screened_search(x0s, loss_x, optimizer, iterations, screen_iterations, keep
             loss0, J0)
 
 
+def _batch_minor(fn, core_ndims: tuple, out_core_ndim: int):
+    """``fn`` with a ``vmap`` rule that keeps the largest mapped axis last (minor).
+
+    ``fn(*arrays)`` must accept any number of trailing batch axes (the same on
+    every argument) after each argument's ``core_ndims`` axes, and return an array
+    of ``out_core_ndim`` axes followed by them. Under ``vmap`` the mapped axis goes
+    to the end of every argument if it is at least as long as the current last
+    batch axis, else right after the core axes; ``fn`` runs on that and the axis
+    goes back to the front of the output. Nested ``vmap``s stack their axes the same
+    way (the rule calls the wrapped function again), so the trials stay last
+    whether a grid axis or a size-1 candidate axis surrounds them. The planner's
+    small linear algebra (``n x n``, ``n = 2 (H - 1)``) is written this way because
+    plain ``vmap`` puts the trials first, so that the innermost loops run over
+    ``n`` (10 at ``H = 6``) and XLA:CPU spends its time on slicing, not
+    arithmetic; with the trials last, every operation is a contiguous vector over
+    the trials (docs/performance.md, seventh round). Not differentiable in reverse
+    mode (``jax.custom_batching.custom_vmap``): the differentiable planner calls
+    ``fn`` itself.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def wrapped(*args):
+        return fn(*args)
+
+    @wrapped.def_vmap
+    def rule(axis_size, in_batched, *args):
+        i = in_batched.index(True)
+        batch_shape = args[i].shape[1 + core_ndims[i]:]
+        last = not batch_shape or axis_size >= batch_shape[-1]
+        moved = []
+        for a, batched, core in zip(args, in_batched, core_ndims):
+            dest = a.ndim - 1 if last and batched else (a.ndim if last else core)
+            if batched:
+                moved.append(jnp.moveaxis(a, 0, dest))
+            else:
+                a = jnp.expand_dims(a, dest)
+                moved.append(jnp.broadcast_to(a, a.shape[:dest] + (axis_size,) + a.shape[dest + 1:]))
+        out = wrapped(*moved)
+        return jnp.moveaxis(out, -1 if last else out_core_ndim, 0), True
+
+    return wrapped
+
+
+def _eliminate_in_order(M: Array) -> Array:
+    """Gauss-Jordan elimination of ``M`` (n, n + 1, *batch) in pivot order ``0..n-1``,
+    no pivoting (a ``fori_loop``; unrolled it ran no faster in the polish); returns
+    the last column, ``A^-1 b`` (n, *batch)."""
+    n = M.shape[0]
+
+    def eliminate(k, M):
+        row = M[k] / M[k, k]
+        M = M - M[:, k][:, None] * row[None]
+        return M.at[k].set(row)
+
+    return jax.lax.fori_loop(0, n, eliminate, M)[:, n]
+
+
 def _solve_in_order(A: Array, b: Array) -> Array:
     """``A^-1 b`` by Gauss-Jordan elimination in a fixed pivot order, no pivoting.
 
@@ -173,17 +230,39 @@ def _solve_in_order(A: Array, b: Array) -> Array:
     difference. Here every operation is elementwise in a fixed order and inert
     trailing variables contribute exact zeros, so sweeps stay bit-identical.
     ``A`` is the damped Newton matrix; a bad pivot yields a non-finite step,
-    which the caller rejects (and then raises the damping).
+    which the caller rejects (and then raises the damping). ``A`` (n, n, *batch),
+    ``b`` (n, *batch): trailing batch axes are allowed (:func:`_batch_minor`).
     """
-    n = A.shape[0]
-    M = jnp.concatenate([A, b[:, None]], axis=1)
+    return _eliminate_in_order(jnp.concatenate([A, b[:, None]], axis=1))
 
-    def eliminate(k, M):
-        row = M[k] / M[k, k]
-        M = M - M[:, k][:, None] * row[None, :]
-        return M.at[k].set(row)
 
-    return jax.lax.fori_loop(0, n, eliminate, M)[:, n]
+def _trial_point(x: Array, lam: Array, B: Array, g: Array) -> Array:
+    """The projected, damped Newton trial point of :func:`_newton_polish`.
+
+    The variables held at a bound by the gradient (``x = -1, g > 0`` or ``x = 1,
+    g < 0``) are frozen, ``(B_free + lam I) p = -g_free`` is solved
+    (:func:`_solve_in_order`; a failed solve gives no step) and ``x + p`` is
+    projected onto the box ``[-1, 1]``.
+
+    Args:
+      x: the point (n, *batch); lam: the damping (*batch); B: the Hessian model
+        (n, n, *batch); g: the gradient (n, *batch).
+
+    Returns:
+      the trial point (n, *batch).
+    """
+    n = x.shape[0]
+    free = ~(((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0)))
+    Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
+    eye = jnp.eye(n, dtype=bool).reshape((n, n) + (1,) * (x.ndim - 1))
+    A = Bf + jnp.where(eye, jnp.where(free, lam, 1.0)[None, :], 0.0)  # + diag(lam or 1)
+    rhs = -jnp.where(free, g, 0.0)
+    p = _solve_in_order(A, rhs)
+    p = jnp.where(jnp.all(jnp.isfinite(p), axis=0), p, 0.0)  # a failed solve: no step
+    return jnp.clip(x + p, -1.0, 1.0)
+
+
+_trial_point_batch_minor = _batch_minor(_trial_point, (1, 0, 2, 1), 1)
 
 
 def _sums_in_order(terms: Array) -> Array:
@@ -200,18 +279,23 @@ def _sums_in_order(terms: Array) -> Array:
 
 
 def _sr1_update(B: Array, s: Array, y: Array) -> Array:
-    """Symmetric-rank-one update of the Hessian model ``B`` (n, n) with the secant pair
-    ``(s, y)`` (n,) (Nocedal & Wright, eq. 6.24): ``B + r r^T / (r^T s)``, ``r = y - B s``;
-    skipped (``B`` returned) when ``|r^T s| < 1e-8 |r| |s|`` or the pair is not finite.
-    SR1 keeps negative curvature (the damping of the Newton step handles it)."""
-    r = y - _sums_in_order(B.T * s[:, None])  # B s, column by column
+    """Symmetric-rank-one update of the Hessian model ``B`` (n, n, *batch) with the secant
+    pair ``(s, y)`` (n, *batch) (Nocedal & Wright, eq. 6.24): ``B + r r^T / (r^T s)``,
+    ``r = y - B s``; skipped (``B`` returned) when ``|r^T s| < 1e-8 |r| |s|`` or the pair
+    is not finite. SR1 keeps negative curvature (the damping of the Newton step
+    handles it). Every sum runs in a fixed order (:func:`_sums_in_order`)."""
+    r = y - _sums_in_order(jnp.swapaxes(B, 0, 1) * s[:, None])  # B s, column by column
     d, rr, ss = _sums_in_order(jnp.stack([r * s, r * r, s * s], axis=1))
     ok = (d * d >= 1e-16 * (rr * ss)) & (d != 0)  # |d| >= 1e-8 |r| |s|, no square root
-    ok = ok & jnp.all(jnp.isfinite(r)) & jnp.isfinite(d)
+    ok = ok & jnp.all(jnp.isfinite(r), axis=0) & jnp.isfinite(d)
     return jnp.where(ok, B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0), B)
 
 
-def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_update="none"):
+_sr1_update_batch_minor = _batch_minor(_sr1_update, (2, 1, 1), 2)
+
+
+def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_update="none",
+                   batch_minor=True):
     """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
 
     Adam's fixed-size steps cannot climb the narrow ridges of the IG objective
@@ -231,7 +315,9 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
     Newton step, with the gradient recomputed at the current point);
     ``"sr1"`` updates it with the secant pair of every trial step, accepted or
     not (:func:`_sr1_update`; the value and gradient at the trial point come
-    from one reverse pass).
+    from one reverse pass). ``batch_minor``: the solve and the update keep the
+    trials last under ``vmap`` (:func:`_batch_minor`); ``False`` where the polish
+    is differentiated.
     """
     shape = x0.shape
     last = x0[-1:]
@@ -250,14 +336,8 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
 
     hess_fn = jax.jacfwd(grad_and_hessian, has_aux=True)
 
-    def trial_point(x, lam, B, g):
-        held = ((x <= -1.0) & (g > 0)) | ((x >= 1.0) & (g < 0))
-        free = ~held
-        Bf = jnp.where(free[:, None] & free[None, :], B, 0.0)
-        A = Bf + jnp.diag(jnp.where(free, lam, 1.0))
-        p = _solve_in_order(A, -jnp.where(free, g, 0.0))
-        p = jnp.where(jnp.all(jnp.isfinite(p)), p, 0.0)  # a failed solve: no step
-        return jnp.clip(x + p, -1.0, 1.0)
+    trial_point, sr1_update = ((_trial_point_batch_minor, _sr1_update_batch_minor) if batch_minor
+                               else (_trial_point, _sr1_update))
 
     def damping(ok, lam):
         return jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10)
@@ -286,7 +366,7 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
         x_new = trial_point(x, lam, B, g)
         (loss_new, J_new), g_new = value_and_grad_fn(x_new)
         ok = loss_new < loss  # False for NaN too
-        B = _sr1_update(B, x_new - x, g_new - g)
+        B = sr1_update(B, x_new - x, g_new - g)
         pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
         return (pick(x_new, x), pick(loss_new, loss), pick(J_new, J), damping(ok, lam), B,
                 pick(g_new, g))
@@ -396,7 +476,8 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
             lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations,
-                                           pc.hessian_every, pc.hessian_update)
+                                           pc.hessian_every, pc.hessian_update,
+                                           batch_minor=not differentiable)
         )(best_x[top], best_loss[top], best_J[top])
         best_x = best_x.at[top].set(px)
         best_loss, best_J = best_loss.at[top].set(pl), best_J.at[top].set(pJ)
