@@ -463,6 +463,9 @@ def _interrupt_after_two_units(proc, out_dir: Path) -> int:
     return checkpoint.saved_units(out_dir)
 
 
+# slow (the longest test of the suite, about 75 s on CI); the checkpoint units it resumes are
+# shared with the grid sweep, horizon sweep and chunked run tests below, which stay in CI
+@pytest.mark.slow
 def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
     out_dir = tmp_path / "t2"
     argv = ["table2", *TINY, "--horizon", "2", "--quiet", "--out", out_dir]
@@ -698,7 +701,8 @@ def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys,
 NAN_GRID = NAN_OBJECTIVE
 
 
-@pytest.mark.parametrize("mode", [[], ["--metrics-only"]], ids=["full", "metrics_only"])
+@pytest.mark.parametrize("mode", [[], pytest.param(["--metrics-only"], marks=pytest.mark.slow)],
+                         ids=["full", "metrics_only"])
 def test_nonfinite_grid_sweep_exits_3_naming_point_trial_and_step(tmp_path, mode):
     out_dir = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-c", NAN_GRID, "sweep", "--grid",
