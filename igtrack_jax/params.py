@@ -437,7 +437,7 @@ class PlannerConfig:
     def preset(cls, name: str, field: str = "preset") -> "PlannerConfig":
         """Named settings: ``"default"`` (``PlannerConfig()``) or ``"v0.1"`` (the
         planner of release 0.1: every start runs all 20 Adam iterations in
-        float64, the Hessian is recomputed on every Newton iteration; about 2.6x
+        float64, the Hessian is recomputed on every Newton iteration; about 2.5-2.9x
         slower, and within 1% of the SLSQP reference as often as the default on
         closed-loop decision problems, docs/performance.md).
 

@@ -29,6 +29,13 @@ def test_count_operations_closed_forms():
                                                       "selects": 20}
     assert count_operations(lambda a, b: a @ b, jnp.ones((2, 3)),
                             jnp.ones((3, 4)))["flops"] == 2 * 2 * 4 * 3
+
+    @jax.custom_batching.custom_vmap
+    def product(a, b):
+        return a * b
+
+    product.def_vmap(lambda size, batched, a, b: (a * b, True))
+    assert count_operations(product, x, x)["flops"] == 3  # the body of a custom_vmap
     with pytest.raises(ValueError, match="while"):
         count_operations(lambda a: jax.lax.while_loop(lambda s: s < 3, lambda s: s + 1, a),
                          jnp.zeros(()))

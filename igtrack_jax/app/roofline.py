@@ -49,7 +49,9 @@ def _count(jaxpr, mult: int, acc: collections.Counter) -> None:
             for branch in eqn.params["branches"]:  # an upper bound: every branch
                 _count(branch.jaxpr, mult, acc)
             continue
-        inner = [eqn.params[k] for k in ("jaxpr", "call_jaxpr", "fun_jaxpr") if k in eqn.params]
+        # "call": the body of a jax.custom_batching.custom_vmap function
+        inner = [eqn.params[k] for k in ("jaxpr", "call_jaxpr", "fun_jaxpr", "call")
+                 if k in eqn.params]
         if inner:
             for j in inner:
                 _count(getattr(j, "jaxpr", j), mult, acc)
