@@ -464,7 +464,7 @@ def _interrupt_after_two_units(proc, out_dir: Path) -> int:
 
 
 # slow (the longest test of the suite, about 75 s on CI); the checkpoint units it resumes are
-# shared with the grid sweep, horizon sweep and chunked run tests below, which stay in CI
+# shared with the grid sweep and chunked run tests below, which stay in CI
 @pytest.mark.slow
 def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
     out_dir = tmp_path / "t2"
@@ -662,6 +662,7 @@ def test_interrupted_chunked_run_resumes_to_the_same_outputs(tmp_path, capsys, m
     assert sa == sb
 
 
+@pytest.mark.slow  # like the table2 resume test: shares its checkpoint units with the ones above
 def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
     """The horizon study saves one unit per group: interrupted after group I, the
     resumed run computes group III only and writes the uninterrupted run's arrays."""
