@@ -1,8 +1,6 @@
 """``python -m igtrack_jax`` runs the ``igtrack`` command line."""
 
-import sys
-
-from igtrack_jax.app.cli import main
+from igtrack_jax.app.cli import console_main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -73,3 +73,48 @@ def test_packaged_configs_by_name(capsys):
     with pytest.raises(inputs.ConfigError) as e:
         inputs.load_run_toml("group_V")
     assert e.value.field == "group_V"
+
+
+def test_console_main_exits_with_mains_status_after_flushing(monkeypatch):
+    """The executable skips the interpreter's teardown (``os._exit``) with the status of
+    ``main``, after flushing the streams; a closed stdout is not an error."""
+    import io
+    import os
+
+    class Exited(Exception):
+        pass
+
+    class Closed(io.StringIO):
+        def flush(self):
+            raise BrokenPipeError
+
+    def fake_exit(status):
+        raise Exited(status)
+
+    err = io.StringIO()
+    monkeypatch.setattr(cli, "main", lambda: print("to stderr", file=sys.stderr) or 3)
+    monkeypatch.setattr(os, "_exit", fake_exit)
+    monkeypatch.setattr(sys, "stdout", Closed())
+    monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.setattr(sys, "gettrace", lambda: None)
+    monkeypatch.setattr(sys, "getprofile", lambda: None)
+    try:
+        cli.console_main()
+    except Exited as e:
+        assert e.args == (3,)
+    else:
+        raise AssertionError("console_main returned")
+    assert err.getvalue() == "to stderr\n"
+
+
+def test_console_main_exits_normally_under_a_profiler(monkeypatch):
+    """Under a profiler or tracer the interpreter shuts down as usual (``sys.exit``), so
+    that the profiler can write its results."""
+    import os
+
+    monkeypatch.setattr(cli, "main", lambda: 2)
+    monkeypatch.setattr(os, "_exit", lambda status: (_ for _ in ()).throw(AssertionError))
+    monkeypatch.setattr(sys, "getprofile", lambda: object())
+    with pytest.raises(SystemExit) as info:
+        cli.console_main()
+    assert info.value.code == 2

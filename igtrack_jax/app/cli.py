@@ -878,5 +878,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         return e.status if isinstance(e, signals.Interrupted) else 130
 
 
+def console_main() -> None:
+    """The ``igtrack`` executable (and ``python -m igtrack_jax``): :func:`main`, then exit
+    with its status without the interpreter's teardown.
+
+    Everything a command writes is closed (and renamed into place) before
+    :func:`main` returns; what remains for Python's shutdown is freeing the compiled
+    programs and the XLA runtime, about 0.6 s on a 2-core CPU (docs/performance.md).
+    The standard streams are flushed first; a closed pipe on stdout is not an error.
+    Under a profiler or a tracer (``python -m cProfile``, coverage) the interpreter
+    exits as usual, so that they can write their results.
+    """
+    import os
+
+    status = main()
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(status)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # e.g. `igtrack plan ... | head` closed the pipe
+            pass
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
