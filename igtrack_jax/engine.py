@@ -190,6 +190,47 @@ def compiled(fn, args, config: Config | None = None):
     return exe, dt, now
 
 
+def compile_concurrently(jobs) -> float:
+    """Compile several programs at the same time, one thread each (at most one per CPU).
+
+    XLA compiles, and loads a program from JAX's persistent cache, with Python's
+    global interpreter lock released, so on a multi-core host the programs overlap
+    (a second ``igtrack plan`` of an ``ig`` and a ``kf`` problem loads its two
+    planners in about 1.6 s instead of 2.1-2.5 s; docs/performance.md). The
+    executables land in the cache of :func:`compiled`, so later :func:`call_compiled`
+    calls with the same arguments find them; the programs are the same as if compiled
+    one by one.
+
+    Args:
+      jobs: ``(fn, args, config)`` triples, as :func:`call_compiled` takes them.
+
+    Returns:
+      The wall time spent compiling programs that were not cached in this process
+      before, if any of them was compiled now (traced, or loaded from a store) [s];
+      otherwise 0.
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo, seen = [], set()
+    for fn, args, config in jobs:
+        args = _as_arrays(args)
+        key = _signature(fn, args, config)
+        if key not in _COMPILED and key not in seen:
+            seen.add(key)
+            todo.append((fn, args, config))
+    if not todo:
+        return 0.0
+    t0 = time.perf_counter()
+    if len(todo) == 1:
+        results = [compiled(*todo[0])]
+    else:
+        with ThreadPoolExecutor(min(len(todo), os.cpu_count() or 1)) as pool:
+            results = list(pool.map(lambda job: compiled(*job), todo))
+    wall = time.perf_counter() - t0
+    return wall if any(now for _, _, now in results) else 0.0
+
+
 def _compile_exported(fn, args, config, skey: str):
     """Compile through ``jax.export`` with the store: ``(executable, exported_now)``,
     or ``(None, True)`` if the program cannot be exported (then it is compiled as usual)."""
@@ -385,7 +426,8 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
 
     Each call is one :func:`igtrack_jax.planner.decide_jit` on one belief (cycling
     through ``beliefs``), zero warm start, timed with ``block_until_ready``; the
-    first call (compilation) is timed apart and ``warmup`` untimed calls follow it.
+    first call (compilation, through :func:`compiled`, so a program store is asked
+    first) is timed apart and ``warmup`` untimed calls follow it.
 
     Args:
       beliefs: a sequence of ``(mean (4,), cov (4, 4), uav_state (4,))``.
@@ -408,10 +450,15 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
     warm = jnp.zeros((config.max_horizon, 2), beliefs[0][0].dtype)
     h = jnp.asarray(config.max_horizon if horizon is None else horizon)
     params = _as_arrays(params)
+    exe = None
 
     def call(i):
+        nonlocal exe
         m, P, s = beliefs[i % len(beliefs)]
-        return jax.block_until_ready(decide_jit(m, P, s, warm, h, params, config))
+        args = (m, P, s, warm, h, params)
+        if exe is None:
+            exe = compiled(decide_jit, args, config)[0]
+        return jax.block_until_ready(exe(*args))
 
     first, times = time_calls(call, calls, warmup)
     return {

@@ -649,7 +649,8 @@ class PlanSolution(NamedTuple):
       actions: per problem, an ``(H, 2)`` NumPy array of actions ``(a, phi)``.
       values: per problem, the objective value ``J`` of its actions.
       time_s: summed wall time of the solves [s], compilation excluded.
-      compile_time_s: compile time spent in this call [s] (0 for cached programs).
+      compile_time_s: wall time spent compiling in this call [s] (the groups' programs
+        compile at the same time; 0 when all were cached in this process).
     """
 
     actions: list
@@ -694,8 +695,9 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
         batches.setdefault((p.objective, int(p.horizon)), []).append(i)
     actions: list = [None] * len(problems)
     values: list = [None] * len(problems)
-    solve_s = compile_s = 0.0
+    solve_s = 0.0
     f64 = np.float64
+    jobs = []
     for (objective, H), idx in batches.items():
         # stacked on the host with NumPy: no small eager JAX programs to trace and compile
         batch = [problems[i] for i in idx]
@@ -710,10 +712,13 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
             jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
                          *[p.params for p in batch]),
         )
-        config = Config(objective=objective, max_horizon=H, planner=planner)
-        out, timing = engine.call_compiled(decide_many_jit, args, config)
+        jobs.append((idx, H, (decide_many_jit, args,
+                           Config(objective=objective, max_horizon=H, planner=planner))))
+    # every group's planner compiled (or loaded) at once, then the groups solved in turn
+    compile_s = engine.compile_concurrently([job for _, _, job in jobs])
+    for idx, H, job in jobs:
+        out, timing = engine.call_compiled(*job)
         solve_s += timing.run_time_s
-        compile_s += timing.compile_time_s if timing.compiled_now else 0.0
         acts, vals = np.asarray(out.actions), np.asarray(out.value)
         for j, i in enumerate(idx):
             actions[i] = acts[j, :H]

@@ -161,3 +161,63 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
     finally:
         engine.set_executable_store(old)
         engine._COMPILED.clear()
+
+
+def test_compile_concurrently_fills_the_cache_with_the_same_programs():
+    """Programs compiled in threads at once are those a plain ``jit`` call runs (bit for
+    bit), later ``call_compiled`` calls find them, duplicates compile once, and a second
+    call compiles nothing (returns 0)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from igtrack_jax import engine
+
+    @jax.jit
+    def f(x, y):
+        return jnp.sin(x) @ y + jnp.cumsum(x, axis=0)
+
+    @jax.jit
+    def g(x):
+        return jnp.linalg.norm(x, axis=-1) * jnp.exp(-x[..., 0])
+
+    x = np.linspace(-1.0, 2.0, 12).reshape(4, 3)
+    y = np.arange(9.0).reshape(3, 3) / 7.0
+    jobs = [(f, (x, y), None), (g, (x,), None), (f, (x, y), None), (g, (x[:2],), None)]
+    engine._COMPILED.clear()
+    try:
+        assert engine.compile_concurrently(jobs) > 0
+        assert len(engine._COMPILED) == 3                       # the duplicate compiled once
+        assert engine.compile_concurrently(jobs) == 0.0         # all cached now
+        for fn, args, config in jobs:
+            out, timing = engine.call_compiled(fn, args, config)
+            assert not timing.compiled_now
+            assert np.asarray(out).tobytes() == np.asarray(fn(*args)).tobytes()
+    finally:
+        engine._COMPILED.clear()
+
+
+def test_decision_latency_goes_through_the_program_store(tmp_path):
+    """The single-decision program of the studies' latency figure is exported to (and
+    later loaded from) the store like every other program, not traced in each process."""
+    import jax.numpy as jnp
+
+    from igtrack_jax import engine
+    from igtrack_jax.app.exe_cache import ExecutableCache
+    from igtrack_jax.params import Config, Params
+
+    store = ExecutableCache(tmp_path / "exe")
+    old = engine.set_executable_store(store)
+    belief = (jnp.array([20.0, 5.0, 15.0, 0.0]), jnp.eye(4), jnp.array([0.0, 50.0, 30.0, 0.0]))
+    config = Config(objective="kf", max_horizon=2)
+    try:
+        engine._COMPILED.clear()
+        lat = engine.decision_latency([belief], Params(), config, calls=3, warmup=1)
+        assert store.saved == 1 and store.loaded == 0
+        assert lat["calls"] == 3 and 0 < lat["min_s"] <= lat["median_s"] <= lat["max_s"]
+        engine._COMPILED.clear()
+        engine.decision_latency([belief], Params(), config, calls=1, warmup=0)
+        assert store.loaded == 1 and store.saved == 1
+    finally:
+        engine.set_executable_store(old)
+        engine._COMPILED.clear()

@@ -34,6 +34,7 @@ Figures:
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -260,6 +261,7 @@ def _chi2_cdf_even(x: float, dof: int) -> float:
     return 1.0 - min(upper, 1.0)
 
 
+@functools.lru_cache(maxsize=None)  # pure; a study asks for the same band per cell
 def chi2_interval(dof: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """The central ``confidence`` interval of a chi-square variable.
 
