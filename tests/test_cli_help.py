@@ -77,7 +77,9 @@ def test_packaged_configs_by_name(capsys):
 
 def test_console_main_exits_with_mains_status_after_flushing(monkeypatch):
     """The executable skips the interpreter's teardown (``os._exit``) with the status of
-    ``main``, after flushing the streams; a closed stdout is not an error."""
+    ``main``, after running the exit handlers and flushing the streams; a closed
+    stdout is not an error."""
+    import atexit
     import io
     import os
 
@@ -89,11 +91,14 @@ def test_console_main_exits_with_mains_status_after_flushing(monkeypatch):
             raise BrokenPipeError
 
     def fake_exit(status):
-        raise Exited(status)
+        raise Exited(status, handlers)
+
+    handlers = []
 
     err = io.StringIO()
     monkeypatch.setattr(cli, "main", lambda: print("to stderr", file=sys.stderr) or 3)
     monkeypatch.setattr(os, "_exit", fake_exit)
+    monkeypatch.setattr(atexit, "_run_exitfuncs", lambda: handlers.append("ran"))
     monkeypatch.setattr(sys, "stdout", Closed())
     monkeypatch.setattr(sys, "stderr", err)
     monkeypatch.setattr(sys, "gettrace", lambda: None)
@@ -101,7 +106,7 @@ def test_console_main_exits_with_mains_status_after_flushing(monkeypatch):
     try:
         cli.console_main()
     except Exited as e:
-        assert e.args == (3,)
+        assert e.args == (3, ["ran"])
     else:
         raise AssertionError("console_main returned")
     assert err.getvalue() == "to stderr\n"

@@ -885,15 +885,19 @@ def console_main() -> None:
     Everything a command writes is closed (and renamed into place) before
     :func:`main` returns; what remains for Python's shutdown is freeing the compiled
     programs and the XLA runtime, about 0.6 s on a 2-core CPU (docs/performance.md).
-    The standard streams are flushed first; a closed pipe on stdout is not an error.
-    Under a profiler or a tracer (``python -m cProfile``, coverage) the interpreter
-    exits as usual, so that they can write their results.
+    The exit handlers still run first (JAX's among them: it leaves
+    ``jax.distributed``'s runtime cleanly, so the other processes of a distributed
+    sweep are not left waiting), then the standard streams are flushed; a closed pipe
+    on stdout is not an error. Under a profiler or a tracer (``python -m cProfile``,
+    coverage) the interpreter exits as usual, so that they can write their results.
     """
+    import atexit
     import os
 
     status = main()
     if sys.getprofile() is not None or sys.gettrace() is not None:
         sys.exit(status)
+    atexit._run_exitfuncs()  # what Python's own exit would run, before its teardown
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
