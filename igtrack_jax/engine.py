@@ -205,9 +205,9 @@ def compile_concurrently(jobs) -> float:
       jobs: ``(fn, args, config)`` triples, as :func:`call_compiled` takes them.
 
     Returns:
-      The wall time spent compiling programs that were not cached in this process
-      before, if any of them was compiled now (traced, or loaded from a store) [s];
-      otherwise 0.
+      The wall time of the concurrent compilation [s] if any program was traced and
+      compiled now (``compiled_now``); 0 if every one was already cached in this
+      process or came from the program store.
     """
     import os
     from concurrent.futures import ThreadPoolExecutor

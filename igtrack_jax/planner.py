@@ -650,7 +650,8 @@ class PlanSolution(NamedTuple):
       values: per problem, the objective value ``J`` of its actions.
       time_s: summed wall time of the solves [s], compilation excluded.
       compile_time_s: wall time spent compiling in this call [s] (the groups' programs
-        compile at the same time; 0 when all were cached in this process).
+        compile at the same time; 0 when every one was cached in this process or
+        loaded from the program store).
     """
 
     actions: list
