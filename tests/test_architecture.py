@@ -237,6 +237,7 @@ def _python_blocks(markdown: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", markdown, flags=re.S)
 
 
+@pytest.mark.slow
 def test_readme_python_block_runs(capsys):
     """The README's Python example runs as written (it uses small sizes)."""
     blocks = _python_blocks((ROOT / "README.md").read_text())
@@ -247,6 +248,7 @@ def test_readme_python_block_runs(capsys):
     assert printed.strip()
 
 
+@pytest.mark.slow
 def test_example_problems_json_runs(capsys):
     """``igtrack plan examples/problems.json`` answers every problem of the example."""
     path = ROOT / "examples" / "problems.json"

@@ -121,6 +121,7 @@ def test_plan_single_problem_from_file(tmp_path, capsys):
     check_plan_output(doc, [problem()])
 
 
+@pytest.mark.slow
 def test_plan_many_batched_matches_single_planner(tmp_path, capsys):
     f = tmp_path / "many.json"
     f.write_text(json.dumps({"problems": MANY}))
@@ -144,12 +145,15 @@ def test_plan_many_batched_matches_single_planner(tmp_path, capsys):
 
 
 def test_plan_from_stdin_in_process(monkeypatch, capsys):
-    monkeypatch.setattr(sys, "stdin", _stdio.StringIO(json.dumps({"problems": MANY})))
-    rc, out, err = call(["plan", "-"], capsys)
-    assert rc == 0 and err == ""
-    doc = json.loads(out)
-    check_plan_output(doc, MANY)
-    assert doc["compile_time_s"] == 0.0  # same shapes as the file test: compiled once
+    docs = []
+    for _ in range(2):
+        monkeypatch.setattr(sys, "stdin", _stdio.StringIO(json.dumps({"problems": [problem()]})))
+        rc, out, err = call(["plan", "-"], capsys)
+        assert rc == 0 and err == ""
+        docs.append(json.loads(out))
+        check_plan_output(docs[-1], [problem()])
+    assert docs[1]["compile_time_s"] == 0.0  # the same shapes again: compiled once
+    assert docs[1]["results"] == docs[0]["results"]
 
 
 def test_plan_warm_start_is_accepted(tmp_path, capsys):
@@ -255,6 +259,7 @@ def test_run_config_file_with_flag_override(tmp_path, capsys):
         np.testing.assert_array_equal(arrays[k], arrays_b[k])
 
 
+@pytest.mark.slow
 def test_planner_preset_by_flag_and_by_file(tmp_path, capsys):
     """``--planner v0.1`` and ``[planner] preset = "v0.1"`` run the preset's settings
     (recorded in full in summary.json); a file's ``iterations`` applies on top of the

@@ -16,6 +16,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from igtrack_jax.app import cli
 
 PROBLEM = {"objective": "kf", "horizon": 2, "uav_state": [0.0, 50.0, 30.0, 0.0],
@@ -51,6 +53,7 @@ def test_second_invocation_is_a_cache_hit(tmp_path):
     assert second["results"] == first["results"]
 
 
+@pytest.mark.slow
 def test_second_run_loads_its_closed_loop_and_gives_the_same_arrays(tmp_path):
     """The closed loop (with its LAPACK Cholesky factors) loaded in a fresh process runs
     and gives bit-identical arrays; nothing is exported or compiled again."""
@@ -75,6 +78,7 @@ def test_second_run_loads_its_closed_loop_and_gives_the_same_arrays(tmp_path):
             assert a[k].tobytes() == b[k].tobytes(), k
 
 
+@pytest.mark.slow
 def test_cache_can_be_turned_off(tmp_path):
     problem = tmp_path / "p.json"
     problem.write_text(json.dumps(PROBLEM))
@@ -198,8 +202,8 @@ def test_compile_concurrently_fills_the_cache_with_the_same_programs():
 
 
 def test_decision_latency_goes_through_the_program_store(tmp_path):
-    """The single-decision program of the studies' latency figure is exported to (and
-    later loaded from) the store like every other program, not traced in each process."""
+    """The single-decision program of the studies' latency figure is exported to the
+    store like every other program, so a later process loads it instead of tracing it."""
     import jax.numpy as jnp
 
     from igtrack_jax import engine
@@ -215,9 +219,7 @@ def test_decision_latency_goes_through_the_program_store(tmp_path):
         lat = engine.decision_latency([belief], Params(), config, calls=3, warmup=1)
         assert store.saved == 1 and store.loaded == 0
         assert lat["calls"] == 3 and 0 < lat["min_s"] <= lat["median_s"] <= lat["max_s"]
-        engine._COMPILED.clear()
-        engine.decision_latency([belief], Params(), config, calls=1, warmup=0)
-        assert store.loaded == 1 and store.saved == 1
+        # (loading a saved program back: test_executable_cache_round_trip_and_damaged_file)
     finally:
         engine.set_executable_store(old)
         engine._COMPILED.clear()

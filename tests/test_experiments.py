@@ -70,6 +70,7 @@ def sweep_run(tmp_path_factory):
 # --------------------------------------------------------------------------- table2
 
 
+@pytest.mark.slow
 def test_table2_files_and_json(table2_run):
     out, result = table2_run
     for name in TABLE2_FILES:
@@ -99,6 +100,7 @@ def test_table2_files_and_json(table2_run):
     assert on_disk["cells"]["I"]["ig"]["compile_time_s"] >= 0
 
 
+@pytest.mark.slow
 def test_table2_paper_figures_match_packaged_rows(table2_run):
     _, result = table2_run
     paper = _paper_rows()
@@ -129,6 +131,7 @@ def test_table2_paper_figures_match_packaged_rows(table2_run):
             rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_table2_metrics_recomputed_from_saved_errors(table2_run):
     out, result = table2_run
     with np.load(out / "table2_errors.npz") as z:
@@ -146,6 +149,7 @@ def test_table2_metrics_recomputed_from_saved_errors(table2_run):
                                        np.sqrt((err**2).mean(axis=0)), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_table2_markdown_and_figures(table2_run):
     out, result = table2_run
     md = (out / "table2.md").read_text()
@@ -164,6 +168,7 @@ def test_table2_markdown_and_figures(table2_run):
     assert sorted(p.name for p in out.iterdir()) == sorted(TABLE2_FILES)
 
 
+@pytest.mark.slow
 def test_table2_cli_same_results(table2_run, tmp_path):
     cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = table2_run
@@ -183,6 +188,7 @@ def test_table2_cli_same_results(table2_run, tmp_path):
 # --------------------------------------------------------------------------- sweep
 
 
+@pytest.mark.slow
 def test_sweep_outputs(sweep_run):
     out, result = sweep_run
     names = ["sweep.json", "sweep.md", "sweep_errors.npz", "sweep_I.png", "sweep_III.png",
@@ -208,6 +214,7 @@ def test_sweep_outputs(sweep_run):
     assert "## Group I " in md and "## Group III " in md
 
 
+@pytest.mark.slow
 def test_sweep_batched_equals_separate_runs(sweep_run):
     """The one batched call per group (traced, masked horizon) gives the same errors
     as separate runs compiled with ``max_horizon = h``, same seed, to 1e-9 m."""
@@ -229,6 +236,7 @@ def test_sweep_batched_equals_separate_runs(sweep_run):
                                        [m, lo, hi], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_sweep_cli(sweep_run, tmp_path):
     cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = sweep_run

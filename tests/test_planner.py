@@ -43,6 +43,8 @@ def _batch(probs):
 
 
 PRESETS = ("default", "v0.1")  # the planner settings under test (PlannerConfig.preset)
+#: the same, as parameters: the v0.1 preset's runs are in the slow set (CI time)
+PRESET_PARAMS = ("default", pytest.param("v0.1", marks=pytest.mark.slow))
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +58,7 @@ def references():
     return out
 
 
-@pytest.fixture(scope="module", params=PRESETS)
+@pytest.fixture(scope="module", params=PRESET_PARAMS)
 def quality(request, references):
     """All planner solutions of one preset, beside the reference's."""
     out = {}
@@ -180,7 +182,7 @@ def _small_problems(seed, n):
     return probs, jnp.asarray(warm)
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", PRESET_PARAMS)
 @pytest.mark.parametrize("obj", OBJECTIVES)
 def test_vmap_equals_loop(obj, preset):
     """``vmap(plan)`` over problems (traced horizons 1..3, random warm starts)

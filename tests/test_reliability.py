@@ -518,6 +518,7 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
 # --------------------------------------------------------------------------- determinism
 
 
+@pytest.mark.slow
 def test_same_inputs_same_arrays_across_processes(tmp_path):
     dirs = [tmp_path / "a", tmp_path / "b"]
     procs = [igtrack("run", "--group", "III", "--objective", "kf", *TINY, "--horizon", "2",
@@ -578,6 +579,7 @@ def _sweep_without_timings(path: Path) -> dict:
     return doc
 
 
+@pytest.mark.slow
 def test_interrupted_grid_sweep_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
     out_dir = tmp_path / "grid"
     argv = [*GRID, "--out", out_dir]
@@ -702,8 +704,8 @@ def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys,
 NAN_GRID = NAN_OBJECTIVE
 
 
-@pytest.mark.parametrize("mode", [[], pytest.param(["--metrics-only"], marks=pytest.mark.slow)],
-                         ids=["full", "metrics_only"])
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", [[], ["--metrics-only"]], ids=["full", "metrics_only"])
 def test_nonfinite_grid_sweep_exits_3_naming_point_trial_and_step(tmp_path, mode):
     out_dir = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-c", NAN_GRID, "sweep", "--grid",

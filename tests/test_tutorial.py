@@ -18,6 +18,8 @@ import re
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIAL = ROOT / "docs" / "tutorial.md"
 BLOCK = re.compile(r"```(python|text)\n(.*?)```\n", re.S)
@@ -70,6 +72,7 @@ def same_output(actual: str, shown: str, rtol: float = 1e-2) -> bool:
     return True
 
 
+@pytest.mark.slow
 def test_tutorial_blocks_run_and_show_their_outputs(tmp_path):
     markdown = TUTORIAL.read_text()
     parsed = blocks(markdown)
