@@ -222,11 +222,8 @@ def compile_concurrently(jobs) -> float:
     if not todo:
         return 0.0
     t0 = time.perf_counter()
-    if len(todo) == 1:
-        results = [compiled(*todo[0])]
-    else:
-        with ThreadPoolExecutor(min(len(todo), os.cpu_count() or 1)) as pool:
-            results = list(pool.map(lambda job: compiled(*job), todo))
+    with ThreadPoolExecutor(min(len(todo), os.cpu_count() or 1)) as pool:
+        results = list(pool.map(lambda job: compiled(*job), todo))
     wall = time.perf_counter() - t0
     return wall if any(now for _, _, now in results) else 0.0
 
