@@ -161,9 +161,13 @@ TARGETS = {
     "scaling_exponents": "scaling exponents near 1 (0.8 <= exponent <= 1.2, N and H)",
     "speedup_vs_baseline": "default planner >= 2.3x the v0.1 preset's ig decisions/s "
                            "(section 0, wall), at no fewer problems within 1% of SLSQP",
+    "default_decisions_per_s": "default planner >= 20,000 ig and >= 15,000 kf decisions/s "
+                               "(section 0, wall, one device; full size: 200 x 100)",
 }
 TARGET_BASELINE_SPEEDUP = 2.3
 TARGET_DECISIONS_PER_S = 10_000.0
+#: Section 0's default planner, decisions per wall second, per objective.
+TARGET_DEFAULT_DECISIONS_PER_S = {"ig": 20_000.0, "kf": 15_000.0}
 TARGET_SPEEDUP = 100.0
 TARGET_LATENCY_S = 2e-3
 TARGET_COMPILE_S = 15.0
@@ -594,6 +598,11 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
          "met": bool(vs["ig"]["speedup_wall"] >= TARGET_BASELINE_SPEEDUP and all(
              vs[o]["default"]["share_within_1pct"]
              >= vs[o][vs["baseline_preset"]]["share_within_1pct"] for o in OBJECTIVE_NAMES))},
+        {"key": "default_decisions_per_s", "target": TARGETS["default_decisions_per_s"],
+         "measured": ", ".join(f"{o}: {vs[o]['default']['decisions_per_s']:,.0f} decisions/s"
+                               for o in OBJECTIVE_NAMES),
+         "met": bool(all(vs[o]["default"]["decisions_per_s"] >= TARGET_DEFAULT_DECISIONS_PER_S[o]
+                         for o in OBJECTIVE_NAMES))},
         {"key": "scaling_exponents", "target": TARGETS["scaling_exponents"],
          "measured": ", ".join(f"{k}: {v:.2f}" for k, v in exps.items()),
          "met": bool(all(lo <= v <= hi for v in exps.values()))},

@@ -754,7 +754,10 @@ def cmd_bench(args, t_start: float) -> int:
     if bench is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    engine.set_executable_store(None)   # the bench measures compilation: never load it
+    # the bench measures compilation: neither the program store nor JAX's
+    # persistent cache may answer it
+    engine.set_executable_store(None)
+    jax.config.update("jax_enable_compilation_cache", False)
     result = bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
     fmt = getattr(bench, "format_summary", None)
     if not args.quiet and callable(fmt) and isinstance(result, dict):
