@@ -251,10 +251,9 @@ def get_objective(name: str) -> Objective:
 
 # The IG landscape has narrow ridges (a pass within ~eps of the predicted target
 # makes det G spike) that Adam's fixed-size steps miss: polish with Newton; the
-# SR1 polish needs 12 of its cheaper steps to match 6 exact ones (docs/performance.md,
-# ninth round).
+# SR1 polish needs 16 of its cheaper steps to match 6 exact ones (docs/performance.md).
 register_objective("ig", ig_objective, maximize=True, newton_iterations=6,
-                   quasi_newton_iterations=12,
+                   quasi_newton_iterations=16,
                    description="sum of determinants of the cumulative FIM (eq. 28, 32)")
 register_objective("kf", kf_objective, maximize=False, newton_iterations=0,
                    description="sum of traces of the predicted KF covariance (eq. 19)")

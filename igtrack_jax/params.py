@@ -393,7 +393,7 @@ class PlannerConfig:
       polish: how many of the best Adam results get Newton refinement.
       newton_iterations: projected damped-Newton iterations per polished result;
         ``None`` takes the objective's registered default for the Hessian scheme
-        (``ig``: 12 with ``hessian_update = "sr1"``, 6 with ``"none"``; ``kf``: 0).
+        (``ig``: 16 with ``hessian_update = "sr1"``, 6 with ``"none"``; ``kf``: 0).
       dtype: dtype of the search (``"float64"`` or ``"float32"``); the filter,
         the decision among candidates and every reported value stay in the
         input dtype (float64).
@@ -410,7 +410,7 @@ class PlannerConfig:
         (symmetric rank one), ``"none"`` reuses it unchanged (chord steps).
 
     The defaults are the fast planner (14 Adam iterations, one full search,
-    float32 search, one exact Hessian and SR1 updates in a 12-iteration ``ig``
+    float32 search, one exact Hessian and SR1 updates in a 16-iteration ``ig``
     Newton polish);
     ``PlannerConfig.preset("v0.1")`` is the earlier planner (20 iterations, every
     start searched fully in float64, exact Hessian every Newton step).

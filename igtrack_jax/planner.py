@@ -410,7 +410,7 @@ _UNROLLED_SR1_STEPS = 6
 def resolved_newton_iterations(config: Config) -> int:
     """``config.planner.newton_iterations``, or if ``None`` the objective's registered
     default for the planner's Hessian scheme (:meth:`Objective.polish_iterations
-    <igtrack_jax.objectives.Objective.polish_iterations>`: 12 SR1 iterations or 6
+    <igtrack_jax.objectives.Objective.polish_iterations>`: 16 SR1 iterations or 6
     exact-Hessian ones for ``ig``, 0 for ``kf``)."""
     if config.planner.newton_iterations is None:
         return get_objective(config.objective).polish_iterations(config.planner.hessian_update)

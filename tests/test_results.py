@@ -87,8 +87,8 @@ def test_summary_records_machine_jax_and_planner(run_dir):
     default = ig.PlannerConfig()
     assert p["iterations"] == default.iterations and p["learning_rate"] == default.learning_rate
     assert p["newton_iterations_setting"] is None
-    # the default SR1 polish: the objective's SR1 count (12 for ig, 6 with exact Hessians)
-    assert p["newton_iterations"] == ig.get_objective("ig").polish_iterations("sr1") == 12
+    # the default SR1 polish: the objective's SR1 count (16 for ig, 6 with exact Hessians)
+    assert p["newton_iterations"] == ig.get_objective("ig").polish_iterations("sr1") == 16
     assert ig.get_objective("ig").polish_iterations("none") == 6
     assert p["starts"] == default.starts and p["filter"] == "cmkf"
     assert p["bank_starts"] == list(default.bank_starts) and p["dtype"] == default.dtype
