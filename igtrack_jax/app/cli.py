@@ -327,7 +327,8 @@ def _scaling_flags(p: argparse.ArgumentParser) -> None:
 def _add_bench(sub) -> None:
     p = _sub(sub, "bench", "the performance comparison",
              "Benchmark the engine: batched decisions/s, single-decision latency, JAX vs "
-             "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio.",
+             "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio. "
+             "Every program is compiled afresh (the compile cache is not used).",
              ["igtrack bench --out out/bench", "igtrack bench --quick --out out/bench-quick"],
              ["DIR/bench.md, DIR/bench.json, DIR/bench_scaling.{png,pdf}"])
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, ~1 min)")
