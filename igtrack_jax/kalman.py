@@ -29,6 +29,29 @@ DIRECTION_GUARD_M = 1e-6
 H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 
+def matmul(A: Array, B: Array) -> Array:
+    """``A @ B`` for a matrix ``A`` (m, n) and a matrix (n, p) or vector (n,) ``B``,
+    summed over ``k = 0..n-1`` in that order with elementwise operations.
+
+    The filter's products are this instead of ``@``: under ``vmap`` a ``@`` of small
+    matrices becomes a batched matrix product, which XLA:CPU hands to a library whose
+    summation order depends on the batch size and on the number of threads. The
+    filter's estimates then differed in their last bits between ``N = 200`` and
+    ``N = 104`` trials, and between one and two runtime threads (docs/performance.md,
+    tenth round). Here every entry is the same expression whatever the batch.
+    """
+    A, B = jnp.asarray(A), jnp.asarray(B)
+    if B.ndim == 1:
+        total = A[:, 0] * B[0]
+        for k in range(1, A.shape[1]):
+            total = total + A[:, k] * B[k]
+        return total
+    total = A[:, 0, None] * B[0][None, :]
+    for k in range(1, A.shape[1]):
+        total = total + A[:, k, None] * B[k][None, :]
+    return total
+
+
 def symmetrize(P: Array) -> Array:
     """``(P + P^T) / 2``."""
     return 0.5 * (P + jnp.swapaxes(P, -1, -2))
@@ -111,7 +134,7 @@ def predict(mean: Array, cov: Array, params: Params) -> tuple[Array, Array]:
     """KF prediction with ``A`` and ``Q(q_filter)`` (eqs. 2-3)."""
     A = transition_matrix(params.dt)
     Q = process_noise(params.q_filter, params.dt)
-    return A @ mean, symmetrize(A @ cov @ A.T + Q)
+    return matmul(A, mean), symmetrize(matmul(matmul(A, cov), A.T) + Q)
 
 
 def inv2_sym(S: Array) -> Array:
@@ -128,7 +151,7 @@ def inv2_sym(S: Array) -> Array:
 
 def gain(cov: Array, R: Array) -> Array:
     """Kalman gain ``K = P H^T (H P H^T + R)^-1``, shape (4, 2)."""
-    return cov[:, :2] @ inv2_sym(cov[:2, :2] + R)
+    return matmul(cov[:, :2], inv2_sym(cov[:2, :2] + R))
 
 
 def covariance_update(cov: Array, R: Array) -> Array:
@@ -138,7 +161,7 @@ def covariance_update(cov: Array, R: Array) -> Array:
     equal to the information form ``(P^-1 + H^T R^-1 H)^-1`` of docs/theory.md.
     """
     PHt = cov[:, :2]
-    return symmetrize(cov - PHt @ inv2_sym(cov[:2, :2] + R) @ PHt.T)
+    return symmetrize(cov - matmul(matmul(PHt, inv2_sym(cov[:2, :2] + R)), PHt.T))
 
 
 def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, Array]:
@@ -151,10 +174,10 @@ def linear_update(mean: Array, cov: Array, z: Array, R: Array) -> tuple[Array, A
       Posterior mean (4,) and symmetric covariance (4, 4).
     """
     K = gain(cov, R)
-    mean_new = mean + K @ (z - mean[:2])
-    IKH = jnp.eye(4, dtype=cov.dtype) - K @ jnp.asarray(H_POS, dtype=cov.dtype)
+    mean_new = mean + matmul(K, z - mean[:2])
+    IKH = jnp.eye(4, dtype=cov.dtype) - matmul(K, jnp.asarray(H_POS, dtype=cov.dtype))
     # Joseph form: stays symmetric positive definite under rounding.
-    cov_new = IKH @ cov @ IKH.T + K @ R @ K.T
+    cov_new = matmul(matmul(IKH, cov), IKH.T) + matmul(matmul(K, R), K.T)
     return mean_new, symmetrize(cov_new)
 
 
@@ -251,11 +274,11 @@ def ekf_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
     r, b, Hx = predicted_measurement(mean, uav_pos, params)
     C = jnp.diag(jnp.stack([params.sigma_r**2 * r**4, params.sigma_phi**2]))
     nu = jnp.stack([measurement[0] - r, wrap_to_pi(measurement[1] - b)])
-    PHt = cov @ Hx.T
-    K = PHt @ inv2_sym(Hx @ PHt + C)
-    mean_new = mean + K @ nu
-    IKH = jnp.eye(4, dtype=cov.dtype) - K @ Hx
-    cov_new = IKH @ cov @ IKH.T + K @ C @ K.T
+    PHt = matmul(cov, Hx.T)
+    K = matmul(PHt, inv2_sym(matmul(Hx, PHt) + C))
+    mean_new = mean + matmul(K, nu)
+    IKH = jnp.eye(4, dtype=cov.dtype) - matmul(K, Hx)
+    cov_new = matmul(matmul(IKH, cov), IKH.T) + matmul(matmul(K, C), K.T)
     return mean_new, symmetrize(cov_new)
 
 

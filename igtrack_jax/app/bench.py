@@ -207,7 +207,10 @@ def _version() -> str:
 
 def machine_info() -> dict[str, Any]:
     """:func:`igtrack_jax.engine.machine_info` plus the load average at the end."""
-    return {**engine.machine_info(), "load_average": _load_average()}
+    from igtrack_jax.app import xla_threads
+
+    return {**engine.machine_info(), "load_average": _load_average(),
+            "xla_cpu_threads": xla_threads.applied_threads()}
 
 
 def _load_average() -> list[float] | None:
@@ -767,7 +770,8 @@ def _markdown(r: dict[str, Any]) -> str:
         f"wall time {r['wall_time_s']:.1f} s.", "",
         f"Machine: {m['platform']}, {m['cpu_count']} CPUs ({m['processor']}); Python "
         f"{m['python']}, jax {m['jax_version']}, jaxlib {m['jaxlib_version']}, backend "
-        f"{m['backend']}, devices {', '.join(m['devices'])}, dtype {m['dtype']}; load average "
+        f"{m['backend']}, devices {', '.join(m['devices'])}, dtype {m['dtype']}; XLA:CPU "
+        f"runtime threads {m.get('xla_cpu_threads') or 'XLA default (one per CPU)'}; load average "
         f"(1, 5, 15 min) {m['load_average_at_start']} at the start, {m['load_average']} at "
         "the end.", "",
         f"Planner settings (`Config`, default): {pl['starts']} starts; "

@@ -36,6 +36,7 @@ import numpy as np
 from igtrack_jax.app import formats
 from igtrack_jax.app import inputs
 from igtrack_jax.app import signals
+from igtrack_jax.app import xla_threads
 from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import (MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS,
@@ -140,7 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "and the files it writes; docs/formats.md describes every file.\n\n"
                      f"Compiled programs are cached in {compile_cache_dir()} "
                      f"($XDG_CACHE_HOME/{PROG}, else ~/.cache/{PROG}); --no-compile-cache "
-                     f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.")
+                     f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.\n\n"
+                     f"XLA:CPU's runtime runs one thread per CPU device (faster for this "
+                     f"engine's small kernels; the same results); {xla_threads.ENV}=all "
+                     f"keeps XLA's own pool, {xla_threads.ENV}=N asks for N threads.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help=f"do not use the persistent compilation cache ({compile_cache_dir()})")
@@ -863,6 +867,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(e.code or 0) if not isinstance(e.code, str) else 2
     if _compile_cache_wanted(args):
         enable_compile_cache(compile_cache_dir())
+    try:
+        xla_threads.limit_threads(xla_threads.requested_threads())
+    except ValueError as e:
+        _fail(str(e))
+        return 2
     try:
         with signals.interrupts_raise():
             return args.handler(args, t_start)
