@@ -195,7 +195,9 @@ def test_closed_loop_finite_and_consistent(loop):
     "below h, the ground range is floored to eps and R = J C J^T, built entry by entry, "
     "has a cross-range variance (~1e-6 m^2) below the rounding of its range term "
     "(~7e12 m^2): R's smallest eigenvalue is 0 and the Joseph-form posterior turns "
-    "indefinite (smallest eigenvalue -1.8e-6 at seed 0)"))
+    "indefinite (smallest eigenvalue -1.5e-5 at seed 1; whether a given seed shows it "
+    "depends on rounding: with the fixed-order filter products seed 0 stays positive "
+    "definite, before them it did not)"))
 def test_known_bug_posterior_indefinite_when_range_noise_equals_altitude():
     params = Params(*(jnp.asarray(float(x)) for x in Params(
         dt=1.0, altitude=3000.0, sigma_r=3.4e-4, sigma_phi=9e-4, v_min=5.0, v_max=6.0,
@@ -204,7 +206,7 @@ def test_known_bug_posterior_indefinite_when_range_noise_equals_altitude():
                         jnp.array([20.0, 0.0]), jnp.asarray(0.0),
                         jnp.diag(jnp.array([1.0, 1.0, 0.25, 0.25])))
     config = LOOP_CONFIGS["ig"]
-    traj = simulate_batch_jit(trial_keys(0, config.trials), scenario, params,
+    traj = simulate_batch_jit(trial_keys(1, config.trials), scenario, params,
                               jnp.asarray(H), config=config)
     assert first_nonfinite(jax.tree.map(np.asarray, traj)) is None   # finite, but:
     np.linalg.cholesky(np.asarray(traj.estimate_cov))
