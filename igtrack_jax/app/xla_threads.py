@@ -5,9 +5,10 @@ independent ones to a thread pool with one thread per schedulable CPU. The engin
 closed loop is about 37,000 kernels per step, each on a few hundred lanes, so on a
 small machine the second thread mostly waits and steals work: on the 2-core machine
 of docs/performance.md (tenth round) the default planner made 23,800-24,900 IG
-decisions per second with one thread against 14,300-17,000 with two, in 42 instead of
-75-85 us of CPU time per decision, and the decisions were the same bit for bit (the
-threads change only who runs a kernel, not what it computes).
+decisions per second with one thread against 14,300-17,000 with two, in 40-42 instead of
+75-85 us of CPU time per decision. The results are the same bit for bit: the threads
+change only who runs a kernel, not what it computes, now that the filter's products no
+longer go through a library that splits them by thread (:func:`igtrack_jax.kalman.matmul`).
 
 JAX offers no setting for the size of that pool: XLA sizes it from the CPUs the
 process may run on (its affinity mask) when JAX creates the CPU backend. So
