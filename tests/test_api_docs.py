@@ -44,11 +44,11 @@ def test_api_reference_builds_without_warnings(tmp_path):
         assert target.resolve().is_file(), (page, link)
     api = (site / "api" / "index.html").read_text()
     for name in ("igtrack_jax.engine", "run_grid", "simulate_trial", "register_objective",
-                 "validate_params", "rmse_per_step"):
+                 "validate_params", "rmse_per_step", "rmse_confidence_band", "nees_band"):
         assert name in api, name
     app = (site / "api_app" / "index.html").read_text()
     for name in ("load_run", "RunData", "to_xarray", "result_schema", "save_figure",
-                 "rmse_confidence_band", "Status"):
+                 "rmse_figure", "Status"):
         assert name in app, name
     assert ":func:" not in api and ":class:" not in app    # roles shown as code
     assert (site / "tutorial" / "index.html").is_file()

@@ -1,5 +1,6 @@
-"""Figures: the statistics behind the bands, each figure function, and
-``igtrack plot`` on a small run.
+"""Figures: the statistics behind the bands (:mod:`igtrack_jax.metrics`, re-exported
+by :mod:`igtrack_jax.app.plots`), each figure function, and ``igtrack plot`` on a
+small run.
 
 The run directory is synthetic (a ``RunOutput`` of random, well-formed arrays
 written by the run writer), so no closed loop is compiled here; the real
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 import igtrack_jax as ig
+from igtrack_jax import metrics
 from igtrack_jax.app import cli, formats, plots
 from igtrack_jax.engine import RunOutput
 
@@ -81,16 +83,39 @@ def test_igtrack_plot_defaults_to_the_run_dir_and_checks_its_input(tmp_path, cap
         assert len(err) == 1 and err[0].startswith(f"igtrack: error: {field}: "), err
 
 
+def test_statistics_are_re_exported_by_plots():
+    """The old names of the statistics in app/plots are the metrics module's objects."""
+    for name in ("CONFIDENCE", "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "chi2_interval",
+                 "nees_band", "rmse_confidence_band"):
+        assert getattr(plots, name) is getattr(metrics, name), name
+
+
+def test_metrics_load_neither_matplotlib_nor_scipy():
+    """The statistics run without the figures' libraries (a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from igtrack_jax import metrics\n"
+            "metrics.nees_band(200), metrics.chi2_interval(3)\n"
+            "metrics.rmse_confidence_band([[1.0, 2.0], [3.0, 4.0]])\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('matplotlib', 'scipy') or m.startswith('igtrack_jax.app')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
 def test_chi2_interval_exact_for_2_dof_and_matches_scipy():
-    lo, hi = plots.chi2_interval(2, 0.95)
+    lo, hi = metrics.chi2_interval(2, 0.95)
     assert lo == pytest.approx(-2 * math.log(0.975), rel=1e-12)
     assert hi == pytest.approx(-2 * math.log(0.025), rel=1e-12)
     stats = pytest.importorskip("scipy.stats")
     for dof in (4, 64, 400, 15, 101):   # even: exact; odd: Wilson-Hilferty
         ref = stats.chi2.ppf([0.025, 0.975], dof)
-        np.testing.assert_allclose(plots.chi2_interval(dof, 0.95), ref,
+        np.testing.assert_allclose(metrics.chi2_interval(dof, 0.95), ref,
                                    rtol=1e-9 if dof % 2 == 0 else 1e-2)
-    lo, hi = plots.nees_band(200)
+    lo, hi = metrics.nees_band(200)
     np.testing.assert_allclose([lo, hi], stats.chi2.ppf([0.025, 0.975], 400) / 200, rtol=1e-9)
 
 
@@ -98,16 +123,16 @@ def test_chi2_interval_exact_for_2_dof_and_matches_scipy():
 def test_rmse_band_brackets_the_curve_and_covers(method):
     rng = np.random.default_rng(1)
     err = np.abs(rng.normal(size=(200, 5)))
-    rmse, lo, hi = plots.rmse_confidence_band(err, method=method)
+    rmse, lo, hi = metrics.rmse_confidence_band(err, method=method)
     np.testing.assert_allclose(rmse, np.sqrt((err**2).mean(axis=0)))
     assert np.all(lo < rmse) and np.all(rmse < hi) and np.all(lo > 0)
     # coverage of the true RMSE (1 for |N(0, 1)|) over 300 experiments of 100 steps
-    r, lo, hi = plots.rmse_confidence_band(np.abs(rng.normal(size=(200, 300))), method=method,
-                                           resamples=500)
+    r, lo, hi = metrics.rmse_confidence_band(np.abs(rng.normal(size=(200, 300))),
+                                             method=method, resamples=500)
     assert 0.90 < np.mean((lo <= 1) & (1 <= hi)) < 0.99
-    again = plots.rmse_confidence_band(err, method=method)
-    np.testing.assert_array_equal(again[1], plots.rmse_confidence_band(err, method=method)[1])
-    r, lo1, hi1 = plots.rmse_confidence_band(err[:1])
+    again = metrics.rmse_confidence_band(err, method=method)
+    np.testing.assert_array_equal(again[1], metrics.rmse_confidence_band(err, method=method)[1])
+    r, lo1, hi1 = metrics.rmse_confidence_band(err[:1])
     np.testing.assert_array_equal(lo1, r)
 
 

@@ -11,11 +11,15 @@ order (:func:`panel_title`); step axes have integer ticks and give the step time
 ``T``; times are in engineering units (``EngFormatter(unit="s")``: 120 µs, 1.5 ms);
 one colour per objective (:data:`OBJECTIVE_COLORS`).
 
-Confidence bands: the RMSE band (:func:`rmse_confidence_band`) is a percentile
-bootstrap over the trials (2000 resamples of whole trials, a fixed seed); a
-normal approximation of the mean squared error is available as an option. The
-NEES band is the exact chi-square interval of an N-trial average of a 2-dof NEES
-(:func:`chi2_interval`).
+Confidence bands are computed by :mod:`igtrack_jax.metrics` (NumPy only, no
+matplotlib): the RMSE band (:func:`igtrack_jax.metrics.rmse_confidence_band`) is a
+percentile bootstrap over the trials (2000 resamples of whole trials, a fixed
+seed); the NEES band is the exact chi-square interval of an N-trial average of a
+2-dof NEES (:func:`igtrack_jax.metrics.chi2_interval`,
+:func:`igtrack_jax.metrics.nees_band`). Their old names here (``CONFIDENCE``,
+``rmse_confidence_band``, ``chi2_interval``, ``nees_band``,
+``BOOTSTRAP_RESAMPLES``, ``BOOTSTRAP_SEED``) are re-exports of
+:mod:`igtrack_jax.metrics`, kept for one release.
 
 Figures:
 
@@ -34,17 +38,27 @@ Figures:
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 from pathlib import Path
-from statistics import NormalDist
 from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse, Patch
 from matplotlib.ticker import EngFormatter, FuncFormatter, MaxNLocator
+
+# The statistics live in the core's metrics module; these names are re-exported
+# from it for one release (new code imports them from igtrack_jax.metrics).
+from igtrack_jax.metrics import (  # noqa: F401  (re-exports)
+    BOOTSTRAP_RESAMPLES,
+    BOOTSTRAP_SEED,
+    CONFIDENCE,
+    chi2_interval,
+    ellipse_axes,
+    nees_band,
+    rmse_confidence_band,
+)
 
 #: Resolution of a figure on screen [dots per inch] (also the default of ``savefig``).
 DPI = 90
@@ -61,9 +75,6 @@ OBJECTIVE_LABELS = {"ig": "IG (sum det FIM)", "kf": "KF (sum tr P)"}
 #: Colours of the true target and the estimate.
 TRUTH_COLOR = "k"
 ESTIMATE_COLOR = "tab:red"
-
-#: Default level of the confidence bands.
-CONFIDENCE = 0.95
 
 _LETTERS = "abcdefghijklmnopqrstuvwxyz"
 
@@ -187,144 +198,6 @@ def _viridis(t: float):
     return colormaps["viridis"](t)
 
 
-def _z(confidence: float) -> float:
-    return NormalDist().inv_cdf(0.5 + confidence / 2)
-
-
-# --------------------------------------------------------------------------- statistics
-
-
-#: Bootstrap resamples of :func:`rmse_confidence_band` and their seed (fixed, so a
-#: figure is the same every time it is drawn from the same data).
-BOOTSTRAP_RESAMPLES = 2000
-BOOTSTRAP_SEED = 0
-
-
-def rmse_confidence_band(error: np.ndarray, confidence: float = CONFIDENCE, *,
-                         method: str = "bootstrap", resamples: int = BOOTSTRAP_RESAMPLES,
-                         seed: int = BOOTSTRAP_SEED):
-    """RMSE per step and its confidence band.
-
-    ``method="bootstrap"`` (the default, used by every figure): the percentile
-    bootstrap over trials. Each of ``resamples`` resamples draws N trials with
-    replacement (whole trials, so one resample is one multinomial count vector
-    applied to every step) and computes the RMSE of each step; the band is the
-    ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` quantiles of those
-    RMSEs. It stays positive and follows the skew of heavy-tailed errors.
-
-    ``method="normal"``: the normal approximation of the mean squared error,
-    ``MSE +- z std(e^2) / sqrt(N)`` (the lower end clipped at 0), mapped through
-    the square root.
-
-    With one trial the band is the curve itself.
-
-    Args:
-      error: tracking errors, shape (N, K) [m].
-      confidence: the level of the band.
-      method: ``"bootstrap"`` or ``"normal"``.
-      resamples: bootstrap resamples.
-      seed: seed of the bootstrap's generator.
-
-    Returns:
-      ``(rmse, low, high)``, each (K,) [m].
-
-    Raises:
-      ValueError: for an unknown ``method``.
-    """
-    sq = np.asarray(error, dtype=float) ** 2
-    mse = sq.mean(axis=0)
-    n = sq.shape[0]
-    rmse = np.sqrt(mse)
-    if n < 2:
-        return rmse, rmse.copy(), rmse.copy()
-    if method == "normal":
-        half = _z(confidence) * sq.std(axis=0, ddof=1) / math.sqrt(n)
-        return rmse, np.sqrt(np.maximum(mse - half, 0.0)), np.sqrt(mse + half)
-    if method != "bootstrap":
-        raise ValueError(f"method must be 'bootstrap' or 'normal', got {method!r}")
-    rng = np.random.default_rng(seed)
-    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=int(resamples))  # (B, N)
-    boot = np.sqrt(counts @ sq / n)                                          # (B, K)
-    low, high = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2], axis=0)
-    return rmse, low, high
-
-
-def _chi2_cdf_even(x: float, dof: int) -> float:
-    """CDF of the chi-square distribution with an even number of degrees of
-    freedom: ``1 - exp(-x/2) sum_{j < dof/2} (x/2)^j / j!`` (in log space)."""
-    if x <= 0:
-        return 0.0
-    y = x / 2.0
-    logs = [j * math.log(y) - y - math.lgamma(j + 1) for j in range(dof // 2)]
-    top = max(logs)
-    upper = math.exp(top) * sum(math.exp(v - top) for v in logs)
-    return 1.0 - min(upper, 1.0)
-
-
-@functools.lru_cache(maxsize=None)  # pure; a study asks for the same band per cell
-def chi2_interval(dof: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """The central ``confidence`` interval of a chi-square variable.
-
-    Exact for an even ``dof`` (the closed-form CDF, inverted by bisection); the
-    Wilson-Hilferty approximation for an odd one.
-
-    Args:
-      dof: degrees of freedom (>= 1).
-      confidence: the level of the interval.
-
-    Returns:
-      ``(low, high)``.
-    """
-    lo_p, hi_p = (1 - confidence) / 2, (1 + confidence) / 2
-    if dof % 2:
-        def wh(p):
-            z = NormalDist().inv_cdf(p)
-            return dof * (1 - 2 / (9 * dof) + z * math.sqrt(2 / (9 * dof))) ** 3
-        return max(wh(lo_p), 0.0), wh(hi_p)
-
-    def quantile(p):
-        a, b = 0.0, max(10.0, 4.0 * dof)
-        while _chi2_cdf_even(b, dof) < p:
-            b *= 2
-        for _ in range(200):
-            m = 0.5 * (a + b)
-            if _chi2_cdf_even(m, dof) < p:
-                a = m
-            else:
-                b = m
-        return 0.5 * (a + b)
-
-    return quantile(lo_p), quantile(hi_p)
-
-
-def nees_band(trials: int, dof: int = 2, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """The band of an average over ``trials`` independent NEES values of ``dof``
-    degrees of freedom: ``chi2_interval(trials * dof) / trials``.
-
-    Args:
-      trials: number of trials averaged.
-      dof: degrees of freedom of one NEES (2 for a position NEES).
-      confidence: the level of the band.
-
-    Returns:
-      ``(low, high)``.
-    """
-    lo, hi = chi2_interval(trials * dof, confidence)
-    return lo / trials, hi / trials
-
-
-def _ellipse_axes(cov2: np.ndarray, confidence: float):
-    """Full widths, heights and angles [deg] of the ``confidence`` ellipses of
-    2x2 covariances (..., 2, 2)."""
-    scale = math.sqrt(-2.0 * math.log(1.0 - confidence))  # chi-square, 2 dof
-    w, v = np.linalg.eigh(np.asarray(cov2))
-    w = np.maximum(w, 0.0)
-    widths = 2 * scale * np.sqrt(w[..., 1])
-    heights = 2 * scale * np.sqrt(w[..., 0])
-    angles = np.degrees(np.arctan2(v[..., 1, 1], v[..., 0, 1]))
-    return widths, heights, angles
-
-
 # --------------------------------------------------------------------------- figures
 
 
@@ -380,7 +253,7 @@ def trajectory_figure(
     magnify = ellipse_magnify
     if ellipses_every and magnify is None:
         covs = [np.asarray(p["estimate_cov"])[::ellipses_every, :2, :2] for p in paths.values()]
-        w, _, _ = _ellipse_axes(np.concatenate(covs), confidence)
+        w, _, _ = ellipse_axes(np.concatenate(covs), confidence)
         median = float(np.median(w)) if w.size else 0.0
         magnify = 1.0
         while median > 0 and median * magnify < 0.01 * span:
@@ -398,7 +271,7 @@ def trajectory_figure(
         if ellipses_every:
             cov = np.asarray(p["estimate_cov"])[:, :2, :2]
             idx = np.arange(0, cov.shape[0], ellipses_every)
-            ws, hs, angs = _ellipse_axes(cov[idx], confidence)
+            ws, hs, angs = ellipse_axes(cov[idx], confidence)
             for j, (wj, hj, aj) in enumerate(zip(ws, hs, angs)):
                 ax.add_patch(Ellipse(est[idx[j]], wj * magnify, hj * magnify, angle=aj,
                                      fill=False, ec=ESTIMATE_COLOR, lw=0.7, alpha=0.8,
@@ -436,7 +309,8 @@ def rmse_figure(
         groups; two columns when more than one).
       dt: the step time ``T`` [s].
       titles: optional panel title per group.
-      confidence: the level of the band (:func:`rmse_confidence_band`, bootstrap).
+      confidence: the level of the band
+        (:func:`igtrack_jax.metrics.rmse_confidence_band`, bootstrap).
 
     Returns:
       A ``Figure``; the RMSE axis is logarithmic (the first steps carry the
@@ -694,7 +568,7 @@ def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
 
     For a consistent filter the average of N independent 2-dof NEES values
     lies, at each step, in ``chi2_interval(2 N) / N`` with probability
-    ``confidence`` (:func:`nees_band`); its expectation is 2.
+    ``confidence`` (:func:`igtrack_jax.metrics.nees_band`); its expectation is 2.
 
     Args:
       nees: position NEES per trial and step, shape (N, K)

@@ -38,7 +38,6 @@ import numpy as np
 
 from igtrack_jax import grid as grid_mod
 from igtrack_jax import scenarios
-from igtrack_jax.app import plots
 from igtrack_jax.app.checkpoint import UnitStore
 from igtrack_jax.app.common import _out_dir, _progress, _version, machine_info, paper_table2
 from igtrack_jax.app.compare import compare_cell
@@ -226,6 +225,8 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     result["wall_time_s"] = time.perf_counter() - t_start
     contents: dict[Path, Any] = {out / "sensitivity.json": json_dumps(result),
                                  out / "sensitivity.md": _markdown(result)}
+    from igtrack_jax.app import plots  # matplotlib, only for the figures
+
     labels = {s.field: s for s in SETTINGS}
     for g in groups:
         if curves[g]:

@@ -42,7 +42,6 @@ import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
-from igtrack_jax.app import plots
 from igtrack_jax.app.inputs import (
     ConfigError,
     check_group,
@@ -226,6 +225,8 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
         "groups": results,
         "files": files,
     }
+
+    from igtrack_jax.app import plots  # matplotlib, only for the figures
 
     dt = float(scenarios.group_params(gs[0]).dt)
     contents = {}  # every final file serialised first, renamed into place as one set

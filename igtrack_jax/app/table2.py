@@ -41,7 +41,6 @@ import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
-from igtrack_jax.app import plots
 from igtrack_jax.app.compare import MATCH_SE, compare_cell, count_matched
 from igtrack_jax.app.inputs import (
     check_horizon,
@@ -226,7 +225,7 @@ def _nees(traj) -> dict[str, Any]:
     """Position NEES ``e^T P_pos^-1 e`` over all trials and steps: mean, median, and the
     95% band of an N-trial average of a consistent 2-dof NEES (chi-square 2N / N)."""
     nees = np.asarray(metrics.position_nees(traj.estimate, traj.estimate_cov, traj.truth))
-    lo, hi = plots.nees_band(int(nees.shape[0]), dof=2)
+    lo, hi = metrics.nees_band(int(nees.shape[0]), dof=2)
     per_step = nees.mean(axis=0)
     return {"mean": float(nees.mean()), "median": float(np.median(nees)),
             "band95_of_trial_average": [lo, hi],
@@ -283,6 +282,8 @@ FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
 
 def _table2_figures(out: Path, trajs, cells, dt: float,
                     objectives: Sequence[str] = TABLE2_OBJECTIVES) -> dict[Path, bytes]:
+    from igtrack_jax.app import plots  # matplotlib, only for the figures
+
     contents = {}
     for name, g in (("rectilinear", "I"), ("circular", "III")):
         fig = plots.trajectory_figure(
