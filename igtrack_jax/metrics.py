@@ -54,7 +54,7 @@ def per_trial_error(error: np.ndarray) -> np.ndarray:
 
 
 def mean_confidence_interval(samples: np.ndarray,
-                             level: float = 0.95) -> tuple[float, float, float]:
+                             level: float = CONFIDENCE) -> tuple[float, float, float]:
     """Mean and a normal-approximation two-sided ``level`` interval over the last axis.
 
     Returns ``(mean, low, high)``; with N = 200 trials the normal quantile is a

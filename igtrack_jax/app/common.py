@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from igtrack_jax import engine, metrics
+from igtrack_jax.metrics import CONFIDENCE  # noqa: F401  (the level of the studies' intervals)
 from igtrack_jax.app.inputs import (
     ConfigError,
     check_int,
@@ -33,9 +34,6 @@ LATENCY_CALLS = 50
 
 #: Untimed single-planner calls before timing (the first one compiles).
 LATENCY_WARMUP = 3
-
-#: Level of the confidence intervals of the average tracking error.
-CONFIDENCE = 0.95
 
 #: Trial whose trajectories are drawn, and whose belief times the single decision.
 FIGURE_TRIAL = 0

@@ -22,6 +22,7 @@ from typing import Any, Sequence
 from igtrack_jax.app.common import _out_dir, _version, machine_info
 from igtrack_jax.app.formats import json_dumps, write_files
 from igtrack_jax.app.table2 import table2
+from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import ValidationError
 
 
@@ -119,7 +120,8 @@ def _targets(rows, objectives, filters) -> dict[str, Any]:
         "objective": {"rule": "mean error <= min(ig, kf) mean error in every group, and "
                               "batched decision time <= ig's", "per_objective": obj_target,
                       "met_by": [k for k, v in obj_target.items() if v["met"]]},
-        "filter": {"rule": "mean position NEES of the ig closed loop inside the 95% band of "
+        "filter": {"rule": "mean position NEES of the ig closed loop inside the "
+                           f"{100 * CONFIDENCE:g}% band of "
                            "an N-trial average, in every group",
                    "per_filter": {f: {"groups": v, "met": all(v.values())}
                                   for f, v in filt_target.items()},
@@ -136,7 +138,8 @@ def _markdown(r: dict[str, Any]) -> str:
         f"H = {s['horizon']}; filters {', '.join(s['filters'])}; igtrack_jax {r['version']}",
         f"- wall time {r['wall_time_s']:.0f} s on {r['machine']['cpu_count']} CPUs",
         "",
-        "| filter | group | objective | error [m] (95% CI) | final RMSE [m] | NEES mean "
+        f"| filter | group | objective | error [m] ({100 * CONFIDENCE:g}% CI) "
+        "| final RMSE [m] | NEES mean "
         "| NEES median | mean in band | decision time [ms], batched | single [ms] |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]

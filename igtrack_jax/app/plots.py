@@ -501,7 +501,8 @@ def sweep_figure(
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc=legend_loc)
 
-    trend_panel(ax_e, avg_error, low, high, "o", "tab:blue", "mean over trials, 95% CI",
+    trend_panel(ax_e, avg_error, low, high, "o", "tab:blue",
+                f"mean over trials, {100 * CONFIDENCE:g}% CI",
                 lambda v: f"{v:.3g} m", False)
     ax_e.set_ylabel("average tracking error [m]")
     panel_title(ax_e, 1, "average tracking error")
@@ -606,10 +607,12 @@ def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
 
 #: The figures of one run, as written by ``igtrack plot`` (name -> description).
 RUN_FIGURES = {
-    "rmse": "RMSE per step with its 95% confidence band",
-    "trajectory_trial{trial}": "one trial's trajectory with 95% covariance ellipses",
+    "rmse": f"RMSE per step with its {100 * CONFIDENCE:g}% confidence band",
+    "trajectory_trial{trial}": f"one trial's trajectory with {100 * CONFIDENCE:g}% "
+                               "covariance ellipses",
     "actions": "actions over time: one trial, the mean and the 5-95% band of the trials",
-    "nees": "position NEES averaged over the trials, with its chi-square 95% band",
+    "nees": f"position NEES averaged over the trials, with its chi-square "
+            f"{100 * CONFIDENCE:g}% band",
 }
 
 
@@ -716,5 +719,5 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
     for ax in axes[n:]:
         ax.set_visible(False)
     fig.suptitle(f"Group {group}: sensitivity to the settings the paper leaves open "
-                 "(95% CI bands; dashed: the paper's mean)", fontsize=9)
+                 f"({100 * CONFIDENCE:g}% CI bands; dashed: the paper's mean)", fontsize=9)
     return fig

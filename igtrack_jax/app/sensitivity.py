@@ -42,6 +42,7 @@ from igtrack_jax.app.checkpoint import UnitStore
 from igtrack_jax.app.common import _out_dir, _progress, _version, machine_info, paper_table2
 from igtrack_jax.app.compare import compare_cell
 from igtrack_jax.app.formats import json_dumps, write_files
+from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, check_int, check_seed
 
 OBJECTIVES = ("ig", "kf")
@@ -246,6 +247,7 @@ def _g(x: float) -> str:
 
 def _markdown(r: dict[str, Any]) -> str:
     s = r["settings"]
+    pct = f"{100 * CONFIDENCE:g}"
     lines = [
         "# Sensitivity of Table 2 to the settings the paper leaves open",
         "",
@@ -277,8 +279,8 @@ def _markdown(r: dict[str, Any]) -> str:
             lines.append(f"| {k + 1} | " + " | ".join(cells) + " |")
         lines += [""]
         for name, cur in r["curves"][g].items():
-            lines += [f"{name}:", "", "| value | IG error [m] (95% CI) | IG NEES "
-                      "| KF error [m] (95% CI) | KF NEES |", "|---|---|---|---|---|"]
+            lines += [f"{name}:", "", f"| value | IG error [m] ({pct}% CI) | IG NEES "
+                      f"| KF error [m] ({pct}% CI) | KF NEES |", "|---|---|---|---|---|"]
             ig_c, kf_c = cur["ig"], cur["kf"]
             for j, v in enumerate(ig_c["values"]):
                 lines.append(

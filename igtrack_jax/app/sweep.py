@@ -53,11 +53,11 @@ from igtrack_jax.app.checkpoint import Unit, UnitStore
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
+from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import Config
 
 from igtrack_jax.app.common import (
     _check_common,
-    CONFIDENCE,
     _ci,
     _dtype_name,
     _header,

@@ -49,11 +49,11 @@ from igtrack_jax.app.checkpoint import Unit, UnitStore
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
+from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import Config, PlannerConfig, ValidationError as ConfigError, validate_config
 
 from igtrack_jax.app.common import (
     _check_common,
-    CONFIDENCE,
     FIGURE_TRIAL,
     LATENCY_CALLS,
     LATENCY_WARMUP,
@@ -359,7 +359,7 @@ def _table2_markdown(result: dict[str, Any]) -> str:
             )
     nb = next(iter(next(iter(result["cells"].values())).values()))["position_nees"]
     lines += ["", "Position NEES `e^T P_pos^-1 e` over all trials and steps (2 for a "
-              "consistent filter; the 95% band of an N-trial average is "
+              f"consistent filter; the {100 * CONFIDENCE:g}% band of an N-trial average is "
               f"[{nb['band95_of_trial_average'][0]:.3g}, {nb['band95_of_trial_average'][1]:.3g}]"
               f"; the median of a single consistent 2-dof NEES is 2 ln 2 = 1.39)."]
     pc = result["paper_comparison"]
