@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from igtrack_jax.app import reference as ref
-from igtrack_jax.objectives import ig_objective, kf_objective
+from igtrack_jax.objectives import get_objective, ig_objective, kf_objective
 from igtrack_jax.scenarios import group_params, stack
 
 H_MAX = 6
@@ -163,7 +163,7 @@ def test_solve_beats_random_search(objective):
     and its value is the reference objective of its actions (exact)."""
     probs = ref.sample_problems(11, 4, horizon=3)
     rng = np.random.default_rng(5)
-    sign = -1.0 if ref.MAXIMIZE[objective] else 1.0
+    sign = -1.0 if get_objective(objective).maximize else 1.0
     for pr in probs:
         p = group_params(pr["group"])
         res = ref.solve(pr["mean"], pr["cov"], pr["uav"], objective, 3, p, n_random=2)

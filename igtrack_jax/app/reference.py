@@ -35,15 +35,14 @@ from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from igtrack_jax.objectives import get_objective
+
 #: Constant bank fractions of the fixed starts (zero acceleration): straight,
 #: hard left, hard right, half left, half right.
 BANK_STARTS = (0.0, 1.0, -1.0, 0.5, -0.5)
 
 #: Central finite-difference step on the normalised actions (dimensionless).
 FD_STEP = 1e-6
-
-#: Objective senses: True = maximised (docs/theory.md).
-MAXIMIZE = {"ig": True, "kf": False}
 
 #: Geometries drawn by :func:`sample_problems`: ground distance UAV-target [m].
 GEOMETRIES = {"near": (30.0, 300.0), "far": (1000.0, 3000.0), "overhead": (0.0, 10.0)}
@@ -309,7 +308,7 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
     if horizon < 1:
         raise ValueError(f"horizon: must be >= 1, got {horizon}")
     fn = _value_fn(objective)
-    sign = -1.0 if MAXIMIZE[objective] else 1.0
+    sign = -1.0 if get_objective(objective).maximize else 1.0  # the registry's sense
     p = numpy_params(params)
     mean = np.asarray(mean, dtype=float)
     cov = np.asarray(cov, dtype=float)
@@ -497,4 +496,3 @@ def ig4_value(actions, mean, cov, uav, p: dict) -> np.ndarray:
 
 
 VALUE_FNS.update({"ig-logdet": ig_logdet_value, "pcrlb": pcrlb_value, "ig-4x4": ig4_value})
-MAXIMIZE.update({"ig-logdet": True, "pcrlb": False, "ig-4x4": True})
