@@ -18,13 +18,24 @@ Main entry points:
 * :func:`plan` -- one decision; :func:`solve_problems` -- many, batched.
 * :func:`group_params`, :func:`group_scenario` -- the paper's four groups.
 * the metrics (:func:`avg_tracking_error`, :func:`rmse_per_step`, ...).
-* the registries: :func:`register_objective` / :func:`get_objective` and
-  :func:`register_filter` / :func:`get_filter`.
+* the registries: :func:`register_objective` / :func:`get_objective`,
+  :func:`register_filter` / :func:`get_filter` and :func:`register_motion` /
+  :func:`get_motion` (target motions; :func:`with_motion` selects one).
+* :func:`simulate_trial` -- the one closed loop, with a policy argument
+  (:func:`planner_policy` by default, :func:`fixed_actions`, or your own).
 """
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from igtrack_jax.engine import RunOutput, run, run_grid
+from igtrack_jax.engine import (
+    PlanProblem,
+    PlanSolution,
+    RunOutput,
+    clear_cache,
+    run,
+    run_grid,
+    solve_problems,
+)
 from igtrack_jax.grid import (
     GRID_FIELDS,
     ChunkedRun,
@@ -44,6 +55,7 @@ from igtrack_jax.metrics import (
     position_nees,
     rmse_per_step,
 )
+from igtrack_jax.motions import MOTIONS, Motion, get_motion, motion_index, register_motion
 from igtrack_jax.objectives import OBJECTIVES, Objective, get_objective, register_objective
 from igtrack_jax.params import (
     Config,
@@ -52,11 +64,9 @@ from igtrack_jax.params import (
     Scenario,
     ValidationError,
     as_params,
-    validate_config,
     validate_params,
-    validate_scenario,
 )
-from igtrack_jax.planner import PlanProblem, PlanResult, PlanSolution, plan, solve_problems
+from igtrack_jax.planner import PlanResult, plan
 from igtrack_jax.scenarios import (
     GROUPS,
     SCENARIO_KNOBS,
@@ -65,8 +75,18 @@ from igtrack_jax.scenarios import (
     group_scenario,
     motion_scenario,
     stack,
+    with_motion,
 )
-from igtrack_jax.simulate import Trajectory, trial_keys
+from igtrack_jax.simulate import (
+    Decision,
+    PolicyInput,
+    fixed_actions,
+    planner_policy,
+    simulate_trial,
+    trial_keys,
+)
+from igtrack_jax.trajectory import STEP_FIELDS, StepField, Trajectory
+from igtrack_jax.validation import validate_config, validate_scenario
 
 try:
     __version__ = _version("igtrack_jax")
@@ -75,7 +95,10 @@ except PackageNotFoundError:  # running from a source tree
 
 __all__ = [
     # running
-    "run", "run_grid", "RunOutput", "Trajectory", "trial_keys",
+    "run", "run_grid", "RunOutput", "Trajectory", "trial_keys", "clear_cache",
+    # the closed loop and its record
+    "simulate_trial", "PolicyInput", "Decision", "planner_policy", "fixed_actions",
+    "STEP_FIELDS", "StepField",
     # grid sweeps, chunked and sharded runs
     "make_grid", "run_sweep", "sweep_grid", "Grid", "SweepResult", "GRID_FIELDS",
     "run_chunked", "ChunkedRun", "SCENARIO_KNOBS", "apply_knobs",
@@ -87,12 +110,13 @@ __all__ = [
     "Config", "PlannerConfig", "Params", "Scenario", "as_params", "ValidationError",
     "validate_config", "validate_params", "validate_scenario",
     # presets
-    "GROUPS", "group_params", "group_scenario", "motion_scenario", "stack",
+    "GROUPS", "group_params", "group_scenario", "motion_scenario", "with_motion", "stack",
     # metrics
     "avg_tracking_error", "rmse_per_step", "per_trial_error", "mean_confidence_interval",
     "position_nees",
     # registries
     "OBJECTIVES", "Objective", "register_objective", "get_objective",
     "FILTERS", "Filter", "register_filter", "get_filter",
+    "MOTIONS", "Motion", "register_motion", "get_motion", "motion_index",
     "__version__",
 ]

@@ -1,4 +1,7 @@
-"""UAV kinematics (eq. 1) and target motion (eqs. 2-3; ``docs/theory.md``)."""
+"""UAV kinematics (eq. 1) and the paper's target motions (eqs. 2-3; ``docs/theory.md``).
+
+The motions are registered, and selected per scenario, in :mod:`igtrack_jax.motions`.
+"""
 
 from __future__ import annotations
 
@@ -98,16 +101,3 @@ def circular_step(x: Array, scenario: Scenario, params: Params) -> Array:
     Rot = jnp.array([[c, -s], [s, c]])
     offset = Rot @ (x[:2] - scenario.center)
     return jnp.concatenate([scenario.center + offset, Rot @ x[2:]])
-
-
-def truth_step(key: Array, x: Array, scenario: Scenario, params: Params) -> Array:
-    """Advance the true target one step: circular or noisy rectilinear (docs/theory.md).
-
-    ``scenario.circular`` is a traced 0/1 flag, so groups of both motions can be
-    batched in one compiled call.
-    """
-    return jnp.where(
-        scenario.circular > 0.5,
-        circular_step(x, scenario, params),
-        rectilinear_step(key, x, params),
-    )

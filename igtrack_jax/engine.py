@@ -27,29 +27,65 @@ tracing and lowering the planner take most of a compilation on the CPU.
 from __future__ import annotations
 
 import hashlib
+import os
+import platform
+import statistics
 import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
+import jaxlib
 import numpy as np
+from jax import export
 
 from igtrack_jax.finite import check_finite
+from igtrack_jax import motions
+from igtrack_jax.kalman import FILTERS
+from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import (
     Config,
     Params,
+    PlannerConfig,
     Scenario,
     ValidationError,
+    check_covariance_matrix,
     check_horizon,
     check_seed,
-    validate_config,
+    check_target_state,
+    check_uav_state,
     validate_params,
-    validate_scenario,
 )
+from igtrack_jax.planner import decide_jit, decide_many_jit
+from igtrack_jax.validation import validate_config, validate_scenario
 from igtrack_jax.simulate import Trajectory, simulate_batch_jit, simulate_grid_jit, trial_keys
 
-_COMPILED: dict = {}
+#: Most executables kept by the in-process cache of :func:`compiled` (least recently
+#: used first out); a grid sweep needs one per (objective, filter) pair.
+CACHE_SIZE = 64
+
+_COMPILED: OrderedDict = OrderedDict()
+
+
+def clear_cache() -> None:
+    """Forget every executable compiled in this process (:func:`compiled`'s cache);
+    the next run compiles again (or loads from the program store, if one is set)."""
+    _COMPILED.clear()
+
+
+def cache_size() -> int:
+    """How many executables the in-process cache holds now."""
+    return len(_COMPILED)
+
+
+def _remember(key, value) -> None:
+    _COMPILED[key] = value
+    _COMPILED.move_to_end(key)
+    while len(_COMPILED) > CACHE_SIZE:
+        _COMPILED.popitem(last=False)
 
 
 class RunOutput(NamedTuple):
@@ -75,7 +111,7 @@ class RunOutput(NamedTuple):
 
 def _signature(fn, args, config):
     leaves = jax.tree.leaves(args)
-    return (getattr(fn, "__name__", repr(fn)), id(fn), config,
+    return (getattr(fn, "__name__", repr(fn)), id(fn), config, motions.version(),
             tuple((x.shape, str(x.dtype)) for x in leaves), jax.tree.structure(args))
 
 
@@ -116,14 +152,13 @@ def _source_hash() -> str:
 
 def _runs_user_code(fn, config) -> bool:
     """Whether the program may run code from outside this package: a function, or a
-    registered objective or filter, defined elsewhere."""
-    from igtrack_jax.kalman import FILTERS
-    from igtrack_jax.objectives import OBJECTIVES
-
+    registered objective, filter or target motion (every registered motion is in
+    every closed-loop program), defined elsewhere."""
     def outside(f) -> bool:
+        f = getattr(f, "__wrapped__", f)
         return not str(getattr(f, "__module__", "") or "").startswith("igtrack_jax")
 
-    if outside(fn):
+    if outside(fn) or any(outside(m.step) for m in motions.MOTIONS.values()):
         return True
     cfg = config if isinstance(config, Config) else getattr(config, "config", None)
     if not isinstance(cfg, Config):
@@ -139,8 +174,6 @@ def stable_key(fn, args, config=None) -> str | None:
     """A key for ``fn`` compiled for ``args`` (and ``config``) that is the same in every
     process that would compile the same program; ``None`` when the program runs user
     code (:func:`_runs_user_code`) or spans several processes."""
-    import jaxlib
-
     if jax.process_count() > 1 or _runs_user_code(fn, config):
         return None
     leaves = jax.tree.leaves(args)
@@ -149,7 +182,7 @@ def stable_key(fn, args, config=None) -> str | None:
     dev = jax.devices()
     parts = (
         f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}",
-        repr(config),
+        repr(config), tuple(m.name for m in motions.in_order()),
         tuple((tuple(np.shape(x)), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
                else str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves),
         str(jax.tree.structure(args)),
@@ -175,6 +208,7 @@ def compiled(fn, args, config: Config | None = None):
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
+        _COMPILED.move_to_end(key)
         exe, dt = _COMPILED[key]
         return exe, dt, False
     t0 = time.perf_counter()
@@ -186,7 +220,7 @@ def compiled(fn, args, config: Config | None = None):
         lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
         exe = lowered.compile()
     dt = time.perf_counter() - t0
-    _COMPILED[key] = (exe, dt)
+    _remember(key, (exe, dt))
     return exe, dt, now
 
 
@@ -209,9 +243,6 @@ def compile_concurrently(jobs) -> float:
       compiled now (``compiled_now``); 0 if every one was already cached in this
       process or came from the program store.
     """
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
     todo, seen = [], set()
     for fn, args, config in jobs:
         args = _as_arrays(args)
@@ -222,8 +253,20 @@ def compile_concurrently(jobs) -> float:
     if not todo:
         return 0.0
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(min(len(todo), os.cpu_count() or 1)) as pool:
-        results = list(pool.map(lambda job: compiled(*job), todo))
+    pool = ThreadPoolExecutor(min(len(todo), os.cpu_count() or 1))
+    futures = [pool.submit(compiled, *job) for job in todo]
+    try:
+        results = [f.result() for f in futures]
+    except Exception:  # a failed compilation: the others end first, then it is raised
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    except BaseException:
+        # An interrupt returns at once: the programs not started are dropped; those in
+        # progress cannot be stopped and finish in their threads (the command line ends
+        # the process without tearing down the XLA client they use: docs/reliability.md).
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     wall = time.perf_counter() - t0
     return wall if any(now for _, _, now in results) else 0.0
 
@@ -231,8 +274,6 @@ def compile_concurrently(jobs) -> float:
 def _compile_exported(fn, args, config, skey: str):
     """Compile through ``jax.export`` with the store: ``(executable, exported_now)``,
     or ``(None, True)`` if the program cannot be exported (then it is compiled as usual)."""
-    from jax import export
-
     exported = _STORE.load(skey)
     now = exported is None
     try:
@@ -268,11 +309,6 @@ def time_calls(call, calls: int, warmup: int) -> tuple[float, list[float]]:
 
 def machine_info() -> dict:
     """Where numbers were measured: platform, CPUs, library versions, JAX devices, dtype."""
-    import os
-    import platform
-
-    import jaxlib
-
     dev = jax.devices()[0]
     return {
         "platform": platform.platform(),
@@ -404,8 +440,6 @@ def time_compiled(fn, args, repeats: int, config: Config | None = None):
     Returns:
       ``(compile_s, median_call_s, out)``.
     """
-    import statistics
-
     args = _as_arrays(args)
     exe, compile_s, _ = compiled(fn, args, config)
     last = []
@@ -438,10 +472,6 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
       ``{"calls", "distinct_beliefs", "median_s", "p90_s", "mean_s", "min_s",
       "max_s", "first_call_s"}`` [s].
     """
-    import statistics
-
-    from igtrack_jax.planner import decide_jit
-
     validate_config(config)
     beliefs = [tuple(jnp.asarray(x) for x in b) for b in beliefs]
     warm = jnp.zeros((config.max_horizon, 2), beliefs[0][0].dtype)
@@ -464,3 +494,111 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
         "mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
         "first_call_s": first,
     }
+
+
+# --------------------------------------------------------------------------- batched service
+
+
+class PlanProblem(NamedTuple):
+    """One planning problem for :func:`solve_problems` (``igtrack plan``).
+
+    Attributes:
+      objective: objective name.
+      horizon: planning horizon ``H`` [steps].
+      uav_state: ``(x, y, v, theta)`` [m, m, m/s, rad], (4,).
+      target_mean: ``(x, y, vx, vy)`` [m, m/s], (4,).
+      target_cov: (4, 4) symmetric positive definite.
+      params: the model parameters.
+      warm_start: ``(H, 2)`` actions ``(a, phi)`` to start from, or ``None`` (zeros).
+    """
+
+    objective: str
+    horizon: int
+    uav_state: Any
+    target_mean: Any
+    target_cov: Any
+    params: Params
+    warm_start: Any = None
+
+
+class PlanSolution(NamedTuple):
+    """What :func:`solve_problems` returns.
+
+    Attributes:
+      actions: per problem, an ``(H, 2)`` NumPy array of actions ``(a, phi)``.
+      values: per problem, the objective value ``J`` of its actions.
+      time_s: summed wall time of the solves [s], compilation excluded.
+      compile_time_s: wall time spent compiling in this call [s] (the groups' programs
+        compile at the same time; 0 when every one was cached in this process or
+        loaded from the program store).
+    """
+
+    actions: list
+    values: list
+    time_s: float
+    compile_time_s: float
+
+
+def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> PlanSolution:
+    """Solve many problems: one compiled, batched call per (objective, horizon).
+
+    Problems are grouped by objective and horizon, stacked (parameters
+    included, so each problem keeps its own) and solved by
+    :func:`~igtrack_jax.planner.decide_many_jit` compiled once per group (cached in-process by
+    :func:`compiled`). Results come back in input order.
+
+    Args:
+      problems: a sequence of :class:`PlanProblem`.
+      planner: the planner settings shared by all problems.
+
+    Raises:
+      ValidationError: naming ``problems[i].<field>``.
+    """
+    problems = list(problems)
+    if not problems:
+        raise ValidationError("problems", "must not be empty")
+    batches: dict[tuple[str, int], list[int]] = {}
+    for i, p in enumerate(problems):
+        try:
+            validate_config(Config(objective=p.objective, max_horizon=check_horizon(p.horizon)))
+            validate_params(p.params)
+            check_uav_state(p.uav_state)
+            check_target_state(p.target_mean)
+            check_covariance_matrix(p.target_cov, "target_cov")
+            if p.warm_start is not None and np.shape(p.warm_start) != (p.horizon, 2):
+                raise ValidationError("warm_start", f"must have shape ({p.horizon}, 2), "
+                                                    f"got {np.shape(p.warm_start)}")
+        except ValidationError as err:
+            raise err.within(f"problems[{i}]") from None
+        batches.setdefault((p.objective, int(p.horizon)), []).append(i)
+    actions: list = [None] * len(problems)
+    values: list = [None] * len(problems)
+    solve_s = 0.0
+    f64 = np.float64
+    jobs = []
+    for (objective, H), idx in batches.items():
+        # stacked on the host with NumPy: no small eager JAX programs to trace and compile
+        batch = [problems[i] for i in idx]
+        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start)
+                         for p in batch])
+        args = (
+            np.stack([np.asarray(p.target_mean) for p in batch]).astype(f64),
+            np.stack([np.asarray(p.target_cov) for p in batch]).astype(f64),
+            np.stack([np.asarray(p.uav_state) for p in batch]).astype(f64),
+            warm.astype(f64),
+            np.asarray(H),
+            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
+                         *[p.params for p in batch]),
+        )
+        jobs.append((idx, H, (decide_many_jit, args,
+                           Config(objective=objective, max_horizon=H, planner=planner))))
+    # every group's planner compiled (or loaded) at once, then the groups solved in turn
+    compile_s = compile_concurrently([job for _, _, job in jobs])
+    for idx, H, job in jobs:
+        out, timing = call_compiled(*job)
+        solve_s += timing.run_time_s
+        acts, vals = np.asarray(out.actions), np.asarray(out.value)
+        for j, i in enumerate(idx):
+            actions[i] = acts[j, :H]
+            values[i] = float(vals[j])
+    return PlanSolution(actions, values, solve_s, compile_s)

@@ -28,18 +28,16 @@ Everything here is pure JAX and imports only core modules.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
-from igtrack_jax.dynamics import truth_step, uav_step
-from igtrack_jax.kalman import get_filter
-from igtrack_jax.params import Config, Params, Scenario
 from igtrack_jax.objectives import get_objective
+from igtrack_jax.params import Config, Params, Scenario
 from igtrack_jax.planner import action_scale, plan
-from igtrack_jax.radar import measure
-from igtrack_jax.simulate import initial_state, simulate_batch_jit, simulate_trial
+from igtrack_jax.simulate import fixed_actions, simulate_batch_jit, simulate_trial
+from igtrack_jax.trajectory import Trajectory
 
 Array = jnp.ndarray
 
@@ -112,56 +110,27 @@ def value_and_gradient(mean, cov, uav_state, params: Params, *, config: Config =
     return res.value, grad
 
 
-# ------------------------------------------------------------------------- replay
-
-
-class Replay(NamedTuple):
-    """Per-step records of :func:`replay` (leading axis K; more under ``vmap``):
-    truth (K, 4), estimate (K, 4), estimate_cov (K, 4, 4), uav (K, 4),
-    measurements (K, 2), error ``|mu_k[:2] - truth_k[:2]|`` (K,)."""
-
-    truth: Array
-    estimate: Array
-    estimate_cov: Array
-    uav: Array
-    measurements: Array
-    error: Array
+# ------------------------------------------------------------------ fixed flight
 
 
 def replay(key: Array, scenario: Scenario, params: Params, actions: Array,
-           config: Config) -> Replay:
-    """The closed loop of one trial along a *given* action sequence (no planner).
+           config: Config) -> Trajectory:
+    """The closed loop of one trial along a *given* action sequence ``actions`` (K, 2):
+    :func:`igtrack_jax.simulate.simulate_trial` with the
+    :func:`~igtrack_jax.simulate.fixed_actions` policy (``K == config.steps``).
 
-    Same random numbers as :func:`igtrack_jax.simulate.simulate_trial` (the
-    same key schedule), so replaying a trial's recorded ``actions`` (K, 2) at
-    the same ``params`` reproduces its truth, measurements, estimates and
-    errors exactly, when ``K == config.steps``. Only ``config.filter`` is used.
-    Differentiable in ``params``: this is the fixed-flight closed loop.
+    Same random numbers as the planned loop, so replaying a trial's recorded actions
+    at the same ``params`` reproduces its truth, measurements, estimates and errors
+    exactly. Differentiable in ``params``: this is the fixed-flight closed loop.
     """
-    filt = get_filter(config.filter)
-    init_key, steps_key = jax.random.split(key)
-    step_keys = jax.random.split(steps_key, actions.shape[0])
-    init = initial_state(init_key, scenario, config)
-
-    def step(carry, inp):
-        uav, truth, mean, cov = carry
-        k_key, u0 = inp
-        meas_key, motion_key = jax.random.split(k_key)
-        z = measure(meas_key, truth[:2], uav[:2], params)
-        mean, cov = filt.update(mean, cov, z, uav[:2], params)
-        err = jnp.linalg.norm(mean[:2] - truth[:2])
-        rec = Replay(truth, mean, cov, uav, z, err)
-        uav_next = uav_step(uav, u0, params)
-        truth_next = truth_step(motion_key, truth, scenario, params)
-        mean_p, cov_p = filt.predict(mean, cov, params)
-        return (uav_next, truth_next, mean_p, cov_p), rec
-
-    _, rec = jax.lax.scan(step, (init.uav, init.truth, init.mean, init.cov),
-                          (step_keys, actions))
-    return rec
+    if actions.shape[-2] != config.steps:
+        raise ValueError(f"actions: {actions.shape[-2]} steps, but config.steps is "
+                         f"{config.steps}")
+    return simulate_trial(key, scenario, params, config.max_horizon, config,
+                          policy=fixed_actions(actions))
 
 
-def replay_batch(keys, scenario, params, actions, config: Config) -> Replay:
+def replay_batch(keys, scenario, params, actions, config: Config) -> Trajectory:
     """``vmap`` of :func:`replay` over trials: keys (N,), actions (N, K, 2)."""
     return jax.vmap(replay, in_axes=(0, None, None, 0, None))(keys, scenario, params,
                                                               actions, config)

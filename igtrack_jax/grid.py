@@ -77,6 +77,8 @@ import numpy as np
 
 from igtrack_jax import engine, parallel
 from igtrack_jax.finite import NonFinite, NonFiniteError
+from igtrack_jax.kalman import FILTERS
+from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.metrics import mean_confidence_interval, position_nees
 from igtrack_jax.params import (
     PAPER_HORIZON,
@@ -98,8 +100,18 @@ from igtrack_jax.params import (
     validate_params,
     validate_scenario,
 )
-from igtrack_jax.scenarios import GROUPS, SCENARIO_KNOBS, apply_knobs, group_params, group_scenario, stack
+from igtrack_jax.scenarios import (
+    GROUPS,
+    SCENARIO_KNOBS,
+    apply_knobs,
+    group_params,
+    group_scenario,
+    stack,
+    with_motion,
+)
+from igtrack_jax.motions import MOTIONS
 from igtrack_jax.simulate import Trajectory, simulate_batch, simulate_trial, trial_keys
+from igtrack_jax.trajectory import floats_per_step
 
 __all__ = [
     "CHUNK_BYTES", "GRID_FIELDS", "Grid", "SweepResult", "ChunkedRun", "TrialSummaries",
@@ -113,9 +125,8 @@ GRID_FIELDS = tuple(PARAM_FIELDS) + tuple(SCENARIO_KNOBS)
 #: Target size of a chunk's per-step arrays [bytes] (the default chunk size).
 CHUNK_BYTES = 256 * 2**20
 
-#: Float64 numbers per trial and step in a Trajectory (truth 4, estimate 4, cov 16,
-#: uav 4, actions 2, measurements 2, error 1, plan value 1).
-_FLOATS_PER_STEP = 34
+#: Float64 numbers per trial and step in a Trajectory (the step record's declaration).
+_FLOATS_PER_STEP = floats_per_step()
 
 #: Levels of the confidence interval of the mean error.
 CONFIDENCE = 0.95
@@ -215,6 +226,13 @@ def _check_list(values, field: str, check) -> list:
     return out
 
 
+def _check_motion(m) -> str:
+    if m not in MOTIONS:
+        raise ValidationError("motions", f"unknown motion {m!r}; expected names from "
+                                         f"{MOTIONS.names()}")
+    return m
+
+
 def _check_group(g) -> str:
     if g not in GROUPS:
         raise ValidationError("groups", f"unknown group {g!r}; expected names from {sorted(GROUPS)}")
@@ -228,7 +246,8 @@ _SCENARIO_FIELD_KNOBS = {"P0": ("p0_scale", "p0_pos", "p0_vel"),
 
 
 def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
-              horizons: Sequence[int] = (PAPER_HORIZON,)) -> Grid:
+              horizons: Sequence[int] = (PAPER_HORIZON,),
+              motions: Sequence[str] | None = None) -> Grid:
     """Validate a grid spec and stack its points.
 
     Args:
@@ -238,9 +257,12 @@ def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
       groups: group names (their Params and Scenario are the base of each point; a
         swept Params field overrides the group's value).
       horizons: planning horizons in ``[1, MAX_HORIZON]``.
+      motions: registered target motions (:mod:`igtrack_jax.motions`) that replace
+        each group's own (its initial conditions kept), as a grid axis named
+        ``"motion"`` after ``"group"``; ``None``: each group's own motion, no axis.
 
     Returns:
-      The :class:`Grid`, P = groups x values... x horizons points.
+      The :class:`Grid`, P = groups x motions x values... x horizons points.
 
     Raises:
       ValidationError: naming the field: an unknown or repeated name, an empty or
@@ -260,13 +282,18 @@ def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
         spec.append((name, _check_values(name, values)))
     gs = _check_list(groups, "groups", _check_group)
     hs = _check_list(horizons, "horizons", lambda h: check_horizon(h, "horizons"))
-    names = ("group",) + tuple(n for n, _ in spec) + ("horizon",)
+    ms = None if motions is None else _check_list(motions, "motions", _check_motion)
+    lead = ("group",) + (() if ms is None else ("motion",))
+    names = lead + tuple(n for n, _ in spec) + ("horizon",)
     coords, scs, ps, hz = [], [], [], []
     base = {g: (group_scenario(g), group_params(g)) for g in gs}
-    for combo in itertools.product(gs, *[v for _, v in spec], hs):
-        g, values, h = combo[0], dict(zip([n for n, _ in spec], combo[1:-1])), combo[-1]
-        coords.append({"group": g, **values, "horizon": int(h)})
+    for combo in itertools.product(gs, *([] if ms is None else [ms]), *[v for _, v in spec], hs):
+        head, combo = combo[:len(lead)], combo[len(lead) - 1:]
+        g, values, h = head[0], dict(zip([n for n, _ in spec], combo[1:-1])), combo[-1]
+        coords.append({**dict(zip(lead, head)), **values, "horizon": int(h)})
         sc, p = base[g]
+        if ms is not None:
+            sc = with_motion(sc, head[1])
         knobs = {k: v for k, v in values.items() if k in SCENARIO_KNOBS}
         overrides = {k: v for k, v in values.items() if k in PARAM_FIELDS}
         scs.append(apply_knobs(sc, knobs) if knobs else sc)
@@ -666,8 +693,6 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
       NonFiniteError: naming the objective, filter, grid point (its coordinates),
         trial and step of the first non-finite number.
     """
-    from igtrack_jax.kalman import FILTERS
-    from igtrack_jax.objectives import OBJECTIVES
 
     objs = _check_names(objectives, "objectives", OBJECTIVES)
     fils = _check_names(filters, "filters", FILTERS)
@@ -725,7 +750,8 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
 
 
 def sweep_grid(fields=None, *, groups: Sequence[str] = ("I",),
-               horizons: Sequence[int] = (PAPER_HORIZON,), **kwargs) -> SweepResult:
+               horizons: Sequence[int] = (PAPER_HORIZON,),
+               motions: Sequence[str] | None = None, **kwargs) -> SweepResult:
     """:func:`make_grid` then :func:`run_sweep` (``kwargs``: its keyword arguments).
 
     Example::
@@ -734,7 +760,8 @@ def sweep_grid(fields=None, *, groups: Sequence[str] = ("I",),
                             groups=["I"], objectives=["ig", "kf"], trials=200, steps=100)
         for row in res.rows(): print(row)
     """
-    return run_sweep(make_grid(fields, groups=groups, horizons=horizons), **kwargs)
+    return run_sweep(make_grid(fields, groups=groups, horizons=horizons, motions=motions),
+                     **kwargs)
 
 
 # --------------------------------------------------------------------------- one configuration

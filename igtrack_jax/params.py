@@ -20,6 +20,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from igtrack_jax.errors import (  # noqa: F401  (re-exported: the old import paths)
+    MAX_HORIZON,
+    MAX_SEED,
+    ValidationError,
+    _concrete,
+    _show,
+    check_horizon,
+    check_int,
+    check_number,
+    check_seed,
+)
+
 Array = jnp.ndarray
 
 
@@ -38,6 +50,9 @@ class Params(NamedTuple):
       q_filter: filter process-noise intensity [m^2/s^3] (eq. 2, ``Q(q)``).
       q_truth: truth process-noise intensity for rectilinear motion [m^2/s^3].
       eps: regularisation length [m] (range floor in the conversion, bearing term of F).
+      turn_rate_max: largest turn rate of the manoeuvring ``"random-turn"`` truth [rad/s]
+        (:func:`igtrack_jax.motions.random_turn_step`).
+      turn_interval: mean time between its manoeuvres [s].
     """
 
     dt: Array = 0.5
@@ -52,6 +67,8 @@ class Params(NamedTuple):
     q_filter: Array = 1.0
     q_truth: Array = 0.01
     eps: Array = 1.0
+    turn_rate_max: Array = 0.2
+    turn_interval: Array = 10.0
 
 
 PARAM_FIELDS = Params._fields
@@ -63,7 +80,10 @@ class Scenario(NamedTuple):
     Attributes:
       uav0: initial UAV state ``(x, y, v, theta)`` [m, m, m/s, rad], shape (4,).
       target0: initial true target state ``(x, y, vx, vy)``, shape (4,).
-      circular: 1.0 for the circular truth, 0.0 for the noisy rectilinear one.
+      motion: the truth motion, an integer index into the motion registry
+        (:func:`igtrack_jax.motions.motion_index`; 0 ``"rectilinear"``, 1
+        ``"circular"``, 2 ``"random-turn"``). Traced, so that scenarios of different
+        motions share one compiled program.
       center: centre of the circular truth [m], shape (2,).
       omega: angular velocity of the circular truth [rad/s] (counter-clockwise > 0).
       P0: initial belief covariance, shape (4, 4); the initial mean is drawn
@@ -72,7 +92,7 @@ class Scenario(NamedTuple):
 
     uav0: Array
     target0: Array
-    circular: Array
+    motion: Array
     center: Array
     omega: Array
     P0: Array
@@ -83,12 +103,6 @@ PAPER_TRIALS = 200
 PAPER_STEPS = 100
 PAPER_HORIZON = 6
 PAPER_SEED = 0
-
-#: Largest accepted planning horizon [steps] (the paper sweeps 1..10).
-MAX_HORIZON = 50
-
-#: Largest accepted integer seed (``jax.random.key`` takes a signed 64-bit integer).
-MAX_SEED = 2**63 - 1
 
 PLANNER_DTYPES = ("float64", "float32")
 
@@ -125,91 +139,11 @@ def as_params(**overrides) -> Params:
 # through as its one-line message (exit status 2).
 
 
-class ValidationError(ValueError):
-    """An invalid value: ``str(err) == f"{field}: {message}"``.
-
-    Attributes:
-      field: where the problem is, as a path (``sigma_r``, ``planner.iterations``,
-        ``params.sigma_r``, ``problems[2].target_cov``) or a file name.
-      message: what is wrong, with the offending value.
-    """
-
-    def __init__(self, field: str, message: str):
-        super().__init__(field, message)
-        self.field = field
-        self.message = message
-
-    def __str__(self) -> str:
-        return f"{self.field}: {self.message}"
-
-    def within(self, prefix: str) -> "ValidationError":
-        """The same error with its field under ``prefix`` (``prefix.field``)."""
-        return ValidationError(f"{prefix}.{self.field}" if prefix else self.field, self.message)
-
-
 #: Params fields that must be ``> 0``, and ``>= 0``; every field is in one of them.
 POSITIVE_PARAMS = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_min", "v_max",
-                   "accel_max", "bank_max", "eps")
-NONNEGATIVE_PARAMS = ("q_filter", "q_truth")
+                   "accel_max", "bank_max", "eps", "turn_interval")
+NONNEGATIVE_PARAMS = ("q_filter", "q_truth", "turn_rate_max")
 assert set(POSITIVE_PARAMS) | set(NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
-
-
-def _show(value: Any) -> str:
-    """A short rendering of an offending value for messages."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    try:
-        if isinstance(value, (np.ndarray, jax.Array)) and np.ndim(value) > 0:
-            text = np.array2string(np.asarray(value), threshold=6, precision=6)
-        else:
-            text = repr(value.item() if hasattr(value, "item") and np.ndim(value) == 0 else value)
-    except (ValueError, RecursionError):  # a huge integer, a deeply nested list
-        text = f"<{type(value).__name__}>"
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _concrete(x: Any) -> np.ndarray | None:
-    """``x`` as a NumPy array, or ``None`` for a tracer (checked by no rule)."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    return np.asarray(x, dtype=float)
-
-
-def check_int(value: Any, field: str, minimum: int | None = None,
-               maximum: int | None = None) -> int:
-    """An integer (not bool, not float) within ``[minimum, maximum]``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValidationError(field, f"must be an integer, got {_show(value)}")
-    n = int(value)
-    if minimum is not None and n < minimum:
-        raise ValidationError(field, f"must be >= {minimum}, got {n}")
-    if maximum is not None and n > maximum:
-        raise ValidationError(field, f"must be <= {maximum}, got {n}")
-    return n
-
-
-def check_horizon(value: Any, field: str = "horizon") -> int:
-    """An integer planning horizon in ``[1, MAX_HORIZON]``."""
-    return check_int(value, field, 1, MAX_HORIZON)
-
-
-def check_seed(value: Any, field: str = "seed") -> int:
-    """An integer seed in ``[0, MAX_SEED]``."""
-    return check_int(value, field, 0, MAX_SEED)
-
-
-def check_number(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValidationError(field, f"must be a number, got {_show(value)}")
-    try:
-        x = float(value)
-    except OverflowError:  # an integer beyond the float range (JSON/TOML allow them)
-        raise ValidationError(field, f"must be finite, got {_show(value)}") from None
-    if not math.isfinite(x):
-        raise ValidationError(field, f"must be finite, got {_show(value)}")
-    return x
 
 
 def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
@@ -246,20 +180,6 @@ def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
             raise ValidationError(f"planner.bank_starts[{i}]",
                                   f"must be a fraction of bank_max in [-1, 1], got {b:g}")
     return planner
-
-
-def validate_config(config: Config) -> Config:
-    """All rules of a :class:`Config`: its construction checks, and that
-    ``objective`` and ``filter`` name registered entries."""
-    from igtrack_jax import kalman, objectives  # the registries (import-time cycle)
-
-    if config.objective not in objectives.OBJECTIVES:
-        raise ValidationError("objective", f"unknown objective {config.objective!r}; "
-                                           f"expected one of {objectives.OBJECTIVES.names()}")
-    if config.filter not in kalman.FILTERS:
-        raise ValidationError("filter", f"unknown filter {config.filter!r}; "
-                                        f"expected one of {kalman.FILTERS.names()}")
-    return config
 
 
 def validate_params(params: Params, *, pairs: bool = True) -> Params:
@@ -359,8 +279,10 @@ def validate_scenario(scenario: Scenario) -> Scenario:
     """The rules of :class:`Scenario` (every element of a swept leaf is checked).
 
     ``uav0`` finite with speed ``> 0``; ``target0``, ``center``, ``omega``
-    finite; ``circular`` 0 or 1; ``P0`` symmetric positive definite.
-    Traced leaves (inside ``jit``) are not checked.
+    finite; ``motion`` a non-negative integer; ``P0`` symmetric positive definite.
+    Traced leaves (inside ``jit``) are not checked. That ``motion`` names a
+    registered motion is checked by :func:`igtrack_jax.validation.validate_scenario`,
+    above the registry.
     """
     if not isinstance(scenario, Scenario):
         raise ValidationError("scenario", f"must be a Scenario, got {type(scenario).__name__}")
@@ -368,10 +290,10 @@ def validate_scenario(scenario: Scenario) -> Scenario:
         return scenario
     check_uav_state(scenario.uav0, "uav0")
     check_target_state(scenario.target0, "target0")
-    circ = np.asarray(scenario.circular, dtype=float)
-    if not np.all((circ == 0.0) | (circ == 1.0)):
-        raise ValidationError("circular", f"must be 0 (rectilinear) or 1 (circular), "
-                                          f"got {_show(circ)}")
+    motion = np.asarray(scenario.motion, dtype=float)
+    if not np.all((motion >= 0) & (motion == np.round(motion))):
+        raise ValidationError("motion", f"must be a motion index (an integer >= 0), "
+                                        f"got {_show(motion)}")
     for name in ("center", "omega"):
         if not np.all(np.isfinite(np.asarray(getattr(scenario, name), dtype=float))):
             raise ValidationError(name, "must be finite")
@@ -522,3 +444,14 @@ class Config:
     def replace(self, **changes) -> "Config":
         """A copy with ``changes`` (validated again)."""
         return dataclasses.replace(self, **changes)
+
+
+def __getattr__(name: str):
+    # ``params.validate_config`` moved above the registries (igtrack_jax.validation);
+    # a module-level __getattr__ keeps the old import path for one release without an
+    # import cycle (the one function-local import of this module, by necessity).
+    if name == "validate_config":
+        from igtrack_jax.validation import validate_config
+
+        return validate_config
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -37,9 +37,9 @@ from igtrack_jax.params import (
     check_horizon,
     check_target_state,
     check_uav_state,
-    validate_config,
     validate_params,
 )
+from igtrack_jax.validation import validate_config
 
 Array = jnp.ndarray
 
@@ -423,8 +423,8 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
     damped Newton (:func:`_newton_polish`) on the ``config.planner.polish`` best Adam
-    results. Both stages run in ``config.planner.dtype`` (float64 by default;
-    float32 is an opt-in speed mode with twice the SIMD width). The decision itself is
+    results. Both stages run in ``config.planner.dtype`` (float32 by default, for
+    twice the SIMD width; ``"float64"``, as in the ``v0.1`` preset, on request). The decision itself is
     made in the inputs' dtype (float64): the starts and the refined
     candidates are compared by their exact values (the search's own with a
     float64 search, re-evaluated after a float32 one) and the best wins, ties going to the
@@ -617,111 +617,12 @@ def plan(
     return decide_jit(mean, cov, uav_state, warm, jnp.asarray(horizon), params, config)
 
 
-# --------------------------------------------------------------------------- batched service
+def __getattr__(name: str):
+    # The batched planning service moved to the host layer (igtrack_jax.engine), which
+    # this module sits below; a module-level __getattr__ keeps the old import path for
+    # one release without an import cycle (the one function-local import here).
+    if name in ("solve_problems", "PlanProblem", "PlanSolution"):
+        from igtrack_jax import engine
 
-
-class PlanProblem(NamedTuple):
-    """One planning problem for :func:`solve_problems` (``igtrack plan``).
-
-    Attributes:
-      objective: objective name.
-      horizon: planning horizon ``H`` [steps].
-      uav_state: ``(x, y, v, theta)`` [m, m, m/s, rad], (4,).
-      target_mean: ``(x, y, vx, vy)`` [m, m/s], (4,).
-      target_cov: (4, 4) symmetric positive definite.
-      params: the model parameters.
-      warm_start: ``(H, 2)`` actions ``(a, phi)`` to start from, or ``None`` (zeros).
-    """
-
-    objective: str
-    horizon: int
-    uav_state: Any
-    target_mean: Any
-    target_cov: Any
-    params: Params
-    warm_start: Any = None
-
-
-class PlanSolution(NamedTuple):
-    """What :func:`solve_problems` returns.
-
-    Attributes:
-      actions: per problem, an ``(H, 2)`` NumPy array of actions ``(a, phi)``.
-      values: per problem, the objective value ``J`` of its actions.
-      time_s: summed wall time of the solves [s], compilation excluded.
-      compile_time_s: wall time spent compiling in this call [s] (the groups' programs
-        compile at the same time; 0 when every one was cached in this process or
-        loaded from the program store).
-    """
-
-    actions: list
-    values: list
-    time_s: float
-    compile_time_s: float
-
-
-def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> PlanSolution:
-    """Solve many problems: one compiled, batched call per (objective, horizon).
-
-    Problems are grouped by objective and horizon, stacked (parameters
-    included, so each problem keeps its own) and solved by
-    :func:`decide_many_jit` compiled once per group (cached in-process by
-    :func:`igtrack_jax.engine.compiled`). Results come back in input order.
-
-    Args:
-      problems: a sequence of :class:`PlanProblem`.
-      planner: the planner settings shared by all problems.
-
-    Raises:
-      ValidationError: naming ``problems[i].<field>``.
-    """
-    from igtrack_jax import engine  # host-side compile cache (engine imports simulate -> planner)
-
-    problems = list(problems)
-    if not problems:
-        raise ValidationError("problems", "must not be empty")
-    batches: dict[tuple[str, int], list[int]] = {}
-    for i, p in enumerate(problems):
-        try:
-            validate_config(Config(objective=p.objective, max_horizon=check_horizon(p.horizon)))
-            validate_params(p.params)
-            check_uav_state(p.uav_state)
-            check_target_state(p.target_mean)
-            check_covariance_matrix(p.target_cov, "target_cov")
-            if p.warm_start is not None and np.shape(p.warm_start) != (p.horizon, 2):
-                raise ValidationError("warm_start", f"must have shape ({p.horizon}, 2), "
-                                                    f"got {np.shape(p.warm_start)}")
-        except ValidationError as err:
-            raise err.within(f"problems[{i}]") from None
-        batches.setdefault((p.objective, int(p.horizon)), []).append(i)
-    actions: list = [None] * len(problems)
-    values: list = [None] * len(problems)
-    solve_s = 0.0
-    f64 = np.float64
-    jobs = []
-    for (objective, H), idx in batches.items():
-        # stacked on the host with NumPy: no small eager JAX programs to trace and compile
-        batch = [problems[i] for i in idx]
-        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start)
-                         for p in batch])
-        args = (
-            np.stack([np.asarray(p.target_mean) for p in batch]).astype(f64),
-            np.stack([np.asarray(p.target_cov) for p in batch]).astype(f64),
-            np.stack([np.asarray(p.uav_state) for p in batch]).astype(f64),
-            warm.astype(f64),
-            np.asarray(H),
-            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
-                         *[p.params for p in batch]),
-        )
-        jobs.append((idx, H, (decide_many_jit, args,
-                           Config(objective=objective, max_horizon=H, planner=planner))))
-    # every group's planner compiled (or loaded) at once, then the groups solved in turn
-    compile_s = engine.compile_concurrently([job for _, _, job in jobs])
-    for idx, H, job in jobs:
-        out, timing = engine.call_compiled(*job)
-        solve_s += timing.run_time_s
-        acts, vals = np.asarray(out.actions), np.asarray(out.value)
-        for j, i in enumerate(idx):
-            actions[i] = acts[j, :H]
-            values[i] = float(vals[j])
-    return PlanSolution(actions, values, solve_s, compile_s)
+        return getattr(engine, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,4 @@
-"""The one registry type behind objectives and filters.
+"""The one registry type behind objectives, filters and target motions.
 
 A :class:`Registry` is a read-only mapping ``name -> entry`` with two verbs:
 ``register(name, entry)`` and ``get(name)``. Names are never re-bound: a name is
@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from typing import Generic, TypeVar
 
-from igtrack_jax.params import ValidationError
+from igtrack_jax.errors import ValidationError
 
 T = TypeVar("T")
 

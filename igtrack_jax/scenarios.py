@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from igtrack_jax.errors import ValidationError
+from igtrack_jax.motions import CIRCULAR, MOTIONS, motion_index
 from igtrack_jax.params import Params, Scenario, as_params, default_P0
 
 
@@ -15,7 +17,7 @@ class Group(NamedTuple):
     """A named preset: motion kind and the parameters that differ between groups."""
 
     name: str
-    motion: str  # "rectilinear" | "circular"
+    motion: str  # a registered motion: "rectilinear" | "circular"
     sigma_r: float
     sigma_phi: float
     q_filter: float
@@ -28,7 +30,9 @@ GROUPS: dict[str, Group] = {
     "IV": Group("IV", "circular", 8e-4, 1e-2 * jnp.pi, 5.0),
 }
 
-MOTIONS = ("rectilinear", "circular")
+#: The initial layouts of :func:`motion_scenario`: the circular one, and the
+#: rectilinear one used by every other motion.
+LAYOUTS = ("rectilinear", "circular")
 
 
 def group_params(group: str, **overrides) -> Params:
@@ -40,32 +44,48 @@ def group_params(group: str, **overrides) -> Params:
 
 
 def motion_scenario(motion: str) -> Scenario:
-    """Initial conditions of a truth motion (docs/theory.md).
+    """Initial conditions for a registered truth motion (docs/theory.md).
 
-    rectilinear: UAV ``(0, 50, 30, 0)``, target from ``(0, 0)`` at ``(15, 0)`` m/s.
-    circular: UAV ``(0, 100, 30, 0)``, target on the radius-200 m circle about the
-    origin, ``omega = 0.1`` rad/s counter-clockwise, from ``(0, 200)``, velocity
-    ``(-20, 0)`` m/s.
+    ``"circular"``: UAV ``(0, 100, 30, 0)``, target on the radius-200 m circle about
+    the origin, ``omega = 0.1`` rad/s counter-clockwise, from ``(0, 200)``, velocity
+    ``(-20, 0)`` m/s. Every other motion (``"rectilinear"``, ``"random-turn"``, a
+    user's) starts from the rectilinear layout: UAV ``(0, 50, 30, 0)``, target from
+    ``(0, 0)`` at ``(15, 0)`` m/s.
+
+    Raises:
+      ValidationError: naming ``motion`` for an unregistered name.
     """
-    if motion == "rectilinear":
-        uav0, target0, circ = (0.0, 50.0, 30.0, 0.0), (0.0, 0.0, 15.0, 0.0), 0.0
-    elif motion == "circular":
-        uav0, target0, circ = (0.0, 100.0, 30.0, 0.0), (0.0, 200.0, -20.0, 0.0), 1.0
+    index = motion_index(motion)
+    if index == CIRCULAR:
+        uav0, target0 = (0.0, 100.0, 30.0, 0.0), (0.0, 200.0, -20.0, 0.0)
     else:
-        raise ValueError(f"motion: unknown motion {motion!r}; expected one of {MOTIONS}")
+        uav0, target0 = (0.0, 50.0, 30.0, 0.0), (0.0, 0.0, 15.0, 0.0)
     return Scenario(
         uav0=jnp.asarray(uav0, dtype=float),
         target0=jnp.asarray(target0, dtype=float),
-        circular=jnp.asarray(circ, dtype=float),
+        motion=jnp.asarray(index, dtype=jnp.int32),
         center=jnp.zeros(2, dtype=float),
         omega=jnp.asarray(0.1, dtype=float),
         P0=default_P0().astype(float),
     )
 
 
-def group_scenario(group: str) -> Scenario:
-    """The :class:`Scenario` of a group."""
-    return motion_scenario(_lookup(group).motion)
+def with_motion(scenario: Scenario, motion: str) -> Scenario:
+    """``scenario`` with its truth motion replaced by the registered ``motion`` (the
+    initial conditions kept).
+
+    Raises:
+      ValidationError: naming ``motion`` for an unregistered name.
+    """
+    return scenario._replace(motion=jnp.full(jnp.shape(scenario.motion), motion_index(motion),
+                                             dtype=jnp.int32))
+
+
+def group_scenario(group: str, motion: str | None = None) -> Scenario:
+    """The :class:`Scenario` of a group; ``motion`` replaces its truth motion (a
+    registered name; the group's initial conditions kept)."""
+    scenario = motion_scenario(_lookup(group).motion)
+    return scenario if motion is None else with_motion(scenario, motion)
 
 
 def stack(trees):
@@ -77,9 +97,8 @@ def _lookup(group: str) -> Group:
     try:
         return GROUPS[group]
     except KeyError:
-        raise ValueError(
-            f"group: unknown group {group!r}; expected one of {sorted(GROUPS)}"
-        ) from None
+        raise ValidationError("group", f"unknown group {group!r}; expected one of "
+                                       f"{sorted(GROUPS)}") from None
 
 
 # --------------------------------------------------------------------------- scenario knobs
@@ -139,7 +158,7 @@ def set_target_speed(scenario: Scenario, value) -> Scenario:
                      jnp.array([1.0, 0.0], dtype=vel.dtype))
     radius = jnp.linalg.norm(scenario.target0[:2] - scenario.center)
     sign = jnp.where(scenario.omega < 0, -1.0, 1.0)
-    circ = scenario.circular > 0.5
+    circ = scenario.motion == CIRCULAR
     omega = jnp.where(circ, sign * v / radius, scenario.omega)
     out = scenario._replace(omega=omega)
     new_vel = jnp.where(circ, _circular_velocity(out), v * unit)
@@ -154,7 +173,7 @@ def set_circle_direction(scenario: Scenario, value) -> Scenario:
     preset. No effect on a rectilinear truth.
     """
     d = jnp.asarray(value, dtype=scenario.target0.dtype)
-    circ = scenario.circular > 0.5
+    circ = scenario.motion == CIRCULAR
     out = scenario._replace(omega=jnp.where(circ, d * jnp.abs(scenario.omega), scenario.omega))
     vel = jnp.where(circ, _circular_velocity(out), scenario.target0[2:])
     return out._replace(target0=scenario.target0.at[2:].set(vel))

@@ -24,5 +24,5 @@ def _release_compiled_programs():
     yield
     from igtrack_jax import engine
 
-    engine._COMPILED.clear()
+    engine.clear_cache()
     jax.clear_caches()

@@ -1,8 +1,12 @@
 """The two layers, the domain rules on the types, and the self-contained repository.
 
-* Import isolation: no core module imports :mod:`igtrack_jax.app` (checked on the
-  source with :mod:`ast`), and ``import igtrack_jax`` in a fresh interpreter loads
-  none of matplotlib, tqdm, argparse, tomllib, scipy or any application module.
+* The layers: the import-linter contract of ``pyproject.toml`` (application, host,
+  closed loop, planner, models, base; no module imports a layer above its own, so the
+  core never imports :mod:`igtrack_jax.app` and has no import cycle) holds; no core
+  module imports a plotting, progress or parsing library (checked on the source with
+  :mod:`ast`), nor has a function-local import the contract does not name; and
+  ``import igtrack_jax`` in a fresh interpreter loads none of matplotlib, tqdm,
+  argparse, tomllib, scipy or any application module.
 * One test per domain rule through the Python API (``ValidationError``, a
   ``ValueError`` whose field names the rule's field, raised before any
   compilation), and the same rules through the command line (exit 2, the field
@@ -49,15 +53,49 @@ def _imported_modules(path: Path) -> set[str]:
     return names
 
 
+def test_import_linter_contract_holds():
+    """``lint-imports`` (the layers contract in ``pyproject.toml``) passes."""
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command;"
+         " sys.exit(lint_imports_command())", "--no-cache"],
+        capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "1 kept, 0 broken" in out.stdout, out.stdout
+
+
+def test_import_linter_contract_names_the_layers():
+    """The contract lists every core module once (a new module must be placed)."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    (contract,) = cfg["contracts"]
+    named = [m.strip() for layer in contract["layers"] for m in layer.split("|")]
+    core = sorted(p.stem for p in CORE_MODULES if p.stem not in ("__init__", "__main__"))
+    assert sorted(n for n in named if n != "app") == core
+    assert named[0] == "app"
+
+
+#: The function-local imports of the core the contract cannot express (the old import
+#: paths kept by module-level ``__getattr__``), by module.
+LOCAL_IMPORTS = {"params.py": {"igtrack_jax.validation"}, "planner.py": {"igtrack_jax"}}
+
+
 @pytest.mark.parametrize("path", CORE_MODULES, ids=lambda p: p.name)
-def test_core_module_imports_no_application_module(path):
+def test_core_module_imports(path):
     """A core module (a top-level module of the package, ``__main__`` aside) never
-    imports ``igtrack_jax.app`` nor a plotting, progress or parsing library."""
+    imports ``igtrack_jax.app`` nor a plotting, progress or parsing library, and has no
+    function-local import but those of :data:`LOCAL_IMPORTS`."""
     if path.name == "__main__.py":  # the console entry: the one bridge to the app
         return
     mods = _imported_modules(path)
     assert not [m for m in mods if m.startswith("igtrack_jax.app")], path.name
     assert not [m for m in mods if m.split(".")[0] in HEAVY], path.name
+    tree = ast.parse(path.read_text())
+    local = {n.module if isinstance(n, ast.ImportFrom) else a.name
+             for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+             for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))
+             for a in n.names}
+    assert local <= LOCAL_IMPORTS.get(path.name, set()), (path.name, local)
 
 
 def test_import_igtrack_jax_loads_no_application_code():
@@ -150,7 +188,8 @@ def test_scenario_rules():
     assert _field_of(ig.run, asym, p, SMALL) == "P0"
     stopped = sc._replace(uav0=jnp.array([0.0, 50.0, 0.0, 0.0]))
     assert _field_of(ig.run, stopped, p, SMALL) == "uav0[2]"
-    assert _field_of(ig.run, sc._replace(circular=jnp.asarray(0.5)), p, SMALL) == "circular"
+    assert _field_of(ig.run, sc._replace(motion=jnp.asarray(0.5)), p, SMALL) == "motion"
+    assert _field_of(ig.run, sc._replace(motion=jnp.asarray(99)), p, SMALL) == "motion"
     assert _field_of(ig.run, sc._replace(target0=jnp.full(4, jnp.inf)), p, SMALL) == "target0"
 
 

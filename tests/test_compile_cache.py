@@ -148,10 +148,10 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
     store = ExecutableCache(tmp_path / "exe")
     old = engine.set_executable_store(store)
     try:
-        engine._COMPILED.clear()
+        engine.clear_cache()
         exe, _, now = engine.compiled(fn, args, config)
         assert now and store.saved == 1
-        engine._COMPILED.clear()
+        engine.clear_cache()
         loaded, _, now = engine.compiled(fn, args, config)
         assert not now and store.loaded == 1
         a, b = exe(*args), loaded(*args)
@@ -159,12 +159,12 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
             assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
         (f,) = (tmp_path / "exe").iterdir()
         f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])       # truncated
-        engine._COMPILED.clear()
+        engine.clear_cache()
         _, _, now = engine.compiled(fn, args, config)
         assert now and store.loaded == 1 and store.saved == 2           # compiled again
     finally:
         engine.set_executable_store(old)
-        engine._COMPILED.clear()
+        engine.clear_cache()
 
 
 def test_compile_concurrently_fills_the_cache_with_the_same_programs():
@@ -188,17 +188,17 @@ def test_compile_concurrently_fills_the_cache_with_the_same_programs():
     x = np.linspace(-1.0, 2.0, 12).reshape(4, 3)
     y = np.arange(9.0).reshape(3, 3) / 7.0
     jobs = [(f, (x, y), None), (g, (x,), None), (f, (x, y), None), (g, (x[:2],), None)]
-    engine._COMPILED.clear()
+    engine.clear_cache()
     try:
         assert engine.compile_concurrently(jobs) > 0
-        assert len(engine._COMPILED) == 3                       # the duplicate compiled once
+        assert engine.cache_size() == 3                       # the duplicate compiled once
         assert engine.compile_concurrently(jobs) == 0.0         # all cached now
         for fn, args, config in jobs:
             out, timing = engine.call_compiled(fn, args, config)
             assert not timing.compiled_now
             assert np.asarray(out).tobytes() == np.asarray(fn(*args)).tobytes()
     finally:
-        engine._COMPILED.clear()
+        engine.clear_cache()
 
 
 def test_decision_latency_goes_through_the_program_store(tmp_path):
@@ -215,11 +215,11 @@ def test_decision_latency_goes_through_the_program_store(tmp_path):
     belief = (jnp.array([20.0, 5.0, 15.0, 0.0]), jnp.eye(4), jnp.array([0.0, 50.0, 30.0, 0.0]))
     config = Config(objective="kf", max_horizon=2)
     try:
-        engine._COMPILED.clear()
+        engine.clear_cache()
         lat = engine.decision_latency([belief], Params(), config, calls=3, warmup=1)
         assert store.saved == 1 and store.loaded == 0
         assert lat["calls"] == 3 and 0 < lat["min_s"] <= lat["median_s"] <= lat["max_s"]
         # (loading a saved program back: test_executable_cache_round_trip_and_damaged_file)
     finally:
         engine.set_executable_store(old)
-        engine._COMPILED.clear()
+        engine.clear_cache()

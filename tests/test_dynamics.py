@@ -15,6 +15,7 @@ import scipy.linalg
 from scipy import stats
 
 from igtrack_jax import dynamics
+from igtrack_jax.motions import truth_step
 from igtrack_jax.params import as_params
 from igtrack_jax.scenarios import group_params, motion_scenario
 
@@ -147,8 +148,8 @@ def test_circular_truth_stays_on_circle():
 
     Radius and speed 20 m/s to 1e-9 (relative); the position equals the analytic
     200 (cos(pi/2 + omega T k), sin(...)) to 1e-9 * 200 m; velocity is omega x position.
-    ``truth_step`` with the circular flag gives the same path (tolerance 0: the
-    noise branch must be discarded).
+    ``motions.truth_step`` with the circular motion gives the same path (tolerance 0:
+    the other motions' branches must be discarded).
     """
     sc = motion_scenario("circular")
     params = group_params("III")
@@ -156,7 +157,7 @@ def test_circular_truth_stays_on_circle():
 
     def body(x, key):
         a = dynamics.circular_step(x, sc, params)
-        b = dynamics.truth_step(key, x, sc, params)
+        b, _ = truth_step(key, x, jnp.zeros(2), sc, params)
         return a, (a, b)
 
     _, (path, path_truth) = jax.jit(lambda x0: jax.lax.scan(body, x0, keys))(sc.target0)
@@ -184,7 +185,7 @@ def test_rectilinear_truth_without_noise_is_exactly_linear():
     keys = jax.random.split(jax.random.key(1), 100)
 
     def body(x, key):
-        x = dynamics.truth_step(key, x, sc, params)
+        x, _ = truth_step(key, x, jnp.zeros(2), sc, params)
         return x, x
 
     _, path = jax.jit(lambda x0: jax.lax.scan(body, x0, keys))(sc.target0)

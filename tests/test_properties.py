@@ -152,11 +152,11 @@ def test_planner_finite_and_inside_the_box(problem, horizon):
 def loops(draw):
     params = draw(valid_params())
     uav, target, cov = draw(geometries(params))
-    circular = draw(st.sampled_from([0.0, 1.0]))
+    motion = draw(st.sampled_from([0, 1, 2]))  # rectilinear, circular, random-turn
     radius = draw(log_uniform(10.0, 2e4))
     speed = float(np.hypot(target[2], target[3]))
     scenario = Scenario(
-        uav0=uav, target0=target, circular=jnp.asarray(circular),
+        uav0=uav, target0=target, motion=jnp.asarray(motion, jnp.int32),
         center=target[:2] + jnp.array([radius, 0.0]),
         omega=jnp.asarray(speed / radius * draw(st.sampled_from([1.0, -1.0]))),
         P0=cov,

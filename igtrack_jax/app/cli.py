@@ -5,9 +5,13 @@ Subcommands::
     igtrack plan FILE|-            JSON planning problems in, JSON plans out (stdout)
     igtrack run   [...] --out DIR  one closed-loop Monte Carlo batch -> summary.json, results.npz, trials.csv
     igtrack plot RUN_DIR [--out DIR] [--trial N]       a run's figures (PNG and PDF)
+    igtrack configs                the packaged run configs
     igtrack table2 [...] --out DIR the paper's Table 2 (igtrack_jax.app.table2)
     igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
     igtrack sweep --grid NAME=V1,V2 [--grid ...] [...] --out DIR   a grid sweep
+    igtrack objectives [...] --out DIR                 every objective x group x filter
+    igtrack sensitivity [...] --out DIR                the settings the paper leaves open
+    igtrack timing [...] --out DIR                     the paper's IG/KF timing claim
     igtrack bench [--quick] --out DIR                  the performance comparison
 
 Every subcommand exits 0 on success and 2, with one line
@@ -41,7 +45,7 @@ from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import (MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS,
                                 PAPER_TRIALS, PLANNER_PRESETS, PlannerConfig)
-from igtrack_jax.planner import solve_problems
+from igtrack_jax.engine import solve_problems
 
 PROG = "igtrack"
 
@@ -162,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
 _GROUPS = "I|II|III|IV"
 
 
+def _motion_names() -> str:
+    from igtrack_jax.motions import MOTIONS
+
+    return ", ".join(MOTIONS.names())
+
+
 def _objective_names() -> str:
     from igtrack_jax.objectives import OBJECTIVES
 
@@ -212,6 +222,9 @@ def _add_run(sub) -> None:
                            "(group_I .. group_IV; see 'igtrack configs')", "none"))
     p.add_argument("--group", metavar=_GROUPS, help=_h("paper group (sensor noise, target "
                                                        "motion)", "I"))
+    p.add_argument("--motion", metavar="NAME",
+                   help=_h(f"target motion replacing the group's ({_motion_names()})",
+                           "the group's"))
     p.add_argument("--objective", metavar="NAME",
                    help=_h(f"planning objective ({_objective_names()})", "ig"))
     p.add_argument("--filter", metavar="NAME",
@@ -298,6 +311,9 @@ def _add_sweep(sub) -> None:
                            "6 with --grid", "steps"))
     _study_flags(p, horizon=False)
     p.add_argument("--groups", metavar="I,III", help=_h("groups", "I,III; I with --grid"))
+    p.add_argument("--motion", metavar="NAME[,...]",
+                   help=_h(f"target motion replacing each group's ({_motion_names()}); "
+                           "with --grid a list is a grid axis", "the group's"))
     p.add_argument("--objective", metavar="NAME",
                    help=_h(f"horizon study: objective ({_objective_names()})", "ig"))
     p.add_argument("--grid", metavar="NAME=V1,V2,...", action="append",
@@ -474,7 +490,6 @@ def cmd_run(args, t_start: float) -> int:
     from igtrack_jax import __version__, engine, metrics
     from igtrack_jax.app.runs import compile_run
     from igtrack_jax.app.status import Status
-    from igtrack_jax.scenarios import group_scenario
 
     _resume_flags(args)
     scaling = _scaling_args(args)
@@ -486,15 +501,16 @@ def cmd_run(args, t_start: float) -> int:
     status = Status.for_terminal(args.quiet, prefix="igtrack run")
     with status.phase("resolving the configuration"):
         file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-        flags = dict(group=args.group, objective=args.objective, filter=args.filter,
-                     planner=args.planner, **_count_flags(args))
+        flags = dict(group=args.group, motion=args.motion, objective=args.objective,
+                     filter=args.filter, planner=args.planner, **_count_flags(args))
         settings = inputs.resolve_run(file_values, flags)
         inputs.check_memory(settings.trials, settings.steps)
         out_dir = prepare_out_dir(args.out)
-        scenario, params, config = (group_scenario(settings.group), settings.model_params(),
+        scenario, params, config = (settings.scenario(), settings.model_params(),
                                     settings.config())
     size = (f"{_plural(settings.trials, 'trial')} x {_plural(settings.steps, 'step')} "
-            f"(group {settings.group}, {settings.objective}, H = {settings.horizon})")
+            f"(group {settings.group}, {settings.motion_name}, {settings.objective}, "
+            f"H = {settings.horizon})")
     try:
         if status.enabled:  # compile apart, so that the two phases show separately
             with status.phase(f"compiling {size}"):
@@ -620,6 +636,13 @@ def cmd_sweep(args, t_start: float) -> int:
     horizons = inputs.parse_horizon_list(args.horizons, "horizons")
     counts = _count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(_given(args.groups, SWEEP_DEFAULT_GROUPS), "groups")
+    motion = None
+    if args.motion is not None:
+        names = inputs.parse_name_list(args.motion, "motion", inputs.check_motion)
+        if len(names) != 1:
+            raise ConfigError("--motion", "the horizon study takes one motion; give several "
+                                          "with --grid (a motion axis)")
+        motion = names[0]
     objective = inputs.check_objective(_given(args.objective, "ig"), "objective")
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"], grid=len(horizons))
@@ -631,7 +654,7 @@ def cmd_sweep(args, t_start: float) -> int:
                       steps=counts["steps"], seed=counts["seed"], groups=groups,
                       objective=objective, quiet=args.quiet,
                       filter=inputs.check_filter(_given(args.filter, "cmkf"), "filter"),
-                      resume=args.resume, overwrite=args.overwrite)
+                      resume=args.resume, overwrite=args.overwrite, motion=motion)
     _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
 
@@ -675,17 +698,16 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     finished chunk saved in ``DIR/.units`` (``--resume``)."""
     from igtrack_jax import parallel
     from igtrack_jax.app import grid_sweep
-    from igtrack_jax.scenarios import group_scenario
 
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-    flags = dict(group=args.group, objective=args.objective, filter=args.filter,
-                 planner=args.planner, **_count_flags(args))
+    flags = dict(group=args.group, motion=args.motion, objective=args.objective,
+                 filter=args.filter, planner=args.planner, **_count_flags(args))
     settings = inputs.resolve_run(file_values, flags)
     inputs.check_memory(settings.trials, settings.steps, metrics_only=scaling["metrics_only"])
     out_dir = _out_for_writer(args.out)
     try:
         res, files = grid_sweep.chunked_run(
-            out_dir, group_scenario(settings.group), settings.model_params(), settings.config(),
+            out_dir, settings.scenario(), settings.model_params(), settings.config(),
             settings.to_dict(), seed=settings.seed, quiet=args.quiet, resume=args.resume,
             overwrite=args.overwrite, t_start=t_start,
             **{k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")})
@@ -722,7 +744,9 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
     objectives = inputs.parse_name_list(_given(args.objectives, _given(args.objective, "ig")),
                                         "objectives", inputs.check_objective)
     scaling = _scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
-    grid = make_grid(specs, groups=groups, horizons=horizons)
+    motions = (None if args.motion is None else
+               inputs.parse_name_list(args.motion, "motion", inputs.check_motion))
+    grid = make_grid(specs, groups=groups, horizons=horizons, motions=motions)
     filters = [inputs.check_filter(_given(args.filter, "cmkf"), "filter")]
     inputs.check_memory(counts["trials"], counts["steps"],
                         grid=len(objectives) * len(filters) * grid.size,

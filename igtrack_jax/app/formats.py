@@ -32,6 +32,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from igtrack_jax.trajectory import STEP_FIELD_NAMES, STEP_FIELDS
+
 __all__ = [
     "SUMMARY_FILE",
     "RESULTS_FILE",
@@ -209,23 +211,20 @@ SUMMARY_FILE = "summary.json"
 RESULTS_FILE = "results.npz"
 TRIALS_FILE = "trials.csv"
 
-#: The arrays of ``results.npz``: every :class:`~igtrack_jax.simulate.Trajectory` field.
-RESULT_ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements",
-                 "error", "plan_value")
+#: The arrays of ``results.npz``: every :class:`~igtrack_jax.simulate.Trajectory` field
+#: (the step record's declaration, :data:`igtrack_jax.trajectory.STEP_FIELDS`).
+RESULT_ARRAYS = STEP_FIELD_NAMES
 
 #: The ``results.npz`` entry holding :func:`result_schema` as JSON text (a 0-d string array).
 SCHEMA_ENTRY = "schema"
-
-_TARGET = (["x", "y", "vx", "vy"], ["m", "m", "m/s", "m/s"])
-_COV_UNITS = [["m^2", "m^2", "m^2/s", "m^2/s"], ["m^2", "m^2", "m^2/s", "m^2/s"],
-              ["m^2/s", "m^2/s", "m^2/s^2", "m^2/s^2"], ["m^2/s", "m^2/s", "m^2/s^2", "m^2/s^2"]]
 
 #: Unit of ``plan_value`` per built-in objective.
 PLAN_VALUE_UNITS = {"ig": "1/m^4", "kf": "m^2 + m^2/s^2"}
 
 
 def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
-    """The labels of the ``results.npz`` arrays: ``{array: entry}``.
+    """The labels of the ``results.npz`` arrays: ``{array: entry}``, read from the step
+    record's declaration (:data:`igtrack_jax.trajectory.STEP_FIELDS`).
 
     Each entry has ``dims`` (the dimension names, leading ``trial, step``),
     ``components`` (``{dim: [names]}`` for each labelled dimension), ``units``
@@ -240,34 +239,13 @@ def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
       A JSON-able dict, stored as ``summary.json``'s ``arrays`` and as the
       ``schema`` entry of ``results.npz``.
     """
-    target, target_units = _TARGET
     value_unit = PLAN_VALUE_UNITS.get(objective, "objective-defined")
     return {
-        "truth": dict(dims=["trial", "step", "state"], components={"state": target},
-                      units=target_units, description="true target state at step k"),
-        "estimate": dict(dims=["trial", "step", "state"], components={"state": target},
-                         units=target_units,
-                         description="posterior belief mean after the update at step k"),
-        "estimate_cov": dict(dims=["trial", "step", "state_row", "state_col"],
-                             components={"state_row": target, "state_col": target},
-                             units=_COV_UNITS,
-                             description="posterior belief covariance at step k"),
-        "uav": dict(dims=["trial", "step", "uav_state"],
-                    components={"uav_state": ["x", "y", "v", "theta"]},
-                    units=["m", "m", "m/s", "rad"],
-                    description="UAV state the radar measured from at step k"),
-        "actions": dict(dims=["trial", "step", "action"], components={"action": ["a", "phi"]},
-                        units=["m/s^2", "rad"],
-                        description="action applied at step k (acceleration, bank angle)"),
-        "measurements": dict(dims=["trial", "step", "measurement"],
-                             components={"measurement": ["r_m", "b_m"]}, units=["m", "rad"],
-                             description="slant range and bearing measured at step k"),
-        "error": dict(dims=["trial", "step"], components={}, units="m",
-                      description="tracking error |estimate[:2] - truth[:2]| at step k"),
-        "plan_value": dict(dims=["trial", "step"], components={}, units=value_unit,
-                           description="objective value J of the decision at step k "
-                                       "(ig: sum of det G_i, maximised; kf: sum of tr P_i, "
-                                       "minimised)"),
+        f.name: dict(dims=["trial", "step", *(d for d, _ in f.axes)],
+                     components={d: list(c) for d, c in f.axes},
+                     units=value_unit if f.units is None else f.units,
+                     description=f.description)
+        for f in STEP_FIELDS
     }
 
 
@@ -418,8 +396,8 @@ def plan_output(problems, solution) -> dict[str, Any]:
     ``time_s`` (the solves) and ``compile_time_s`` [s].
 
     Args:
-      problems: the :class:`~igtrack_jax.planner.PlanProblem` sequence.
-      solution: its :class:`~igtrack_jax.planner.PlanSolution`.
+      problems: the :class:`~igtrack_jax.engine.PlanProblem` sequence.
+      solution: its :class:`~igtrack_jax.engine.PlanSolution`.
     """
     results = [dict(objective=p.objective, horizon=int(p.horizon),
                     actions=np.asarray(a).tolist(), value=float(v))

@@ -52,6 +52,7 @@ from igtrack_jax.params import (
     Config,
     Params,
     PlannerConfig,
+    Scenario,
     ValidationError,
     check_covariance_matrix,
     check_horizon,
@@ -61,8 +62,10 @@ from igtrack_jax.params import (
     validate_params,
 )
 from igtrack_jax.params import _show
-from igtrack_jax.planner import PlanProblem
-from igtrack_jax.scenarios import GROUPS, group_params
+from igtrack_jax.engine import PlanProblem
+from igtrack_jax.trajectory import floats_per_step
+from igtrack_jax.motions import MOTIONS
+from igtrack_jax.scenarios import GROUPS, group_params, group_scenario
 
 __all__ = [
     "ConfigError",
@@ -103,6 +106,7 @@ __all__ = [
 RUN_DEFAULTS: dict[str, Any] = dict(
     group="I", objective=Config().objective, horizon=Config().max_horizon,
     trials=Config().trials, steps=Config().steps, seed=PAPER_SEED, filter=Config().filter,
+    motion=None,
 )
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
 PLANNER_KEYS = ("preset", "iterations", "learning_rate")
@@ -158,6 +162,11 @@ def check_planner_preset(value: Any, field: str = "planner") -> str:
 def check_filter(value: Any, field: str = "filter") -> str:
     """A name in :data:`~igtrack_jax.kalman.FILTERS` (``"cmkf"``, ...)."""
     return _check_name(value, field, FILTERS, "filter")
+
+
+def check_motion(value: Any, field: str = "motion") -> str:
+    """A name in :data:`~igtrack_jax.motions.MOTIONS` (``"rectilinear"``, ...)."""
+    return _check_name(value, field, MOTIONS, "motion")
 
 
 def check_group(value: Any, field: str = "group") -> str:
@@ -416,6 +425,8 @@ class RunSettings:
 
     Attributes:
       group, objective, horizon, trials, steps, seed, filter: as on the command line.
+      motion: the target motion replacing the group's (a registered name), or
+        ``None``: the group's own.
       params: validated Params overrides on top of the group's values.
       planner_preset: the planner's named settings (``PlannerConfig.preset``).
       iterations, learning_rate: planner settings (projected-Adam iterations
@@ -429,6 +440,7 @@ class RunSettings:
     steps: int
     seed: int
     filter: str = Config().filter
+    motion: str | None = None
     params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     planner_preset: str = "default"
     iterations: int | None = None
@@ -437,6 +449,15 @@ class RunSettings:
     def model_params(self) -> Params:
         """The group's :class:`Params` with the overrides."""
         return group_params(self.group, **dict(self.params))
+
+    def scenario(self) -> Scenario:
+        """The group's :class:`Scenario`, with ``motion`` if one was given."""
+        return group_scenario(self.group, self.motion)
+
+    @property
+    def motion_name(self) -> str:
+        """The target motion that runs: ``motion``, or the group's own."""
+        return self.motion or GROUPS[self.group].motion
 
     def config(self) -> Config:
         """The static :class:`Config` (``max_horizon = horizon``)."""
@@ -449,8 +470,8 @@ class RunSettings:
         """The resolved configuration for ``summary.json`` (full params, planner)."""
         cfg = self.config()
         return dict(
-            group=self.group, objective=self.objective, horizon=self.horizon,
-            trials=self.trials, steps=self.steps, seed=self.seed,
+            group=self.group, motion=self.motion_name, objective=self.objective,
+            horizon=self.horizon, trials=self.trials, steps=self.steps, seed=self.seed,
             params=params_dict(self.model_params()),
             planner={"preset": cfg.planner.preset_name, **cfg.planner.to_dict()},
             filter=cfg.filter,
@@ -470,6 +491,8 @@ def _check_run_value(key: str, value: Any, field: str) -> Any:
         return check_seed(value, field)
     if key == "filter":
         return check_filter(value, field)
+    if key == "motion":
+        return None if value is None else check_motion(value, field)
     raise AssertionError(key)
 
 
@@ -705,9 +728,9 @@ def resolve_distributed(coordinator: str | None, num_processes: str | None,
             "process_id": parse_int_text(process_id, "process_id", minimum=0, maximum=n - 1)}
 # --------------------------------------------------------------------------- memory
 
-#: Floats per trial and step of a trajectory's per-step arrays: truth 4, estimate 4,
-#: estimate_cov 16, uav 4, actions 2, measurements 2, error 1, plan_value 1.
-STEP_FLOATS = 4 + 4 + 16 + 4 + 2 + 2 + 1 + 1
+#: Floats per trial and step of a trajectory's per-step arrays (the step record's
+#: declaration, :func:`igtrack_jax.trajectory.floats_per_step`).
+STEP_FLOATS = floats_per_step()
 
 #: Floats per trial of a metrics-only run's summaries: mean error, final error, mean
 #: NEES.

@@ -50,6 +50,7 @@ from igtrack_jax.app.inputs import (
     check_objective,
 )
 from igtrack_jax.app.checkpoint import Unit, UnitStore
+from igtrack_jax.motions import motion_name
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
@@ -113,8 +114,12 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
           steps: int = 100, seed: int = 0, groups: Sequence[str] = ("I", "III"),
           objective: str = "ig", quiet: bool = False,
           timing_trials: int | None = None, resume: bool = False,
-          overwrite: bool = False, filter: str = "cmkf") -> dict[str, Any]:
+          overwrite: bool = False, filter: str = "cmkf",
+          motion: str | None = None) -> dict[str, Any]:
     """The horizon study (paper Figs. 7-8) into ``out_dir``.
+
+    ``motion`` (a registered target motion) replaces each group's own truth motion
+    (``None``: the group's).
 
     Per group: one compiled batched call of all horizons and trials for the
     accuracy (see the module docstring), then one timed run per horizon with
@@ -181,11 +186,13 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     common = {"horizons": hs, "trials": trials, "steps": steps, "seed": seed,
               "objective": objective, "filter": filter, "timing_trials": timing_trials,
               "planner": _planner_dict(batched_config), "x64": bool(jax.config.jax_enable_x64)}
+    if motion is not None:
+        common["motion"] = motion
     store = UnitStore(out, "sweep", {**common, "groups": gs}, _version(),
                       resume=resume, overwrite=overwrite)
     with _progress(len(gs) * (1 + G), "sweep", quiet) as bar:
         for g in gs:
-            scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
+            scenario, params = scenarios.group_scenario(g, motion), scenarios.group_params(g)
             unit_settings = {**common, "group": g, "params": params_dict(params)}
             unit = store.load(unit_settings)
             if unit is None:
@@ -299,7 +306,7 @@ def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str
         bar.update(1)
     meta = {
         "group": g,
-        "motion": scenarios.GROUPS[g].motion,
+        "motion": motion_name(int(scenario.motion)),
         "batched": {"max_horizon": max(hs), "compile_time_s": res.compile_time_s,
                     "run_time_s": res.run_time_s, "decisions": res.decisions,
                     "decision_time_s": res.decision_time_s},
