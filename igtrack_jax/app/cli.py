@@ -530,7 +530,8 @@ def cmd_run(args, t_start: float) -> int:
     avg = float(metrics.avg_tracking_error(result.trajectory.error))
     if not args.quiet:
         dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
-        print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
+        print(f"igtrack run: group {settings.group} ({settings.motion_name}), "
+              f"objective {settings.objective}, "
               f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
               f"{_plural(settings.steps, 'step')}, "
               f"seed {settings.seed}")
@@ -719,7 +720,8 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
         return 0
     if not args.quiet:
         c = res.chunk
-        print(f"igtrack run: group {settings.group}, objective {settings.objective}, "
+        print(f"igtrack run: group {settings.group} ({settings.motion_name}), "
+              f"objective {settings.objective}, "
               f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
               f"{_plural(settings.steps, 'step')}, seed {settings.seed}; {c['calls']} chunk(s) "
               f"of {c['trials_per_chunk']} trials on {c['devices']} device(s) in "
