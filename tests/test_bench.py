@@ -10,6 +10,7 @@ import math
 import pytest
 
 from igtrack_jax.app import bench
+from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app.inputs import ConfigError
 
 #: The whole module runs one quick benchmark (over a minute on 2 cores).
@@ -57,7 +58,7 @@ def test_json_matches_return_value(bench_run):
 
 def test_engine_and_latency_numbers(bench_run):
     _, r = bench_run
-    for o in ("ig", "kf"):
+    for o in PAPER_OBJECTIVES:
         e = r["engine"][o]
         assert e["decisions"] == TINY.trials * TINY.steps
         for key in ("decisions_per_s", "decision_time_s", "run_time_s", "first_run_time_s",
@@ -73,7 +74,7 @@ def test_engine_and_latency_numbers(bench_run):
 
 def test_reference_comparison(bench_run):
     _, r = bench_run
-    for o in ("ig", "kf"):
+    for o in PAPER_OBJECTIVES:
         x = r["reference"][o]
         assert x["problems"] == TINY.reference_problems
         for key in ("speed_ratio", "median_value_ratio", "geometric_mean_value_ratio"):
@@ -116,7 +117,7 @@ def test_versus_baseline(bench_run):
     out, r = bench_run
     vs = r["versus_baseline"]
     assert vs["baseline_preset"] == "v0.1"
-    for o in ("ig", "kf"):
+    for o in PAPER_OBJECTIVES:
         x = vs[o]
         for k in ("default", "v0.1"):
             assert _positive(x[k]["decisions_per_s"]) and _positive(x[k]["decisions_per_cpu_s"])

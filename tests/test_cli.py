@@ -32,6 +32,7 @@ import pytest
 
 import igtrack_jax
 from igtrack_jax.app import cli
+from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app import formats as io
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config, PlannerConfig
@@ -470,7 +471,8 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
     assert call(["bench", "--quick", "--out", tmp_path / "b"], capsys)[0] == 0
     assert calls["table2"] == (tmp_path / "t", dict(trials=3, steps=100, seed=0, horizon=6,
                                                     quiet=True, resume=False,
-                                                    overwrite=False, objectives=["ig", "kf"],
+                                                    overwrite=False,
+                                                    objectives=list(PAPER_OBJECTIVES),
                                                     filter="cmkf", planner="default"))
     assert calls["sweep"] == (tmp_path / "s", dict(horizons=[1, 4, 2], trials=200, steps=7,
                                                    seed=0, groups=["III"], objective="ig",

@@ -85,7 +85,7 @@ def test_table2_files_and_json(table2_run):
     assert set(on_disk["machine"]) >= {"platform", "cpu_count", "jax_version", "device"}
     assert sorted(on_disk["cells"]) == ["I", "II", "III", "IV"]
     for g, row in on_disk["cells"].items():
-        assert sorted(row) == ["ig", "kf"]
+        assert sorted(row) == sorted(study_common.PAPER_OBJECTIVES)
         for o, c in row.items():
             assert len(c["rmse_per_step_m"]) == STEPS
             assert c["decisions"] == TRIALS * STEPS

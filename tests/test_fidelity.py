@@ -56,6 +56,7 @@ def test_timing_study_small(tmp_path):
     """``igtrack timing`` at a tiny size writes its table; the sequential solver's
     one-at-a-time evaluation gives the same decision as the vectorised one."""
     from igtrack_jax.app import cli, reference
+    from igtrack_jax.app.common import PAPER_OBJECTIVES
 
     out = tmp_path / "timing"
     assert cli.main(["timing", "--problems", "2", "--repeats", "2", "--quiet",
@@ -63,7 +64,7 @@ def test_timing_study_small(tmp_path):
     import json
 
     r = json.loads((out / "timing.json").read_text())
-    assert set(r["sequential"]) == {"ig", "kf"}
+    assert set(r["sequential"]) == set(PAPER_OBJECTIVES)
     assert len(r["ratio_ig_over_kf"]["sequential"]["values"]) == 2
     assert r["ratio_ig_over_kf"]["sequential"]["mean"] > 0
     assert "IG/KF" in (out / "timing.md").read_text()

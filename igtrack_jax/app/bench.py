@@ -59,6 +59,7 @@ from tqdm import tqdm
 
 from igtrack_jax import engine, metrics, planner, scenarios
 from igtrack_jax.app import reference
+from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app.formats import json_dumps, write_figure, write_text
 from igtrack_jax.app.inputs import check_out_dir
 from igtrack_jax.objectives import OBJECTIVES
@@ -72,7 +73,6 @@ __all__ = ["Sizes", "FULL", "QUICK", "TARGETS", "run_bench", "format_summary"]
 GROUP = "I"
 HORIZON = 6
 SEED = 0
-OBJECTIVE_NAMES = ("ig", "kf")
 
 #: SciPy's random starts, off: both solvers start from the same sequences.
 REFERENCE_RANDOM_STARTS = 0
@@ -433,7 +433,7 @@ def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
     horizon = jnp.asarray(HORIZON)
     out: dict[str, Any] = {"batch": int(batch), "repeats": int(repeats),
                            "belief": {"trial": n, "step": k}}
-    for name in OBJECTIVE_NAMES:
+    for name in PAPER_OBJECTIVES:
         fn = OBJECTIVES[name].fn
         in_axes = (0, None, None, None, None, None)
         vg = jax.jit(jax.vmap(jax.value_and_grad(fn), in_axes=in_axes))
@@ -482,7 +482,7 @@ def _versus_baseline(sizes: Sizes, eng: dict, ref: dict) -> dict[str, Any]:
     section-3 problems solved by both, against SLSQP."""
     scenario, params = scenarios.group_scenario(GROUP), scenarios.group_params(GROUP)
     out: dict[str, Any] = {"baseline_preset": BASELINE_PRESET}
-    for o in OBJECTIVE_NAMES:
+    for o in PAPER_OBJECTIVES:
         base = _engine_config(o, sizes.trials, sizes.steps, HORIZON)
         configs = {"default": base,
                    BASELINE_PRESET: base.replace(planner=PlannerConfig.preset(BASELINE_PRESET))}
@@ -566,16 +566,16 @@ def _breakdown(sizes: Sizes, eng: dict, objectives: Sequence[str], speed_mode: b
 def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
     eng, lat, ref, sc = (result["engine"], result["latency"], result["reference"],
                          result["scaling"])
-    compiles = [("engine " + o, eng[o]["compile_time_s"]) for o in OBJECTIVE_NAMES]
+    compiles = [("engine " + o, eng[o]["compile_time_s"]) for o in PAPER_OBJECTIVES]
     compiles += [(f"scaling N={p['trials']} H={p['horizon']}", p["compile_time_s"])
                  for p in sc["trials"]["points"] + sc["horizon"]["points"]]
-    compiles += [("plan " + o, lat[o]["first_call_s"]) for o in OBJECTIVE_NAMES]
+    compiles += [("plan " + o, lat[o]["first_call_s"]) for o in PAPER_OBJECTIVES]
     compiles += [("vmapped plan " + o, ref[o]["jax"]["compile_time_s"])
-                 for o in OBJECTIVE_NAMES]
+                 for o in PAPER_OBJECTIVES]
     worst_name, worst = max(compiles, key=lambda c: c[1])
-    speed = {o: ref[o]["speed_ratio"] for o in OBJECTIVE_NAMES}
-    quality = {o: ref[o]["mean_value_equal_or_better"] for o in OBJECTIVE_NAMES}
-    lat_s = {o: lat[o]["median_s"] for o in OBJECTIVE_NAMES}
+    speed = {o: ref[o]["speed_ratio"] for o in PAPER_OBJECTIVES}
+    quality = {o: ref[o]["mean_value_equal_or_better"] for o in PAPER_OBJECTIVES}
+    lat_s = {o: lat[o]["median_s"] for o in PAPER_OBJECTIVES}
     lo, hi = TARGET_EXPONENT
     exps = {"N": sc["trials"]["exponent"], "H": sc["horizon"]["exponent"]}
     dps = eng["ig"]["decisions_per_s"]
@@ -585,10 +585,10 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
          "measured": f"{dps:,.0f} decisions/s", "met": bool(dps >= TARGET_DECISIONS_PER_S)},
         {"key": "speedup_vs_scipy", "target": TARGETS["speedup_vs_scipy"],
          "measured": ", ".join(f"{o}: {speed[o]:,.0f}x, mean J "
-                               f"{'ok' if quality[o] else 'worse'}" for o in OBJECTIVE_NAMES),
-         "met": bool(all(speed[o] >= TARGET_SPEEDUP and quality[o] for o in OBJECTIVE_NAMES))},
+                               f"{'ok' if quality[o] else 'worse'}" for o in PAPER_OBJECTIVES),
+         "met": bool(all(speed[o] >= TARGET_SPEEDUP and quality[o] for o in PAPER_OBJECTIVES))},
         {"key": "single_decision_latency", "target": TARGETS["single_decision_latency"],
-         "measured": ", ".join(f"{o}: {1e3 * lat_s[o]:.2f} ms" for o in OBJECTIVE_NAMES),
+         "measured": ", ".join(f"{o}: {1e3 * lat_s[o]:.2f} ms" for o in PAPER_OBJECTIVES),
          "met": bool(all(t <= TARGET_LATENCY_S for t in lat_s.values()))},
         {"key": "compile_time", "target": TARGETS["compile_time"],
          "measured": f"{worst:.1f} s ({worst_name})", "met": bool(worst <= TARGET_COMPILE_S)},
@@ -597,15 +597,15 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
              f"{o}: {vs[o]['speedup_wall']:.2f}x wall, {vs[o]['speedup_cpu']:.2f}x CPU, within "
              f"1% {100 * vs[o]['default']['share_within_1pct']:.0f}% vs "
              f"{100 * vs[o][vs['baseline_preset']]['share_within_1pct']:.0f}%"
-             for o in OBJECTIVE_NAMES),
+             for o in PAPER_OBJECTIVES),
          "met": bool(vs["ig"]["speedup_wall"] >= TARGET_BASELINE_SPEEDUP and all(
              vs[o]["default"]["share_within_1pct"]
-             >= vs[o][vs["baseline_preset"]]["share_within_1pct"] for o in OBJECTIVE_NAMES))},
+             >= vs[o][vs["baseline_preset"]]["share_within_1pct"] for o in PAPER_OBJECTIVES))},
         {"key": "default_decisions_per_s", "target": TARGETS["default_decisions_per_s"],
          "measured": ", ".join(f"{o}: {vs[o]['default']['decisions_per_s']:,.0f} decisions/s"
-                               for o in OBJECTIVE_NAMES),
+                               for o in PAPER_OBJECTIVES),
          "met": bool(all(vs[o]["default"]["decisions_per_s"] >= TARGET_DEFAULT_DECISIONS_PER_S[o]
-                         for o in OBJECTIVE_NAMES))},
+                         for o in PAPER_OBJECTIVES))},
         {"key": "scaling_exponents", "target": TARGETS["scaling_exponents"],
          "measured": ", ".join(f"{k}: {v:.2f}" for k, v in exps.items()),
          "met": bool(all(lo <= v <= hi for v in exps.values()))},
@@ -640,21 +640,21 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
     cache: dict = {}
     n_scaling = len(sizes.scaling_trials) + len(sizes.scaling_horizons)
     # the stage breakdown costs three compilations per objective: full mode only
-    breakdown_objectives = () if quick or _sizes is not None else OBJECTIVE_NAMES
+    breakdown_objectives = () if quick or _sizes is not None else PAPER_OBJECTIVES
     stages = 2 + 2 + 2 + 1 + n_scaling + 1 + len(breakdown_objectives)
     bar = tqdm(total=stages, desc="igtrack bench", unit="stage", leave=False,
                disable=bool(quiet) or not sys.stderr.isatty())
     try:
         eng, lat, ref = {}, {}, {}
-        for o in OBJECTIVE_NAMES:
+        for o in PAPER_OBJECTIVES:
             bar.set_postfix_str(f"engine {o}")
             eng[o] = _engine_twice(o, sizes.trials, sizes.steps, HORIZON, cache)
             bar.update(1)
-        for o in OBJECTIVE_NAMES:
+        for o in PAPER_OBJECTIVES:
             bar.set_postfix_str(f"latency {o}")
             lat[o] = _latency(eng[o]["_trajectory"], o, sizes.latency_calls, rng)
             bar.update(1)
-        for o in OBJECTIVE_NAMES:
+        for o in PAPER_OBJECTIVES:
             bar.set_postfix_str(f"SciPy vs JAX {o}")
             ref[o] = _reference(eng[o]["_trajectory"], o, sizes.reference_problems,
                                 sizes.jax_repeats, rng)
@@ -673,7 +673,7 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
         bar.close()
 
     engine_out = {}
-    for o in OBJECTIVE_NAMES:
+    for o in PAPER_OBJECTIVES:
         traj = eng[o]["_trajectory"]
         engine_out[o] = {**_public(eng[o]),
                          "avg_tracking_error_m": float(metrics.avg_tracking_error(traj.error))}
@@ -786,7 +786,7 @@ def _markdown(r: dict[str, Any]) -> str:
           "| objective | planner | decisions/s (wall) | decisions per CPU-s | "
           "speed-up wall / CPU | within 1% of SLSQP (section 3) | median J ratio |",
           "|---|---|---|---|---|---|---|"]
-    for o in OBJECTIVE_NAMES:
+    for o in PAPER_OBJECTIVES:
         x = vs[o]
         for k in ("default", b):
             y = x[k]
@@ -901,7 +901,7 @@ def format_summary(result: dict[str, Any]) -> str:
             f"{o} {vs[o]['speedup_wall']:.2f}x (wall), {vs[o]['speedup_cpu']:.2f}x (CPU), "
             f"{_int(vs[o]['default']['decisions_per_s'])} vs "
             f"{_int(vs[o][vs['baseline_preset']]['decisions_per_s'])} decisions/s"
-            for o in OBJECTIVE_NAMES),
+            for o in PAPER_OBJECTIVES),
         "  batched engine: " + "; ".join(
             f"{o} {_int(e['decisions_per_s'])} decisions/s (compile {e['compile_time_s']:.1f} s)"
             for o, e in eng.items()),

@@ -26,8 +26,11 @@ from igtrack_jax.planner import resolved_newton_iterations
 
 
 
-#: The two objectives of Table 2, in table order.
-TABLE2_OBJECTIVES = ("ig", "kf")
+#: The paper's two criteria, in its table order: ``ig`` (sum det FIM) and ``kf``
+#: (sum tr P). The objectives of Table 2, the sensitivity and timing studies and the
+#: benchmark, and the references of the objectives study. (Every registered
+#: objective: :data:`igtrack_jax.objectives.OBJECTIVES` ``.names()``.)
+PAPER_OBJECTIVES = ("ig", "kf")
 
 #: Timed single-planner calls per cell (the median is reported).
 LATENCY_CALLS = 50
@@ -157,7 +160,7 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
         f"{p['learning_rate']:g}{_screen_text(p)}), then a projected-Newton polish of "
         f"the best start ("
         + ", ".join(f"{name}: {o.polish_iterations(p.get('hessian_update', 'none'))} iterations"
-                    for name, o in OBJECTIVES.items() if name in ("ig", "kf"))
+                    for name, o in OBJECTIVES.items() if name in PAPER_OBJECTIVES)
         + f"{_hessian_text(p)}); search dtype {p.get('planner_dtype', 'float64')}",
         f"- igtrack_jax {result['version']}",
         "",

@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from typing import Any, Sequence
 
-from igtrack_jax.app.common import _out_dir, _version, machine_info
+from igtrack_jax.app.common import PAPER_OBJECTIVES, _out_dir, _version, machine_info
 from igtrack_jax.app.formats import json_dumps, write_files
 from igtrack_jax.app.table2 import table2
 from igtrack_jax.metrics import CONFIDENCE
@@ -53,8 +53,9 @@ def objectives_study(out_dir, *, objectives: Sequence[str] | None = None,
     from igtrack_jax.objectives import OBJECTIVES
 
     objectives = list(OBJECTIVES.names() if objectives is None else objectives)
-    if "ig" not in objectives or "kf" not in objectives:
-        raise ValidationError("objectives", "must include ig and kf (the references)")
+    if not set(PAPER_OBJECTIVES) <= set(objectives):
+        raise ValidationError("objectives", f"must include {' and '.join(PAPER_OBJECTIVES)} "
+                                            "(the references)")
     filters = list(filters)
     if not filters:
         raise ValidationError("filters", "must not be empty")
@@ -105,7 +106,7 @@ def _targets(rows, objectives, filters) -> dict[str, Any]:
     obj_target = {}
     for f in filters:
         for o in objectives:
-            if o in ("ig", "kf"):
+            if o in PAPER_OBJECTIVES:
                 continue
             acc = {g: _cell(rows, f, g, o)["mean_error_m"]
                    <= min(_cell(rows, f, g, "ig")["mean_error_m"],

@@ -674,7 +674,8 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
       The figure: panel (a) the tornado chart (the range of the average error each
       setting causes, both objectives), then one panel per setting.
     """
-    names = [r["setting"] for r in tornado["ig"]]
+    objectives = list(tornado)  # the study's objectives, in its order
+    names = [r["setting"] for r in tornado[objectives[0]]]
     n = 1 + len(names)
     ncols = min(3, n)
     nrows = math.ceil(n / ncols)
@@ -682,7 +683,7 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     ax = axes[0]
     y = np.arange(len(names))[::-1]
-    for j, o in enumerate(("ig", "kf")):
+    for j, o in enumerate(objectives):
         rows = {r["setting"]: r for r in tornado[o]}
         lo = np.array([rows[s]["min_m"] for s in names])
         hi = np.array([rows[s]["max_m"] for s in names])
@@ -698,7 +699,7 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
     for k, name in enumerate(names, start=1):
         ax = axes[k]
         s = settings[name]
-        for o in ("ig", "kf"):
+        for o in objectives:
             c = curves[name][o]
             v = np.asarray(c["values"], dtype=float)
             order = np.argsort(v)
@@ -710,7 +711,7 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
             ax.fill_between(v, lo, hi, color=_color(o), alpha=0.2, lw=0)
             if paper:
                 ax.axhline(paper[o], color=_color(o), ls="--", lw=1)
-        if s.log and np.all(np.asarray(curves[name]["ig"]["values"]) > 0):
+        if s.log and np.all(np.asarray(curves[name][objectives[0]]["values"]) > 0):
             ax.set_xscale("log")
             plain_log_axis(ax.xaxis)
         ax.set_xlabel(f"{s.label} [{s.unit}]")

@@ -97,12 +97,13 @@ def decision_operations(objective: str, planner_config, horizon: int = 6) -> dic
 
 def main() -> None:  # pragma: no cover - a report for the docs
     jax.config.update("jax_enable_x64", True)
+    from igtrack_jax.app.common import PAPER_OBJECTIVES
     from igtrack_jax.params import PlannerConfig
 
     print("| planner | objective | FLOPs | transcendentals | compares/selects |")
     print("|---|---|---|---|---|")
     for name in ("v0.1", "default"):
-        for objective in ("ig", "kf"):
+        for objective in PAPER_OBJECTIVES:
             c = decision_operations(objective, PlannerConfig.preset(name))
             print(f"| {name} | {objective} | {c['flops']:,} | {c['transcendentals']:,} "
                   f"| {c['selects']:,} |")

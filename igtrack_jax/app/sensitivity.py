@@ -39,13 +39,19 @@ import numpy as np
 from igtrack_jax import grid as grid_mod
 from igtrack_jax import scenarios
 from igtrack_jax.app.checkpoint import UnitStore
-from igtrack_jax.app.common import _out_dir, _progress, _version, machine_info, paper_table2
+from igtrack_jax.app.common import (
+    PAPER_OBJECTIVES,
+    _out_dir,
+    _progress,
+    _version,
+    machine_info,
+    paper_table2,
+)
 from igtrack_jax.app.compare import compare_cell
 from igtrack_jax.app.formats import json_dumps, write_files
 from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, check_int, check_seed
 
-OBJECTIVES = ("ig", "kf")
 GROUPS = ("I", "II", "III", "IV")
 RECTILINEAR = ("I", "II")
 CIRCULAR = ("III", "IV")
@@ -164,7 +170,7 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     paper = paper_table2()["groups"]
     planner = planner or PlannerConfig()
     common = {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
-              "planner": planner.to_dict(), "objectives": list(OBJECTIVES)}
+              "planner": planner.to_dict(), "objectives": list(PAPER_OBJECTIVES)}
     store = UnitStore(out, "sensitivity", {**common, "settings": names, "groups": list(groups)},
                       _version(), resume=resume, overwrite=overwrite)
     curves: dict[str, dict] = {g: {} for g in groups}
@@ -181,7 +187,7 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
             unit = store.load(unit_settings)
             if unit is None:
                 meta = _run_setting(s, gs, paper, planner, trials=trials, steps=steps,
-                                    seed=seed, horizon=horizon, objectives=OBJECTIVES)
+                                    seed=seed, horizon=horizon, objectives=PAPER_OBJECTIVES)
                 store.save(unit_settings, {}, meta)
             else:
                 meta = unit.meta
@@ -193,7 +199,7 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     summary: dict[str, dict] = {}
     for g in groups:
         summary[g] = {}
-        for o in OBJECTIVES:
+        for o in PAPER_OBJECTIVES:
             rows = []
             for name, per_obj in curves[g].items():
                 cur = per_obj[o]
@@ -210,7 +216,7 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         "study": "sensitivity",
         "version": _version(),
         "settings": {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
-                     "groups": list(groups), "objectives": list(OBJECTIVES),
+                     "groups": list(groups), "objectives": list(PAPER_OBJECTIVES),
                      "planner": planner.to_dict(),
                      "swept": [{"field": s.field, "values": list(s.values), "unit": s.unit,
                                 "default": s.default, "groups": list(s.groups),
@@ -234,7 +240,7 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
             fig = plots.sensitivity_figure(g, curves[g], summary[g], labels,
                                            paper={o: float(np.mean(
                                                paper[g]["avg_tracking_error_m"][o]))
-                                               for o in OBJECTIVES})
+                                               for o in PAPER_OBJECTIVES})
             contents.update(plots.figure_files(fig, out / f"sensitivity_{g}"))
     write_files(contents)
     store.finish()

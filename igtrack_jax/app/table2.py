@@ -57,7 +57,7 @@ from igtrack_jax.app.common import (
     FIGURE_TRIAL,
     LATENCY_CALLS,
     LATENCY_WARMUP,
-    TABLE2_OBJECTIVES,
+    PAPER_OBJECTIVES,
     _ci,
     _dtype_name,
     _header,
@@ -78,7 +78,7 @@ from igtrack_jax.app.common import (
 
 def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
            horizon: int = 6, quiet: bool = False, resume: bool = False,
-           overwrite: bool = False, objectives: Sequence[str] = TABLE2_OBJECTIVES,
+           overwrite: bool = False, objectives: Sequence[str] = PAPER_OBJECTIVES,
            filter: str = "cmkf", planner: str = "default") -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
@@ -170,7 +170,7 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
                 bar.update(1)
 
     ratios = {}
-    for g in groups if {"ig", "kf"} <= set(objectives) else ():
+    for g in groups if set(PAPER_OBJECTIVES) <= set(objectives) else ():
         ig, kf = cells[g]["ig"], cells[g]["kf"]
         ratios[g] = {
             "amortised": ig["decision_time_s"] / kf["decision_time_s"],
@@ -281,7 +281,7 @@ FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
 
 
 def _table2_figures(out: Path, trajs, cells, dt: float,
-                    objectives: Sequence[str] = TABLE2_OBJECTIVES) -> dict[Path, bytes]:
+                    objectives: Sequence[str] = PAPER_OBJECTIVES) -> dict[Path, bytes]:
     from igtrack_jax.app import plots  # matplotlib, only for the figures
 
     contents = {}

@@ -31,11 +31,10 @@ import numpy as np
 
 from igtrack_jax import engine, scenarios
 from igtrack_jax.app import reference
-from igtrack_jax.app.common import _out_dir, _progress, _version, machine_info
+from igtrack_jax.app.common import PAPER_OBJECTIVES, _out_dir, _progress, _version, machine_info
 from igtrack_jax.app.formats import json_dumps, write_files
 from igtrack_jax.params import Config, check_int, check_seed
 
-OBJECTIVES = ("ig", "kf")
 GROUP = "I"
 HORIZON = 6
 #: Closed loop that provides the decision problems (trials x steps, group I, ig).
@@ -105,12 +104,12 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
     np_beliefs = [tuple(np.asarray(x) for x in b) for b in beliefs]
     zeros = np.zeros((HORIZON, 2))
 
-    seq = {o: [] for o in OBJECTIVES}
-    nfev = {o: [] for o in OBJECTIVES}
-    jax_single = {o: [] for o in OBJECTIVES}
-    with _progress(repeats * len(OBJECTIVES), "timing", quiet) as bar:
+    seq = {o: [] for o in PAPER_OBJECTIVES}
+    nfev = {o: [] for o in PAPER_OBJECTIVES}
+    jax_single = {o: [] for o in PAPER_OBJECTIVES}
+    with _progress(repeats * len(PAPER_OBJECTIVES), "timing", quiet) as bar:
         for r in range(repeats):
-            for o in (OBJECTIVES if r % 2 == 0 else OBJECTIVES[::-1]):
+            for o in (PAPER_OBJECTIVES if r % 2 == 0 else PAPER_OBJECTIVES[::-1]):
                 t0 = time.perf_counter()
                 res = [reference.solve(m, P, s, o, HORIZON, params, warm=zeros,
                                        single_start=True, one_at_a_time=True)
@@ -122,7 +121,7 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
                                               calls=problems, warmup=2)
                 jax_single[o].append(lat["median_s"])
                 bar.update(1)
-    eval_cost = {o: _evaluation_cost(o, np_beliefs, params, repeats) for o in OBJECTIVES}
+    eval_cost = {o: _evaluation_cost(o, np_beliefs, params, repeats) for o in PAPER_OBJECTIVES}
     ratio_seq = [a / b for a, b in zip(seq["ig"], seq["kf"])]
     ratio_jax = [a / b for a, b in zip(jax_single["ig"], jax_single["kf"])]
     result = {
@@ -141,9 +140,9 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
         "problems_used": [{"trial": i, "step": k} for i, k in idx],
         "sequential": {o: {"decision_time_s": _spread(seq[o]),
                            "objective_evaluations_per_decision": _spread(nfev[o]),
-                           "evaluation_time_s": eval_cost[o]} for o in OBJECTIVES},
+                           "evaluation_time_s": eval_cost[o]} for o in PAPER_OBJECTIVES},
         "jax_single_decision": {o: {"decision_time_s": _spread(jax_single[o])}
-                                for o in OBJECTIVES},
+                                for o in PAPER_OBJECTIVES},
         "ratio_ig_over_kf": {
             "sequential": _spread(ratio_seq),
             "jax_single_decision": _spread(ratio_jax),
