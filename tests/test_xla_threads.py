@@ -2,8 +2,10 @@
 filter's fixed-order products that make results independent of it.
 
 * The environment variable is parsed strictly (a bad value: exit 2, one line naming it).
-* In a fresh interpreter the CPU backend is created with the requested pool, and no
-  thread is left pinned afterwards.
+* In a fresh interpreter the CPU backend is created with the requested pool (counted
+  among the process's threads), and no thread is left pinned afterwards; only public
+  mechanisms are used (no ``jax._src``); a command that
+  joins ``jax.distributed`` creates the backend after the join.
 * The filter's products are ``@`` up to rounding, and the closed loop's trials are the
   same bit for bit whatever the batch size (slow).
 """
@@ -14,6 +16,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -76,6 +79,7 @@ m1, c1 = jax.jit(jax.vmap(lambda m, c: kalman.predict(m, c, p)))(mean, cov)
 m2, c2 = jax.jit(jax.vmap(kalman.linear_update))(m1, c1, z, Rm)
 late = xla_threads.limit_threads(threads)
 print(json.dumps({"installed": installed, "late": late, "applied": xla_threads.applied_threads(),
+                  "pool": xla_threads.pool_threads(),
                   "allowed": allowed,
                   "affinities": sorted({tuple(sorted(os.sched_getaffinity(int(t))))
                                         for t in os.listdir("/proc/self/task")}),
@@ -93,17 +97,45 @@ def _child(threads):
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux affinity API")
 def test_pool_size_applied_nothing_pinned_results_unchanged():
     """One thread and XLA's own pool, each in a fresh interpreter: the pool has the size
-    asked for, every thread may run on every allowed CPU afterwards, a second call after
+    asked for (its threads counted by name), every thread may run on every allowed CPU afterwards, a second call after
     the backend exists reports that it is too late, and a batched filter step (predict
     and update, 200 trials) gives the same bits."""
     one, own = _child(1), _child(0)
     assert one["installed"] and own["installed"]
     assert not one["late"] and not own["late"]
-    assert one["applied"] == 1
-    assert own["applied"] == len(own["allowed"])
+    assert one["applied"] == 1 and one["pool"] == 1
+    assert own["applied"] == len(own["allowed"]) == own["pool"]
     for r in (one, own):
         assert r["affinities"] == [tuple(r["allowed"])] or r["affinities"] == [r["allowed"]]
     assert one["mean"] == own["mean"] and one["cov"] == own["cov"]
+
+
+def test_only_public_mechanisms():
+    """No module of the package reaches into JAX's private modules."""
+    root = Path(__file__).resolve().parents[1] / "igtrack_jax"
+    private = "jax." + "_src"
+    for f in sorted(root.rglob("*.py")):
+        text = f.read_text()
+        assert private not in text, f
+
+
+def test_distributed_command_creates_the_backend_after_joining(tmp_path):
+    """``run`` with the jax.distributed flags (one process) joins, then finds too few
+    devices: exit 2 naming ``devices``. Had the backend been created before the join,
+    jax.distributed.initialize would have refused to run."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != ENV}
+    out = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--coordinator",
+                          f"127.0.0.1:{port}", "--num-processes", "1", "--process-id", "0",
+                          "--devices", "99", "--out", str(tmp_path / "run")],
+                         env=env, capture_output=True, text=True, timeout=300)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2, out.stderr
+    assert len(lines) == 1 and lines[0].startswith("igtrack: error: devices:"), out.stderr
 
 
 def test_matmul_matches_operator():

@@ -894,10 +894,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if _compile_cache_wanted(args):
         enable_compile_cache(compile_cache_dir())
     try:
-        xla_threads.limit_threads(xla_threads.requested_threads())
+        threads = xla_threads.requested_threads()
     except ValueError as e:
         _fail(str(e))
         return 2
+    # A command that joins jax.distributed creates the backends after the join itself
+    # (with XLA's own pool); every other one gets its runtime threads here.
+    if not (getattr(args, "distributed", False) or any(
+            getattr(args, k, None) is not None
+            for k in ("coordinator", "num_processes", "process_id"))):
+        xla_threads.limit_threads(threads)
     try:
         with signals.interrupts_raise():
             return args.handler(args, t_start)

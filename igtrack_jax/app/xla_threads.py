@@ -11,32 +11,39 @@ change only who runs a kernel, not what it computes, now that the filter's produ
 longer go through a library that splits them by thread (:func:`igtrack_jax.kalman.matmul`).
 
 JAX offers no setting for the size of that pool: XLA sizes it from the CPUs the
-process may run on (its affinity mask) when JAX creates the CPU backend. So
-:func:`limit_threads` wraps JAX's CPU backend factory: while the backend is being
-created, the calling thread may run on ``threads`` CPUs only; right after, that thread
-and every thread the backend started may run on all of them again. Nothing is pinned
-to a CPU afterwards, so several processes side by side are scheduled as usual.
+creating thread may run on (its affinity mask) when JAX creates the CPU backend. So
+:func:`limit_threads` creates the backends itself, with public calls only: it narrows
+the calling thread's affinity to ``threads`` CPUs (:func:`os.sched_setaffinity`),
+calls :func:`jax.devices` (which creates every backend), then gives the calling
+thread, and every thread started meanwhile, all the CPUs again (``/proc/self/task``).
+Nothing is pinned to a CPU afterwards, so several processes side by side are scheduled
+as usual.
 
-The command line calls :func:`limit_threads` before any JAX computation. The
-environment variable :data:`ENV` overrides it: ``IGTRACK_XLA_THREADS=all`` keeps
-XLA's own pool (one thread per CPU), ``IGTRACK_XLA_THREADS=N`` asks for ``N``. With
-several CPU devices (``XLA_FLAGS=--xla_force_host_platform_device_count=D`` or
-``jax_num_cpu_devices``) the default is ``D`` threads, so that the devices still run
-at the same time. A script can call :func:`limit_threads` itself, before its first JAX
-computation. Linux only (elsewhere nothing changes); this uses JAX's backend registry,
-which is not public API: if it is missing, nothing changes either.
+The command line calls :func:`limit_threads` before the command runs, except when the
+command joins ``jax.distributed`` (``--coordinator``, ``--num-processes``,
+``--process-id`` or ``--distributed``): the backend must be created after the join,
+and there XLA's own pool is kept. The environment variable :data:`ENV` overrides the
+default: ``IGTRACK_XLA_THREADS=all`` keeps XLA's own pool (one thread per CPU),
+``IGTRACK_XLA_THREADS=N`` asks for ``N``. With several CPU devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=D`` or ``jax_num_cpu_devices``)
+the default is ``D`` threads, so that the devices still run at the same time. A script
+can call :func:`limit_threads` itself, before its first JAX computation (and after
+:func:`jax.distributed.initialize`, if it uses it). Linux only: elsewhere nothing
+changes.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
 
 #: Environment variable: ``all`` (XLA's own pool) or a thread count ``N >= 1``.
 ENV = "IGTRACK_XLA_THREADS"
 
-_state = {"installed": False, "threads": None, "applied": None}
+#: The name XLA gives the threads of its CPU runtime pool (``/proc/self/task/*/comm``).
+POOL_THREAD_NAME = "tf_XLAEigen"
+
+_state = {"created": False, "applied": None}
 
 
 def requested_threads(environ=None) -> int | None:
@@ -68,34 +75,45 @@ def cpu_device_count() -> int:
     return max(1, int(m.group(1))) if m else 1
 
 
-def _threads() -> set[int]:
+def _tasks() -> set[int]:
     return {int(t) for t in os.listdir("/proc/self/task")}
 
 
-def _create_with(factory, threads: int | None):
-    """Call JAX's CPU backend ``factory`` with the affinity narrowed to ``threads`` CPUs
-    (``None``: one per CPU device), then widen it again for every thread it started."""
-    allowed = os.sched_getaffinity(0)
-    n = cpu_device_count() if threads is None else threads
-    if n == 0 or n >= len(allowed):  # XLA's own pool (one thread per CPU)
-        _state["applied"] = len(allowed)
-        return factory()
-    before = _threads()
-    os.sched_setaffinity(0, set(sorted(allowed)[:n]))
+def _name(tid: int) -> str:
     try:
-        return factory()
-    finally:
-        os.sched_setaffinity(0, allowed)
-        for tid in _threads() - before:
+        with open(f"/proc/self/task/{tid}/comm") as fh:
+            return fh.read().strip()
+    except OSError:  # the thread has ended
+        return ""
+
+
+def pool_threads() -> int | None:
+    """How many threads of XLA:CPU's runtime pool this process has now (threads named
+    :data:`POOL_THREAD_NAME`): 0 before the CPU backend exists; ``None`` where threads
+    cannot be listed (not Linux)."""
+    if not os.path.isdir("/proc/self/task"):
+        return None
+    return sum(_name(t) == POOL_THREAD_NAME for t in _tasks())
+
+
+def _widen(before: set[int], narrow: set[int], allowed: set[int]) -> None:
+    """Give every thread started since ``before`` that runs on ``narrow`` all of
+    ``allowed`` again (repeated: a new thread may itself have started one meanwhile)."""
+    for _ in range(5):
+        moved = 0
+        for tid in _tasks() - before:
             try:
-                os.sched_setaffinity(tid, allowed)
+                if os.sched_getaffinity(tid) == narrow:
+                    os.sched_setaffinity(tid, allowed)
+                    moved += 1
             except OSError:  # the thread has already ended
                 pass
-        _state["applied"] = n
+        if not moved:
+            return
 
 
 def limit_threads(threads: int | None = None) -> bool:
-    """Give XLA:CPU's runtime ``threads`` threads when JAX creates its CPU backend.
+    """Create JAX's backends now, XLA:CPU's runtime with ``threads`` threads.
 
     Args:
       threads: ``None`` for one per CPU device (:func:`cpu_device_count`), ``0`` for
@@ -103,34 +121,36 @@ def limit_threads(threads: int | None = None) -> bool:
         may use).
 
     Returns:
-      ``True`` if the limit will apply; ``False`` when it cannot: not Linux, JAX's
-      backend registry has no CPU factory, or the CPU backend already exists (call
-      this before the first JAX computation).
+      ``True`` if the backends were created here with that pool; ``False`` when the
+      limit cannot apply: not Linux, or the CPU backend already exists (it was created
+      by an earlier call or an earlier JAX computation; call this first, after
+      :func:`jax.distributed.initialize` if the process joins it).
     """
-    if not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"):
+    if _state["created"] or not hasattr(os, "sched_setaffinity") or \
+            not os.path.isdir("/proc/self/task") or pool_threads():
         return False
+    import jax
+
+    allowed = os.sched_getaffinity(0)
+    n = cpu_device_count() if threads is None else threads
+    if n == 0 or n >= len(allowed):  # XLA's own pool (one thread per CPU)
+        jax.devices()
+        _state.update(created=True, applied=len(allowed))
+        return True
+    narrow = set(sorted(allowed)[:n])
+    before = _tasks()
+    os.sched_setaffinity(0, narrow)
     try:
-        from jax._src import xla_bridge
-    except ImportError:
-        return False
-    registry = getattr(xla_bridge, "_backend_factories", None)
-    if not isinstance(registry, dict) or "cpu" not in registry or getattr(xla_bridge, "_backends", None):
-        return False
-    _state["threads"] = threads
-    if not _state["installed"]:
-        reg = registry["cpu"]
-        original = reg.factory
-
-        def factory(*args, **kwargs):
-            return _create_with(lambda: original(*args, **kwargs), _state["threads"])
-
-        registry["cpu"] = dataclasses.replace(reg, factory=factory)
-        _state["installed"] = True
+        jax.devices()
+    finally:
+        os.sched_setaffinity(0, allowed)
+        _widen(before, narrow, allowed)
+    _state.update(created=True, applied=n)
     return True
 
 
 def applied_threads() -> int | None:
-    """The size of the thread pool the CPU backend was created with through
-    :func:`limit_threads` (the CPU count where XLA's own pool was kept); ``None`` if
-    the backend was not created that way, or not yet."""
+    """The size of the thread pool :func:`limit_threads` created the CPU backend with
+    (the CPU count where XLA's own pool was kept); ``None`` if the backend was not
+    created that way."""
     return _state["applied"]
