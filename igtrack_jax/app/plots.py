@@ -48,6 +48,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse, Patch
 from matplotlib.ticker import EngFormatter, FuncFormatter, MaxNLocator
 
+from igtrack_jax import metrics
+
 # The statistics live in the core's metrics module; these names are re-exported
 # from it for one release (new code imports them from igtrack_jax.metrics).
 from igtrack_jax.metrics import (  # noqa: F401  (re-exports)
@@ -573,7 +575,7 @@ def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
 
     Args:
       nees: position NEES per trial and step, shape (N, K)
-        (:func:`igtrack_jax.app.formats.position_nees`).
+        (:func:`igtrack_jax.metrics.position_nees`).
       dt: the step time ``T`` [s].
       confidence: the level of the band.
       title: the figure title.
@@ -636,8 +638,6 @@ def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
     Returns:
       ``{stem: Figure}``.
     """
-    from igtrack_jax.app.formats import position_nees
-
     error = np.asarray(arrays["error"])
     n, k = error.shape
     name = f"group {group}, " if group else ""
@@ -645,7 +645,9 @@ def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
     every = ellipses_every or max(k // 10, 1)
     path = {key: np.asarray(arrays[key])[trial]
             for key in ("uav", "truth", "estimate", "estimate_cov")}
-    nees = position_nees(arrays["estimate"], arrays["estimate_cov"], arrays["truth"])
+    nees = np.asarray(metrics.position_nees(np.asarray(arrays["estimate"]),
+                                            np.asarray(arrays["estimate_cov"]),
+                                            np.asarray(arrays["truth"])))
     return {
         "rmse": rmse_figure({"run": {objective or "run": error}}, dt=dt,
                             titles={"run": what}),
