@@ -32,6 +32,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from igtrack_jax.metrics import position_nees  # noqa: F401  (re-exported: the old path)
 from igtrack_jax.trajectory import STEP_FIELD_NAMES, STEP_FIELDS
 
 __all__ = [
@@ -247,28 +248,6 @@ def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
                      description=f.description)
         for f in STEP_FIELDS
     }
-
-
-def position_nees(estimate: np.ndarray, estimate_cov: np.ndarray,
-                  truth: np.ndarray) -> np.ndarray:
-    """Position NEES ``e^T P_pos^-1 e`` per trial and step.
-
-    ``e = estimate[..., :2] - truth[..., :2]`` is the position error and ``P_pos``
-    the 2x2 position block of ``estimate_cov``. For a consistent filter it is
-    chi-square distributed with 2 degrees of freedom (mean 2).
-
-    Args:
-      estimate: posterior means, shape (..., 4).
-      estimate_cov: posterior covariances, shape (..., 4, 4).
-      truth: true states, shape (..., 4).
-
-    Returns:
-      The NEES, shape (...) (dimensionless).
-    """
-    e = np.asarray(estimate)[..., :2] - np.asarray(truth)[..., :2]
-    P = np.asarray(estimate_cov)[..., :2, :2]
-    sol = np.linalg.solve(P, e[..., None])[..., 0]
-    return np.sum(e * sol, axis=-1)
 
 
 def trials_table(arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
