@@ -79,7 +79,7 @@ from igtrack_jax import engine, parallel
 from igtrack_jax.finite import NonFinite, NonFiniteError
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
-from igtrack_jax.metrics import mean_confidence_interval, position_nees
+from igtrack_jax.metrics import CONFIDENCE, mean_confidence_interval, position_nees
 from igtrack_jax.params import (
     PAPER_HORIZON,
     PAPER_SEED,
@@ -128,8 +128,6 @@ CHUNK_BYTES = 256 * 2**20
 #: Float64 numbers per trial and step in a Trajectory (the step record's declaration).
 _FLOATS_PER_STEP = floats_per_step()
 
-#: Levels of the confidence interval of the mean error.
-CONFIDENCE = 0.95
 
 
 #: Most (point, trial) pairs of a default metrics-only chunk: beyond this the
