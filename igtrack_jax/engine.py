@@ -44,6 +44,7 @@ from jax import export
 
 from igtrack_jax.finite import check_finite
 from igtrack_jax import motions
+from igtrack_jax.errors import check_horizon_within
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import (
@@ -394,9 +395,7 @@ def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
     validate_scenario(scenario)
     validate_params(params)
     check_seed(seed)
-    h = config.max_horizon if horizon is None else check_horizon(horizon)
-    if h > config.max_horizon:
-        raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), got {h}")
+    h = config.max_horizon if horizon is None else check_horizon_within(horizon, config.max_horizon)
     keys = trial_keys(seed, config.trials)
     args = (keys, scenario, params, jnp.asarray(h))
     return _run(simulate_batch_jit, args, config, config.trials * config.steps,

@@ -10,6 +10,7 @@ This module imports nothing from the package; the types' rules sit next to the t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import jax
@@ -100,3 +101,40 @@ def check_number(value: Any, field: str) -> float:
     if not math.isfinite(x):
         raise ValidationError(field, f"must be finite, got {_show(value)}")
     return x
+
+
+def check_distinct(values: Iterable, field: str, check: Callable[[Any], Any] | None = None, *,
+                   within: str | None = None) -> list:
+    """The rule of every list setting (groups, horizons, objectives, grid values, ...):
+    at least one item, each checked by ``check(item)`` (which returns the checked value
+    or raises :class:`ValidationError`), none twice; the order kept.
+
+    Args:
+      values: the items.
+      field: the field named by the errors.
+      check: the rule of one item (default: the item as it is).
+      within: the text the items came from, quoted in the messages (``(in '1,1')``).
+
+    Raises:
+      ValidationError: naming ``field``: ``must not be empty`` or ``X is repeated``.
+    """
+    suffix = f" (in {within!r})" if within is not None else ""
+    out: list = []
+    for item in values:
+        value = item if check is None else check(item)
+        if value in out:
+            shown = f"{value:g}" if isinstance(value, float) else str(value)
+            raise ValidationError(field, f"{shown} is repeated{suffix}")
+        out.append(value)
+    if not out:
+        raise ValidationError(field, f"must not be empty{suffix}")
+    return out
+
+
+def check_horizon_within(value: Any, max_horizon: int, field: str = "horizon") -> int:
+    """A planning horizon in ``[1, max_horizon]`` (the program's static length):
+    :func:`check_horizon`, then the bound ``<= max_horizon``."""
+    h = check_horizon(value, field)
+    if h > max_horizon:
+        raise ValidationError(field, f"must be <= max_horizon ({max_horizon}), got {h}")
+    return h

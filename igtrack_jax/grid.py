@@ -76,6 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from igtrack_jax import engine, parallel
+from igtrack_jax.errors import check_distinct, check_horizon_within
 from igtrack_jax.finite import NonFinite, NonFiniteError
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
@@ -195,12 +196,7 @@ def _pairs(fields) -> list[tuple[str, list]]:
 def _check_values(name: str, values) -> list[float]:
     if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
         values = [values]
-    vals = [check_number(v, name) for v in values]
-    if not vals:
-        raise ValidationError(name, "needs at least one value, got an empty list")
-    for i, v in enumerate(vals):
-        if v in vals[:i]:
-            raise ValidationError(name, f"value {v:g} is repeated")
+    vals = check_distinct(values, name, lambda v: check_number(v, name))
     knob = SCENARIO_KNOBS.get(name)
     if knob is not None:
         arr = np.asarray(vals)
@@ -213,15 +209,7 @@ def _check_values(name: str, values) -> list[float]:
 def _check_list(values, field: str, check) -> list:
     if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
         values = [values]
-    out = []
-    for v in values:
-        v = check(v)
-        if v in out:
-            raise ValidationError(field, f"{v} is repeated")
-        out.append(v)
-    if not out:
-        raise ValidationError(field, "must not be empty")
-    return out
+    return check_distinct(values, field, check)
 
 
 def _check_motion(m) -> str:
@@ -824,9 +812,7 @@ def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int
     check_seed(seed)
     if chunk_size is not None:
         check_int(chunk_size, "chunk_size", 1)
-    h = config.max_horizon if horizon is None else check_horizon(horizon)
-    if h > config.max_horizon:
-        raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), got {h}")
+    h = config.max_horizon if horizon is None else check_horizon_within(horizon, config.max_horizon)
     sc = jax.tree.map(lambda x: np.asarray(x)[None], scenario)
     p = jax.tree.map(lambda x: np.asarray(x, dtype=np.asarray(scenario.target0).dtype)[None],
                      params)

@@ -20,13 +20,14 @@ the reported value is the reported value ``J``.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from igtrack_jax.errors import check_horizon_within
 from igtrack_jax.objectives import get_objective, planning_loss
 from igtrack_jax.params import (
     Config,
@@ -34,7 +35,6 @@ from igtrack_jax.params import (
     PlannerConfig,
     ValidationError,
     check_covariance_matrix,
-    check_horizon,
     check_target_state,
     check_uav_state,
     validate_params,
@@ -607,10 +607,7 @@ def plan(
         check_target_state(mean, "mean")
         check_covariance_matrix(cov, "cov")
         check_uav_state(uav_state, "uav_state")
-        h = check_horizon(int(horizon), "horizon")
-        if h > config.max_horizon:
-            raise ValidationError("horizon", f"must be <= max_horizon ({config.max_horizon}), "
-                                             f"got {h}")
+        check_horizon_within(int(horizon), config.max_horizon, "horizon")
         if np.shape(warm) != (config.max_horizon, 2):
             raise ValidationError("warm", f"must have shape ({config.max_horizon}, 2), "
                                           f"got {np.shape(warm)}")

@@ -15,7 +15,6 @@ from tqdm import tqdm
 from igtrack_jax import engine, metrics
 from igtrack_jax.metrics import CONFIDENCE  # noqa: F401  (the level of the studies' intervals)
 from igtrack_jax.app.inputs import (
-    ConfigError,
     check_int,
     check_seed,
     check_out_dir,
@@ -103,14 +102,9 @@ def _progress(total: int, desc: str, quiet: bool):
 
 
 def _out_dir(out_dir) -> Path:
-    return check_out_dir(out_dir, "out", create=False)
-
-
-def _make_dir(path: Path) -> None:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError("out", f"cannot create {str(path)!r}: {err.strerror or err}") from None
+    """A study's output directory, checked and created (the one rule,
+    :func:`igtrack_jax.app.inputs.check_out_dir`)."""
+    return check_out_dir(out_dir, "out")
 
 
 def _dtype_name(x: np.ndarray) -> str:

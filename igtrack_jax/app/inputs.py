@@ -42,6 +42,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from igtrack_jax.errors import check_distinct
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import (
@@ -186,31 +187,25 @@ def _split_list(text: str, field: str) -> list[str]:
 
 def parse_horizon_list(text: str, field: str = "horizons") -> list[int]:
     """``"1,2,5"`` -> ``[1, 2, 5]``: distinct integers in ``[1, MAX_HORIZON]``, order kept."""
-    out: list[int] = []
-    for item in _split_list(text, field):
+    def one(item: str) -> int:
         try:
             h = int(item, 10)
         except ValueError:
             raise ConfigError(field, f"{item!r} is not an integer (in {text!r})") from None
         if not 1 <= h <= MAX_HORIZON:
             raise ConfigError(field, f"{h} is outside [1, {MAX_HORIZON}] (in {text!r})")
-        if h in out:
-            raise ConfigError(field, f"{h} is repeated (in {text!r})")
-        out.append(h)
-    return out
+        return h
+    return check_distinct(_split_list(text, field), field, one, within=text)
 
 
 def parse_group_list(text: str, field: str = "groups") -> list[str]:
     """``"I,III"`` -> ``["I", "III"]``: distinct group names, order kept."""
-    out: list[str] = []
-    for item in _split_list(text, field):
+    def one(item: str) -> str:
         if item not in GROUPS:
             raise ConfigError(field, f"unknown group {item!r}; expected names from "
                                      f"{sorted(GROUPS)} (in {text!r})")
-        if item in out:
-            raise ConfigError(field, f"{item} is repeated (in {text!r})")
-        out.append(item)
-    return out
+        return item
+    return check_distinct(_split_list(text, field), field, one, within=text)
 
 
 # --------------------------------------------------------------------------- params
@@ -685,13 +680,10 @@ def parse_grid_specs(texts) -> list[tuple[str, list[float]]]:
 
 def parse_name_list(text: str, field: str, check) -> list[str]:
     """``"ig,kf"`` -> ``["ig", "kf"]``: distinct names, each checked by ``check(name, field)``."""
-    out: list[str] = []
-    for item in _split_list(text, field):
+    def one(item: str) -> str:
         check(item, field)
-        if item in out:
-            raise ConfigError(field, f"{item} is repeated (in {text!r})")
-        out.append(item)
-    return out
+        return item
+    return check_distinct(_split_list(text, field), field, one, within=text)
 
 
 def parse_coordinator(text: str, field: str = "coordinator") -> str:

@@ -50,6 +50,7 @@ from igtrack_jax.app.inputs import (
     check_objective,
 )
 from igtrack_jax.app.checkpoint import Unit, UnitStore
+from igtrack_jax.errors import check_distinct
 from igtrack_jax.motions import motion_name
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
@@ -63,7 +64,6 @@ from igtrack_jax.app.common import (
     _dtype_name,
     _header,
     _m,
-    _make_dir,
     _ms,
     _out_dir,
     _planner_dict,
@@ -78,19 +78,7 @@ from igtrack_jax.app.common import (
 def _check_horizons(horizons) -> list[int]:
     if isinstance(horizons, (str, bytes)) or not isinstance(horizons, Iterable):
         raise ConfigError("horizons", f"must be a sequence of integers, got {horizons!r}")
-    hs = list(horizons)
-    if not hs:
-        raise ConfigError("horizons", "must not be empty")
-    out: list[int] = []
-    for i, h in enumerate(hs):
-        try:
-            h = check_horizon(h, "horizons")
-        except ConfigError as err:
-            raise ConfigError("horizons", f"item {i}: {err.message}") from None
-        if h in out:
-            raise ConfigError("horizons", f"item {i}: {h} is repeated")
-        out.append(h)
-    return out
+    return check_distinct(horizons, "horizons", lambda h: check_horizon(h, "horizons"))
 
 
 def _check_groups(groups) -> list[str]:
@@ -98,16 +86,7 @@ def _check_groups(groups) -> list[str]:
         groups = [groups]
     if not isinstance(groups, Iterable):
         raise ConfigError("groups", f"must be a sequence of group names, got {groups!r}")
-    gs = list(groups)
-    if not gs:
-        raise ConfigError("groups", "must not be empty")
-    out: list[str] = []
-    for g in gs:
-        g = check_group(g, "groups")
-        if g in out:
-            raise ConfigError("groups", f"{g} is repeated")
-        out.append(g)
-    return out
+    return check_distinct(groups, "groups", lambda g: check_group(g, "groups"))
 
 
 def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int = 200,
@@ -173,7 +152,6 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     timing_trials = trials if timing_trials is None else check_int(
         timing_trials, "timing_trials", minimum=1)
     out = _out_dir(out_dir)
-    _make_dir(out)
     t_start = time.perf_counter()
 
     G = len(hs)

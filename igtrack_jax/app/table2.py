@@ -62,7 +62,6 @@ from igtrack_jax.app.common import (
     _dtype_name,
     _header,
     _m,
-    _make_dir,
     _ms,
     _out_dir,
     _planner_dict,
@@ -137,7 +136,6 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         validate_config(Config(objective=o, filter=filter))
     planner_config = PlannerConfig.preset(planner, "planner")
     out = _out_dir(out_dir)
-    _make_dir(out)
     groups = list(scenarios.GROUPS)
     paper = paper_table2()["groups"]
     t_start = time.perf_counter()
