@@ -20,7 +20,6 @@ import functools
 import io as _stdio
 import json
 import os
-import subprocess
 import sys
 import types
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 import pytest
 
 import igtrack_jax
+from helpers import TINY_RUN, call, one_error_line, run_igtrack
 from igtrack_jax.app import cli
 from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app import formats as io
@@ -41,7 +41,7 @@ from igtrack_jax import engine
 from igtrack_jax.scenarios import group_params, group_scenario
 
 P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
-TINY = ["--trials", "2", "--steps", "3", "--horizon", "2"]
+TINY = TINY_RUN
 SUMMARY_KEYS = {"config", "avg_tracking_error_m", "rmse_per_step_m", "decision_time_s",
                 "compile_time_s", "wall_time_s", "version", "jax_version", "machine",
                 "planner", "files", "arrays"}
@@ -66,20 +66,6 @@ MANY = [
     problem(objective="kf", horizon=3, uav_state=[-50.0, 0.0, 32.0, -0.5],
             params={"bank_max": 0.5, "q_filter": 5.0}),
 ]
-
-
-def call(argv, capsys):
-    rc = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def one_error_line(err: str, field: str) -> str:
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("igtrack: error: "), err
-    assert field in lines[0], (field, err)
-    return lines[0]
 
 
 @functools.cache
@@ -169,10 +155,7 @@ def test_plan_warm_start_is_accepted(tmp_path, capsys):
 
 
 def test_plan_subprocess_stdin():
-    proc = subprocess.run(
-        [sys.executable, "-m", "igtrack_jax", "plan", "-"],
-        input=json.dumps(problem()), capture_output=True, text=True, timeout=300,
-    )
+    proc = run_igtrack("plan", "-", input=json.dumps(problem()), timeout=300)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     check_plan_output(doc, [problem()])
@@ -181,10 +164,7 @@ def test_plan_subprocess_stdin():
 
 def test_subprocess_bad_input_exits_2():
     bad = problem(params={"sigma_r": -1.0})
-    proc = subprocess.run(
-        [sys.executable, "-m", "igtrack_jax", "plan", "-"],
-        input=json.dumps(bad), capture_output=True, text=True, timeout=300,
-    )
+    proc = run_igtrack("plan", "-", input=json.dumps(bad), timeout=300)
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert one_error_line(proc.stderr, "params.sigma_r") == \

@@ -6,11 +6,11 @@ packaged configs can be named."""
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 
 import pytest
 
+from helpers import run_igtrack
 from igtrack_jax.app import cli, inputs
 
 FLAGS_WITHOUT_DEFAULT = (argparse._StoreTrueAction, argparse._HelpAction,
@@ -52,11 +52,9 @@ def test_abbreviations_are_refused(tmp_path, capsys):
 
 
 def test_python_dash_m_is_igtrack():
-    out = subprocess.run([sys.executable, "-m", "igtrack_jax", "--help"], capture_output=True,
-                         text=True, check=True)
+    out = run_igtrack("--help", check=True)
     assert "COMMAND" in out.stdout and "sweep" in out.stdout
-    sub = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--help"],
-                         capture_output=True, text=True, check=True)
+    sub = run_igtrack("run", "--help", check=True)
     assert "(default: 200)" in sub.stdout and "examples:" in sub.stdout
 
 

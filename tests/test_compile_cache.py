@@ -13,11 +13,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
+from helpers import TINY_RUN, run_igtrack
 from igtrack_jax.app import cli
 
 PROBLEM = {"objective": "kf", "horizon": 2, "uav_state": [0.0, 50.0, 30.0, 0.0],
@@ -29,8 +28,7 @@ def _plan(tmp_path, problem_file, *extra, env_extra=None):
     env = {k: v for k, v in os.environ.items() if k != cli.NO_COMPILE_CACHE_ENV}
     env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     env.update(env_extra or {})
-    out = subprocess.run([sys.executable, "-m", "igtrack_jax", *extra, "plan", str(problem_file)],
-                         env=env, capture_output=True, text=True, timeout=600)
+    out = run_igtrack(*extra, "plan", problem_file, env=env)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
@@ -64,10 +62,7 @@ def test_second_run_loads_its_closed_loop_and_gives_the_same_arrays(tmp_path):
     cache = tmp_path / "xdg" / "igtrack"
     summaries, entries = [], []
     for name in ("a", "b"):
-        out = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--trials", "2",
-                              "--steps", "3", "--horizon", "2", "--quiet", "--out",
-                              str(tmp_path / name)], env=env, capture_output=True, text=True,
-                             timeout=600)
+        out = run_igtrack("run", *TINY_RUN, "--quiet", "--out", tmp_path / name, env=env)
         assert out.returncode == 0, out.stderr
         summaries.append(json.loads((tmp_path / name / "summary.json").read_text()))
         entries.append(_entries(cache))

@@ -20,6 +20,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
+from helpers import finite
 from igtrack_jax import dynamics, kalman, radar
 from igtrack_jax.kalman import FILTERS, Filter, get_filter
 from igtrack_jax.params import Config, PlannerConfig, default_P0
@@ -207,10 +208,6 @@ _upd = {n: jax.jit(lambda m, P, z, u, p, f=get_filter(n).update: (
     for n in ("ekf", "cmkf-pred")}
 
 
-def _finite(tree):
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
-
-
 @SETTINGS
 @given(name=st.sampled_from(["ekf", "cmkf-pred"]), group=st.sampled_from(sorted(GROUPS)),
        dist=st.floats(0.0, 2e4), ang=st.floats(-math.pi, math.pi),
@@ -234,7 +231,7 @@ def test_updates_finite(name, group, dist, ang, pred_off, range_factor, bearing_
     z = jnp.stack([r * range_factor, radar.wrap_angle(b + bearing_noise)])
     prior = jnp.concatenate([tgt + pred_off * jnp.array([0.6, -0.8]), jnp.array([15.0, 0.0])])
     (m, P), jac, gp = _upd[name](prior, default_P0(), z, uav, params)
-    assert _finite((m, P, jac, gp))
+    assert finite((m, P, jac, gp))
     P = np.asarray(P)
     assert np.array_equal(P, P.T)
     assert np.linalg.eigvalsh(P).min() > 0.0

@@ -12,6 +12,7 @@ multi-start reference ``reference.solve``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -21,6 +22,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from helpers import finite, random_problems, within
 from igtrack_jax.app import reference as ref
 from igtrack_jax.objectives import OBJECTIVES, get_objective, planning_loss
 from igtrack_jax.params import Config, default_P0
@@ -33,22 +35,9 @@ HORIZONS = (1, 3, 6, 10)
 PARAMS = {g: group_params(g) for g in sorted(GROUPS)}
 
 
-def _problems(rng, n, horizon, d_min=50.0, d_max=3000.0):
-    """Random problems: UAV anywhere, target at d_min..d_max (log-uniform), random
-    SPD covariance (eigenvalues 1..200), actions uniform in the box."""
-    out = []
-    for _ in range(n):
-        uav = np.array([*rng.uniform(-500, 500, 2), rng.uniform(25, 35), rng.uniform(-math.pi, math.pi)])
-        dist = math.exp(rng.uniform(math.log(d_min), math.log(d_max)))
-        ang = rng.uniform(-math.pi, math.pi)
-        mean = np.concatenate([uav[:2] + dist * np.array([math.cos(ang), math.sin(ang)]),
-                               rng.normal(0, 15, 2)])
-        Qm, _ = np.linalg.qr(rng.normal(size=(4, 4)))
-        cov = Qm @ np.diag(np.exp(rng.uniform(0, math.log(200), 4))) @ Qm.T
-        cov = 0.5 * (cov + cov.T)
-        actions = np.stack([rng.uniform(-5, 5, H_MAX), rng.uniform(-math.pi / 4, math.pi / 4, H_MAX)], 1)
-        out.append((actions, mean, cov, uav, horizon))
-    return out
+#: Random problems: UAV anywhere, target at d_min..d_max (log-uniform), random
+#: SPD covariance (eigenvalues 1..200, symmetrised), actions uniform in the box.
+_problems = functools.partial(random_problems, h_max=H_MAX, symmetric=True)
 
 
 _JIT = {name: jax.jit(get_objective(name).fn) for name in NEW}
@@ -185,10 +174,6 @@ ZERO = [(0.0, 0.0)] * FIN_H
 CORNER = [(5.0, math.pi / 4), (-5.0, -math.pi / 4)] * (FIN_H // 2)
 
 
-def _finite(tree):
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
-
-
 @SETTINGS
 @given(name=st.sampled_from(NEW), group=groups, dist=distances, ang=angles,
        actions=action_seqs, horizon=horizons)
@@ -211,7 +196,7 @@ def test_values_and_gradients_finite(name, group, dist, ang, actions, horizon):
     mean = np.array([dist * math.cos(ang), dist * math.sin(ang), 30.0, 0.0])
     J, ga, gp, gl = _fin[name](np.asarray(actions, float), mean, default_P0(), uav,
                                jnp.asarray(horizon), params)
-    assert _finite((J, ga, gp, gl)), (J, ga, gp, gl)
+    assert finite((J, ga, gp, gl)), (J, ga, gp, gl)
     if name == "ig-4x4":
         p = ref.numpy_params(params)
         F = ref.fisher(ref.offsets(np.asarray(actions, float)[:horizon], mean, uav, p), p)
@@ -228,12 +213,6 @@ def test_values_and_gradients_finite(name, group, dist, ang, actions, horizon):
 
 QUALITY_N = 8  # problems per horizon (3 and 6): 16 per objective
 QUALITY_BAR = 0.9
-
-
-def _within(name, value, reference):
-    if get_objective(name).maximize:
-        return value >= 0.99 * reference
-    return value <= 1.01 * reference
 
 
 @pytest.mark.slow
@@ -254,7 +233,7 @@ def test_planner_within_one_percent_of_slsqp(name):
         res = solver(mean, cov, uav, jnp.zeros((QUALITY_N, 6, 2)), jnp.full((QUALITY_N,), h), params)
         reference = ref.solve_many(probs, name).values
         value = np.asarray(res.value)
-        ok.append(_within(name, value, reference))
+        ok.append(within(name, value, reference))
         print(f"\n[quality] {name} H={h}: ratio value/ref {np.round(value / reference, 6)}")
     share = np.concatenate(ok).mean()
     print(f"[quality] {name}: within 1% {share:.3f}")

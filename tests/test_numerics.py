@@ -18,6 +18,7 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from helpers import finite
 from igtrack_jax import information, kalman, objectives, radar
 from igtrack_jax.params import default_P0
 from igtrack_jax.scenarios import GROUPS, group_params
@@ -67,10 +68,6 @@ def _problem(dist, ang, actions):
     return np.asarray(actions, dtype=float), mean, default_P0(), uav
 
 
-def _finite(*xs):
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in xs)
-
-
 @SETTINGS
 @given(group=groups, dist=distances, ang=angles, actions=action_seqs, horizon=horizons)
 @example(group="I", dist=0.0, ang=0.0, actions=ZERO_ACTIONS, horizon=H_MAX)
@@ -86,7 +83,7 @@ def test_objectives_and_gradients_finite(group, dist, ang, actions, horizon):
     h = jnp.asarray(horizon)
     J_ig, J_kf = ig(a, m, c, u, h, params), kf(a, m, c, u, h, params)
     g_ig, g_kf = ig_grad(a, m, c, u, h, params), kf_grad(a, m, c, u, h, params)
-    assert _finite(J_ig, J_kf, g_ig, g_kf), (J_ig, J_kf, g_ig, g_kf)
+    assert finite(J_ig, J_kf, g_ig, g_kf), (J_ig, J_kf, g_ig, g_kf)
     assert float(J_ig) >= 0.0 and float(J_kf) > 0.0
 
 
@@ -103,7 +100,7 @@ def test_fisher_information_and_predicted_cov_finite(group, dist, ang):
     params = PARAMS[group]
     d = jnp.asarray(_offset(dist, ang))
     F, dF, R, dR = fim(d, params), fim_jac(d, params), pred_cov(d, params), pred_cov_jac(d, params)
-    assert _finite(F, dF, R, dR)
+    assert finite(F, dF, R, dR)
     F, R = np.asarray(F), np.asarray(R)
     assert np.array_equal(F, F.T) and np.array_equal(R, R.T)
     assert np.linalg.eigvalsh(F).min() >= -1e-12 * max(np.abs(F).max(), 1e-300)
@@ -133,7 +130,7 @@ def test_cmkf_update_finite(group, dist, ang, range_factor, bearing_noise):
     meas = jnp.stack([r * range_factor, radar.wrap_angle(b + bearing_noise)])
     prior = jnp.concatenate([tgt + jnp.array([5.0, -5.0]), jnp.array([15.0, 0.0])])
     mean, cov = cmkf(prior, default_P0(), meas, uav, params)
-    assert _finite(mean, cov)
+    assert finite(mean, cov)
     cov = np.asarray(cov)
     assert np.array_equal(cov, cov.T)
     assert np.linalg.eigvalsh(cov).min() > 0.0

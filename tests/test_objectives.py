@@ -7,6 +7,7 @@ exactly as docs/theory.md writes it), compared on random problems for every grou
 horizons 1, 3, 6, 10.
 """
 
+import functools
 import math
 
 import jax
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import random_problems
 from igtrack_jax import objectives
 from igtrack_jax.objectives import OBJECTIVES, get_objective, planning_loss, register_objective
 from igtrack_jax.scenarios import GROUPS, group_params
@@ -99,18 +101,8 @@ def np_kf(actions, mean, cov, uav, H, sr, sp, q):
 # ---------------------------------------------------------------- problems
 
 
-def _problems(rng, n, horizon, d_min=50.0, d_max=3000.0):
-    """Random problems: UAV anywhere, target at 50 m - 3 km, actions in the box."""
-    out = []
-    for _ in range(n):
-        uav = np.array([*rng.uniform(-500, 500, 2), rng.uniform(25, 35), rng.uniform(-math.pi, math.pi)])
-        dist, ang = math.exp(rng.uniform(math.log(d_min), math.log(d_max))), rng.uniform(-math.pi, math.pi)
-        mean = np.concatenate([uav[:2] + dist * np.array([math.cos(ang), math.sin(ang)]), rng.normal(0, 15, 2)])
-        Qm, _ = np.linalg.qr(rng.normal(size=(4, 4)))
-        cov = Qm @ np.diag(np.exp(rng.uniform(0, math.log(200), 4))) @ Qm.T
-        actions = np.stack([rng.uniform(-5, 5, H_MAX), rng.uniform(-math.pi / 4, math.pi / 4, H_MAX)], 1)
-        out.append((actions, mean, cov, uav, horizon))
-    return out
+#: Random problems: UAV anywhere, target at 50 m - 3 km, actions in the box.
+_problems = functools.partial(random_problems, h_max=H_MAX)
 
 
 def _batched(fn):

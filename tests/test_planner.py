@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import within
 from igtrack_jax import planner
 from igtrack_jax.app import reference as ref
 from igtrack_jax.params import Config, PlannerConfig
@@ -88,12 +89,6 @@ def quality(request, references):
     return out
 
 
-def _within(obj, value, ref_value):
-    if obj == "ig":
-        return value >= (1 - WITHIN) * ref_value
-    return value <= (1 + WITHIN) * ref_value
-
-
 @pytest.mark.parametrize("obj", OBJECTIVES)
 def test_quality_against_slsqp(quality, obj):
     """At least 95% of the problems within 1% of the SLSQP multi-start reference."""
@@ -101,7 +96,7 @@ def test_quality_against_slsqp(quality, obj):
     for h in HORIZONS:
         q = quality[obj, h]
         r = q["value"] / q["ref"]
-        w = _within(obj, q["value"], q["ref"])
+        w = within(obj, q["value"], q["ref"], WITHIN)
         ok.append(w)
         ratios.append(r)
         for i in np.flatnonzero(~w):

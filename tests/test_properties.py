@@ -38,6 +38,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from helpers import finite
 from igtrack_jax import objectives
 from igtrack_jax.finite import first_nonfinite
 from igtrack_jax.params import Config, Params, Scenario, validate_params, validate_scenario
@@ -104,10 +105,6 @@ def problems(draw):
     return (draw(st.sampled_from(["ig", "kf"])), params) + draw(geometries(params))
 
 
-def _finite(*xs) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in xs)
-
-
 def _in_box(actions, params) -> bool:
     a = np.asarray(actions)
     am, bm = float(params.accel_max), float(params.bank_max)
@@ -139,13 +136,13 @@ def test_planner_finite_and_inside_the_box(problem, horizon):
     warm = jnp.zeros((H, 2))
     h = jnp.asarray(horizon)
     res = decide_jit(mean, cov, uav, warm, h, params, config)
-    assert _finite(res.actions, res.value), (res.actions, res.value)
+    assert finite(res.actions, res.value), (res.actions, res.value)
     assert _in_box(res.actions, params), res.actions
     assert float(res.value) >= 0.0
     grad, _ = LOSS_GRADS[objective](res.actions, mean, cov, uav, h, params)
-    assert _finite(grad), grad
+    assert finite(grad), grad
     grad0, _ = LOSS_GRADS[objective](warm, mean, cov, uav, h, params)   # at the box centre
-    assert _finite(grad0), grad0
+    assert finite(grad0), grad0
 
 
 @st.composite

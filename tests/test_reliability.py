@@ -36,7 +36,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from igtrack_jax.app import checkpoint, cli, inputs
+from helpers import call
+from helpers import one_error_line as _one_error_line
+from igtrack_jax.app import checkpoint, inputs
 from igtrack_jax.app.checkpoint import UnitStore, load_unit, save_unit, unit_key, unit_state
 from igtrack_jax.finite import NonFiniteError, check_finite, first_nonfinite
 from igtrack_jax.params import PlannerConfig, ValidationError
@@ -49,17 +51,9 @@ TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz"] + [
                                  "rmse_per_step", "decision_time") for ext in ("png", "pdf")]
 
 
-def call(argv, capsys):
-    rc = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 def one_error_line(err: str, field: str) -> str:
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"igtrack: error: {field}"), (field, err)
-    return lines[0]
+    """The one error line, which names ``field`` first."""
+    return _one_error_line(err, field, at_start=True)
 
 
 def tree(path: Path) -> list[str]:

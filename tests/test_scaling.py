@@ -19,13 +19,13 @@ import json
 import os
 import socket
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import igtrack_jax as ig
+from helpers import igtrack_command as _cmd
 from igtrack_jax.app import cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,10 +45,6 @@ def _env(**extra) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
     env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", **extra)
     return env
-
-
-def _cmd(*argv) -> list[str]:
-    return [sys.executable, "-m", "igtrack_jax", *map(str, argv)]
 
 
 def _free_port() -> int:
