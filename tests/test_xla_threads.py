@@ -4,7 +4,7 @@ filter's fixed-order products that make results independent of it.
 * The environment variable is parsed strictly (a bad value: exit 2, one line naming it).
 * In a fresh interpreter the CPU backend is created with the requested pool (counted
   among the process's threads), and no thread is left pinned afterwards; only public
-  mechanisms are used (no ``jax._src``); a command that
+  mechanisms are used (no ``jax._src``, no private exit-handler call); a command that
   joins ``jax.distributed`` creates the backend after the join.
 * The filter's products are ``@`` up to rounding, and the closed loop's trials are the
   same bit for bit whatever the batch size (slow).
@@ -111,12 +111,13 @@ def test_pool_size_applied_nothing_pinned_results_unchanged():
 
 
 def test_only_public_mechanisms():
-    """No module of the package reaches into JAX's private modules."""
+    """No module of the package reaches into JAX's private modules or runs Python's exit
+    handlers by hand."""
     root = Path(__file__).resolve().parents[1] / "igtrack_jax"
     private = "jax." + "_src"
     for f in sorted(root.rglob("*.py")):
         text = f.read_text()
-        assert private not in text, f
+        assert private not in text and "_run_exitfuncs" not in text, f
 
 
 def test_distributed_command_creates_the_backend_after_joining(tmp_path):

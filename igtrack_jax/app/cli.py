@@ -877,9 +877,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     0 on success; 2 with one line ``igtrack: error: <field>: <message>`` on
     invalid input (argument errors included); 3 when a run or a plan produced a
-    non-finite number; 130 / 143 after SIGINT / SIGTERM; 1 when a delegated
-    module is missing.
+    non-finite number; 130 / 143 after SIGINT / SIGTERM (one line:
+    :mod:`igtrack_jax.app.signals`); 1 when a delegated module is missing.
     """
+    from igtrack_jax.app.checkpoint import saved_units
+
     t_start = time.perf_counter()
     jax.config.update("jax_enable_x64", True)
     parser = build_parser()
@@ -904,8 +906,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             getattr(args, k, None) is not None
             for k in ("coordinator", "num_processes", "process_id"))):
         xla_threads.limit_threads(threads)
+
+    def line(err: BaseException) -> str:
+        out = getattr(args, "out", None)
+        resumable = out is not None and (Path(out) / ".units").is_dir()
+        return signals.interrupt_line(PROG, argv, err, out, saved_units(out) if out else 0,
+                                      resumable)
+
     try:
-        with signals.interrupts_raise():
+        with signals.interrupts_raise(line):
             return args.handler(args, t_start)
     except ConfigError as e:
         _fail(str(e))
@@ -914,41 +923,57 @@ def main(argv: Sequence[str] | None = None) -> int:
         _fail(str(e))
         return 3
     except (signals.Interrupted, KeyboardInterrupt) as e:
-        from igtrack_jax.app.checkpoint import saved_units
-
-        out = getattr(args, "out", None)
-        resumable = out is not None and (Path(out) / ".units").is_dir()
-        print(signals.interrupt_line(PROG, argv, e, out, saved_units(out) if out else 0,
-                                     resumable), file=sys.stderr)
+        signals.report(line(e))
         return e.status if isinstance(e, signals.Interrupted) else 130
 
 
 def console_main() -> None:
     """The ``igtrack`` executable (and ``python -m igtrack_jax``): :func:`main`, then exit
-    with its status without the interpreter's teardown.
+    with its status.
 
-    Everything a command writes is closed (and renamed into place) before
-    :func:`main` returns; what remains for Python's shutdown is freeing the compiled
-    programs and the XLA runtime, about 0.6 s on a 2-core CPU (docs/performance.md).
-    The exit handlers still run first (JAX's among them: it leaves
-    ``jax.distributed``'s runtime cleanly, so the other processes of a distributed
-    sweep are not left waiting), then the standard streams are flushed; a closed pipe
-    on stdout is not an error. Under a profiler or a tracer (``python -m cProfile``,
-    coverage) the interpreter exits as usual, so that they can write their results.
+    The start-up signal handler goes in first (:func:`igtrack_jax.app.signals.install_early`).
+    The standard streams are flushed; a closed pipe on stdout is not an error. After an
+    interrupt the process ends with :func:`os._exit`, without the exit handlers: JAX's
+    would free the XLA client while a compilation or a computation of another thread may
+    still use it (``docs/reliability.md``). Otherwise the interpreter exits as usual: its
+    exit handlers leave ``jax.distributed`` cleanly and its teardown frees the compiled
+    programs, about 0.65 s on the 2-core machine of ``docs/performance.md``.
+    ``IGTRACK_FAST_EXIT=1`` skips that teardown: the process then waits for JAX's
+    pending effects (:func:`jax.effects_barrier`), leaves ``jax.distributed`` if it
+    joined it, shuts :mod:`logging` down and ends with :func:`os._exit` (Python's other
+    exit handlers do not run); not under a profiler or a tracer, so that they can write
+    their results.
     """
-    import atexit
     import os
 
+    signals.install_early(PROG)
     status = main()
-    if sys.getprofile() is not None or sys.gettrace() is not None:
-        sys.exit(status)
-    atexit._run_exitfuncs()  # what Python's own exit would run, before its teardown
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # e.g. `igtrack plan ... | head` closed the pipe
-            pass
-    os._exit(status)
+    signals.finished(status)
+
+    def flush() -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # e.g. `igtrack plan ... | head` closed the pipe
+                try:  # so that the interpreter's own flush at exit does not complain
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
+                except (OSError, ValueError):
+                    pass
+
+    flush()
+    if signals.interrupted() or status in (130, 143):
+        os._exit(status)
+    if (os.environ.get("IGTRACK_FAST_EXIT", "") not in ("", "0")
+            and sys.getprofile() is None and sys.gettrace() is None):
+        import logging
+
+        jax.effects_barrier()
+        if jax.distributed.is_initialized():
+            jax.distributed.shutdown()
+        logging.shutdown()
+        flush()
+        os._exit(status)
+    sys.exit(status)
 
 
 if __name__ == "__main__":
