@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from igtrack_jax.motions import truth_step
 from igtrack_jax import dynamics, kalman, radar
 from igtrack_jax.scenarios import GROUPS, group_params, group_scenario
 
@@ -218,7 +219,7 @@ def _run_filter(init, keys, sc, params):
         mu_p = jnp.where(first, mu, mu_p)  # no prediction before the first update
         P_p = jnp.where(first, P, P_p)
         mu, P = kalman.cmkf_update(mu_p, P_p, m, s[:2], params)
-        x = dynamics.truth_step(key[1], x, sc, params)
+        x, _ = truth_step(key[1], x, jnp.zeros(2), sc, params)
         s = dynamics.uav_step(s, jnp.zeros(2), params)
         return (x, s, mu, P, jnp.array(False)), (P, mu, m[0])
 
