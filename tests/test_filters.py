@@ -152,7 +152,7 @@ def test_ekf_nees_consistent_in_nearly_linear_case():
     uav = jnp.array([0.0, 0.0])
     mu = jnp.array([3000.0 * math.cos(0.7), 3000.0 * math.sin(0.7), 10.0, -5.0])
     P = jnp.diag(jnp.array([4.0, 4.0, 1.0, 1.0]))
-    truth = mu + jax.random.normal(k1, (N, 4)) @ jnp.linalg.cholesky(P).T
+    truth = mu[None, :] + jax.random.normal(k1, (N, 4)) @ jnp.linalg.cholesky(P).T
     z = jax.vmap(lambda k, x: radar.measure(k, x[:2], uav, params))(jax.random.split(k2, N), truth)
     m_post, P_post = jax.vmap(lambda zz: kalman.ekf_update(mu, P, zz, uav, params))(z)
     nees = _nees(np.asarray(truth - m_post), np.asarray(P_post))
