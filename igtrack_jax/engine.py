@@ -10,43 +10,32 @@ Compile time is measured apart from run time by lowering and compiling the jitte
 closed loop explicitly (``jax.jit(...).lower(...).compile()``); the compiled
 executable is cached per (shapes, config), so repeated runs do not recompile.
 
-Across processes, a *program store* (:func:`set_executable_store`; the command line
-installs one on disk) is asked for a program before it is traced and lowered, under a
-:func:`stable_key` that names everything the program depends on (the function, the
-static config, argument shapes, dtypes and shardings, the source of this package, the
-JAX version, the backend and its devices). Programs go through ``jax.export``: a new
-one is exported (traced and lowered once) and handed to the store, a stored one is
-deserialised, and either is compiled through ``jax.jit(exported.call)``, so that JAX's
-persistent compilation cache, keyed by the same module, turns a second process's
-compilation into a load. A program that runs user code (an objective or a filter
-registered from outside this package) or spans several devices has no stable key and
-is compiled as usual. JAX's persistent cache alone would skip only XLA's compilation;
-tracing and lowering the planner take most of a compilation on the CPU.
+The in-process cache is bounded (:data:`CACHE_SIZE` programs, least recently used
+out) and :func:`clear_cache` empties it. Across processes, the application may install
+one hook (:func:`set_compile_hook`) that is asked for a program before it is traced and
+lowered: the command line's program store (:mod:`igtrack_jax.app.exe_cache`) answers
+with a ``jax.export`` program another process saved. Files, keys and serialisation are
+the application's; the core only asks.
+
+The batched planning service (:func:`solve_problems`: many decisions, one compiled call
+per objective and horizon) lives here too, on top of the planner.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
-import platform
-import statistics
 import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jaxlib
 import numpy as np
-from jax import export
 
 from igtrack_jax.finite import check_finite
 from igtrack_jax import motions
 from igtrack_jax.errors import check_horizon_within
-from igtrack_jax.kalman import FILTERS
-from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import (
     Config,
     Params,
@@ -60,7 +49,7 @@ from igtrack_jax.params import (
     check_uav_state,
     validate_params,
 )
-from igtrack_jax.planner import decide_jit, decide_many_jit
+from igtrack_jax.planner import decide_many_jit
 from igtrack_jax.validation import validate_config, validate_scenario
 from igtrack_jax.simulate import Trajectory, simulate_batch_jit, simulate_grid_jit, trial_keys
 
@@ -116,83 +105,24 @@ def _signature(fn, args, config):
             tuple((x.shape, str(x.dtype)) for x in leaves), jax.tree.structure(args))
 
 
-class ExecutableStore(Protocol):
-    """Keeps exported programs (``jax.export.Exported``) between processes (see the
-    module docstring)."""
-
-    def load(self, key: str) -> Any | None:
-        """The ``jax.export.Exported`` saved under ``key``, or ``None``."""
-
-    def save(self, key: str, exported: Any) -> None:
-        """Keep ``exported`` under ``key``."""
+#: The program hook (:func:`set_compile_hook`): ``hook(fn, args, config)`` returns
+#: ``(executable, compiled_now)`` or ``None`` (then the program is lowered and compiled
+#: here). The command line installs the program store of
+#: :mod:`igtrack_jax.app.exe_cache` through it.
+_HOOK = None
 
 
-_STORE: ExecutableStore | None = None
-_SOURCE_HASH: str | None = None
+def set_compile_hook(hook) -> object:
+    """Install ``hook`` (``None``: none) for :func:`compiled`; returns the previous one.
 
-
-def set_executable_store(store: ExecutableStore | None) -> ExecutableStore | None:
-    """Install ``store`` (``None``: none) for :func:`compiled`; returns the previous one."""
-    global _STORE
-    old, _STORE = _STORE, store
+    The one place the application reaches into compilation: ``hook(fn, args, config)``
+    is asked first for every program not in the in-process cache and returns
+    ``(executable, compiled_now)``, or ``None`` to let the engine lower and compile
+    ``fn`` itself.
+    """
+    global _HOOK
+    old, _HOOK = _HOOK, hook
     return old
-
-
-def _source_hash() -> str:
-    """SHA-256 of this package's Python sources (any change invalidates stored programs)."""
-    global _SOURCE_HASH
-    if _SOURCE_HASH is None:
-        h = hashlib.sha256()
-        root = Path(__file__).resolve().parent
-        for f in sorted(root.rglob("*.py")):
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-        _SOURCE_HASH = h.hexdigest()
-    return _SOURCE_HASH
-
-
-def _runs_user_code(fn, config) -> bool:
-    """Whether the program may run code from outside this package: a function, or a
-    registered objective, filter or target motion (every registered motion is in
-    every closed-loop program), defined elsewhere."""
-    def outside(f) -> bool:
-        f = getattr(f, "__wrapped__", f)
-        return not str(getattr(f, "__module__", "") or "").startswith("igtrack_jax")
-
-    if outside(fn) or any(outside(m.step) for m in motions.MOTIONS.values()):
-        return True
-    cfg = config if isinstance(config, Config) else getattr(config, "config", None)
-    if not isinstance(cfg, Config):
-        return config is not None and not isinstance(config, tuple)
-    try:
-        obj, filt = OBJECTIVES.get(cfg.objective), FILTERS.get(cfg.filter)
-    except Exception:  # noqa: BLE001 - an unknown name fails later, with its own message
-        return True
-    return outside(obj.fn) or outside(filt.predict) or outside(filt.update)
-
-
-def stable_key(fn, args, config=None) -> str | None:
-    """A key for ``fn`` compiled for ``args`` (and ``config``) that is the same in every
-    process that would compile the same program; ``None`` when the program runs user
-    code (:func:`_runs_user_code`) or spans several processes."""
-    if jax.process_count() > 1 or _runs_user_code(fn, config):
-        return None
-    leaves = jax.tree.leaves(args)
-    if any(len(getattr(getattr(x, "sharding", None), "device_set", ())) > 1 for x in leaves):
-        return None
-    dev = jax.devices()
-    parts = (
-        f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}",
-        repr(config), tuple(m.name for m in motions.in_order()),
-        tuple((tuple(np.shape(x)), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
-               else str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves),
-        str(jax.tree.structure(args)),
-        _source_hash(), jax.__version__, getattr(jaxlib, "__version__", ""),
-        jax.default_backend(), tuple(f"{d.platform}:{d.id}:{getattr(d, 'device_kind', '')}"
-                                     for d in dev),
-        bool(jax.config.jax_enable_x64), str(jax.config.jax_default_matmul_precision),
-    )
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:40]
 
 
 def compiled(fn, args, config: Config | None = None):
@@ -201,11 +131,10 @@ def compiled(fn, args, config: Config | None = None):
 
     Returns ``(executable, compile_s, compiled_now)``; a second call with the
     same function, shapes and config returns the cached executable, its
-    original compile time and ``compiled_now = False``. With a program store
-    installed (:func:`set_executable_store`), a program another process exported is
-    loaded from it instead of being traced and lowered (``compile_s`` is then the
-    load and compile-cache time, ``compiled_now = False``), and a new one is exported
-    and saved to it.
+    original compile time and ``compiled_now = False``. With a hook installed
+    (:func:`set_compile_hook`, e.g. the command line's program store), the hook is asked
+    first; a program it loads reports ``compiled_now = False`` and its load time as
+    ``compile_s``.
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
@@ -213,10 +142,10 @@ def compiled(fn, args, config: Config | None = None):
         exe, dt = _COMPILED[key]
         return exe, dt, False
     t0 = time.perf_counter()
-    skey = stable_key(fn, args, config) if _STORE is not None else None
     exe, now = None, True
-    if skey is not None:
-        exe, now = _compile_exported(fn, args, config, skey)
+    found = _HOOK(fn, args, config) if _HOOK is not None else None
+    if found is not None:
+        exe, now = found
     if exe is None:
         lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
         exe = lowered.compile()
@@ -270,62 +199,6 @@ def compile_concurrently(jobs) -> float:
     pool.shutdown(wait=True)
     wall = time.perf_counter() - t0
     return wall if any(now for _, _, now in results) else 0.0
-
-
-def _compile_exported(fn, args, config, skey: str):
-    """Compile through ``jax.export`` with the store: ``(executable, exported_now)``,
-    or ``(None, True)`` if the program cannot be exported (then it is compiled as usual)."""
-    exported = _STORE.load(skey)
-    now = exported is None
-    try:
-        if exported is None:
-            kwargs = {} if config is None else {"config": config}
-            exported = export.export(fn)(*args, **kwargs)
-        exe = jax.jit(exported.call).lower(*args).compile()
-    except Exception:  # noqa: BLE001 - e.g. a program jax.export cannot express
-        return None, True
-    if now:
-        _STORE.save(skey, exported)
-    return exe, now
-
-
-def time_calls(call, calls: int, warmup: int) -> tuple[float, list[float]]:
-    """Time ``call(i)`` (which must block until its result is ready).
-
-    Returns the first call's wall time (compilation included) and the wall times
-    of ``calls`` further calls made after ``warmup`` untimed ones [s].
-    """
-    t0 = time.perf_counter()
-    call(0)
-    first = time.perf_counter() - t0
-    for i in range(warmup):
-        call(i)
-    times = []
-    for i in range(calls):
-        t0 = time.perf_counter()
-        call(i)
-        times.append(time.perf_counter() - t0)
-    return first, times
-
-
-def machine_info() -> dict:
-    """Where numbers were measured: platform, CPUs, library versions, JAX devices, dtype."""
-    dev = jax.devices()[0]
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "jax_version": jax.__version__,
-        "jaxlib_version": getattr(jaxlib, "__version__", "unknown"),
-        "numpy_version": np.__version__,
-        "backend": jax.default_backend(),
-        "device": f"{dev.platform}:{getattr(dev, 'device_kind', str(dev))}",
-        "devices": [str(d) for d in jax.devices()],
-        "device_count": jax.device_count(),
-        "dtype": str(jnp.zeros(()).dtype),
-        "x64": bool(jax.config.jax_enable_x64),
-    }
 
 
 def _as_arrays(tree):
@@ -431,68 +304,6 @@ def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
     args = (keys, scenarios, params, jnp.asarray(horizons))
     return _run(simulate_grid_jit, args, config, G * config.trials * config.steps,
                 f"objective {config.objective}, horizons {horizons.tolist()}, seed {seed}")
-
-
-def time_compiled(fn, args, repeats: int, config: Config | None = None):
-    """Compile ``fn`` once (:func:`compiled`), then time ``repeats`` warm calls.
-
-    Returns:
-      ``(compile_s, median_call_s, out)``.
-    """
-    args = _as_arrays(args)
-    exe, compile_s, _ = compiled(fn, args, config)
-    last = []
-
-    def call(_i):
-        last[:] = [jax.block_until_ready(exe(*args))]
-
-    _, times = time_calls(call, repeats, 0)
-    return compile_s, statistics.median(times), last[0]
-
-
-def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
-                     warmup: int, horizon: int | None = None) -> dict:
-    """Wall time of single warm decisions, the one latency measurement.
-
-    Each call is one :func:`igtrack_jax.planner.decide_jit` on one belief (cycling
-    through ``beliefs``), zero warm start, timed with ``block_until_ready``; the
-    first call (compilation, through :func:`compiled`, so a program store is asked
-    first) is timed apart and ``warmup`` untimed calls follow it.
-
-    Args:
-      beliefs: a sequence of ``(mean (4,), cov (4, 4), uav_state (4,))``.
-      params: the problem's parameters.
-      config: the problem's static settings.
-      calls: timed calls.
-      warmup: untimed calls after the first.
-      horizon: active horizon; default ``config.max_horizon``.
-
-    Returns:
-      ``{"calls", "distinct_beliefs", "median_s", "p90_s", "mean_s", "min_s",
-      "max_s", "first_call_s"}`` [s].
-    """
-    validate_config(config)
-    beliefs = [tuple(jnp.asarray(x) for x in b) for b in beliefs]
-    warm = jnp.zeros((config.max_horizon, 2), beliefs[0][0].dtype)
-    h = jnp.asarray(config.max_horizon if horizon is None else horizon)
-    params = _as_arrays(params)
-    exe = None
-
-    def call(i):
-        nonlocal exe
-        m, P, s = beliefs[i % len(beliefs)]
-        args = (m, P, s, warm, h, params)
-        if exe is None:
-            exe = compiled(decide_jit, args, config)[0]
-        return jax.block_until_ready(exe(*args))
-
-    first, times = time_calls(call, calls, warmup)
-    return {
-        "calls": int(calls), "distinct_beliefs": len(beliefs),
-        "median_s": statistics.median(times), "p90_s": float(np.percentile(times, 90)),
-        "mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
-        "first_call_s": first,
-    }
 
 
 # --------------------------------------------------------------------------- batched service

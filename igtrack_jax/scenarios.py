@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from igtrack_jax.errors import ValidationError
-from igtrack_jax.motions import CIRCULAR, MOTIONS, motion_index
+from igtrack_jax.motions import CIRCULAR, motion_index
 from igtrack_jax.params import Params, Scenario, as_params, default_P0
 
 

@@ -31,7 +31,7 @@ import pytest
 
 import igtrack_jax
 from helpers import TINY_RUN, call, one_error_line, run_igtrack
-from igtrack_jax.app import cli
+from igtrack_jax.app import cli, exe_cache
 from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app import formats as io
 from igtrack_jax.objectives import OBJECTIVES
@@ -457,33 +457,33 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
     assert calls["sweep"] == (tmp_path / "s", dict(horizons=[1, 4, 2], trials=200, steps=7,
                                                    seed=0, groups=["III"], objective="ig",
                                                    quiet=False, resume=False,
-                                                   overwrite=False, filter="cmkf"))
+                                                   overwrite=False, filter="cmkf",
+                                                   motion=None))
     assert calls["bench"] == (tmp_path / "b", dict(quick=True, quiet=False))
 
 
 def test_bench_measures_compilation_with_both_caches_off(tmp_path, capsys, monkeypatch):
     # A user's warm cache must not turn the bench's compile times into cache loads.
-    from igtrack_jax import engine
 
     seen = {}
     bench = types.ModuleType("igtrack_jax.app.bench")
 
     def run_bench(out_dir, **kw):
         seen["xla_cache"] = bool(jax.config.jax_enable_compilation_cache)
-        seen["store"] = engine.set_executable_store(None)
+        seen["store"] = exe_cache.set_executable_store(None)
 
     bench.run_bench = run_bench
     monkeypatch.setitem(sys.modules, bench.__name__, bench)
     monkeypatch.delenv("IGTRACK_NO_COMPILE_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    old_store = engine.set_executable_store(None)
+    old_store = exe_cache.set_executable_store(None)
     try:
         jax.config.update("jax_enable_compilation_cache", True)
         assert call(["bench", "--quick", "--out", tmp_path / "b"], capsys)[0] == 0
     finally:
         jax.config.update("jax_enable_compilation_cache", False)
         jax.config.update("jax_compilation_cache_dir", None)
-        engine.set_executable_store(old_store)
+        exe_cache.set_executable_store(old_store)
     assert seen == {"xla_cache": False, "store": None}
 
 

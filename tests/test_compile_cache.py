@@ -4,7 +4,7 @@ process loads the compiled programs instead of compiling them again.
 Oracles: the cache directory's files after a first invocation are the files after a
 second one (nothing was compiled and saved again); the second invocation reports
 no compile time (``compile_time_s`` counts only programs compiled in the process);
-the results are equal. Unit tests of :func:`igtrack_jax.engine.stable_key` and
+the results are equal. Unit tests of :func:`igtrack_jax.app.exe_cache.stable_key` and
 :class:`igtrack_jax.app.exe_cache.ExecutableCache` check what the key covers, that
 user code is never stored, and that a damaged file is never loaded."""
 
@@ -17,7 +17,7 @@ import os
 import pytest
 
 from helpers import TINY_RUN, run_igtrack
-from igtrack_jax.app import cli
+from igtrack_jax.app import cli, exe_cache, measure
 
 PROBLEM = {"objective": "kf", "horizon": 2, "uav_state": [0.0, 50.0, 30.0, 0.0],
            "target_mean": [20.0, 5.0, 15.0, 0.0],
@@ -109,28 +109,27 @@ def _program(objective="kf", n=2):
 def test_stable_key_covers_config_shapes_and_refuses_user_code():
     import jax.numpy as jnp
 
-    from igtrack_jax import engine
     from igtrack_jax.objectives import OBJECTIVES, kf_objective, register_objective
 
     fn, args, config = _program()
-    key = engine.stable_key(fn, args, config)
-    assert key is not None and key == engine.stable_key(fn, args, config)
-    assert engine.stable_key(fn, args, dataclasses.replace(config, objective="ig")) != key
-    assert engine.stable_key(*_program(n=3)) != key
-    f64 = engine.stable_key(fn, args, config)
+    key = exe_cache.stable_key(fn, args, config)
+    assert key is not None and key == exe_cache.stable_key(fn, args, config)
+    assert exe_cache.stable_key(fn, args, dataclasses.replace(config, objective="ig")) != key
+    assert exe_cache.stable_key(*_program(n=3)) != key
+    f64 = exe_cache.stable_key(fn, args, config)
     args32 = tuple(a.astype(jnp.float32) if hasattr(a, "dtype") and a.dtype == jnp.float64
                    else a for a in args)
-    assert engine.stable_key(fn, args32, config) != f64
+    assert exe_cache.stable_key(fn, args32, config) != f64
 
     def user_kf(*a):
         return kf_objective(*a)
 
     register_objective("user_kf_for_key_test", user_kf, maximize=False)
     try:
-        assert engine.stable_key(fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")) is None
+        assert exe_cache.stable_key(fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")) is None
     finally:
         OBJECTIVES.unregister("user_kf_for_key_test")
-    assert engine.stable_key(lambda *a: a, args, None) is None          # a function from here
+    assert exe_cache.stable_key(lambda *a: a, args, None) is None          # a function from here
 
 
 def test_executable_cache_round_trip_and_damaged_file(tmp_path):
@@ -141,7 +140,7 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
 
     fn, args, config = _program()
     store = ExecutableCache(tmp_path / "exe")
-    old = engine.set_executable_store(store)
+    old = exe_cache.set_executable_store(store)
     try:
         engine.clear_cache()
         exe, _, now = engine.compiled(fn, args, config)
@@ -158,7 +157,7 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
         _, _, now = engine.compiled(fn, args, config)
         assert now and store.loaded == 1 and store.saved == 2           # compiled again
     finally:
-        engine.set_executable_store(old)
+        exe_cache.set_executable_store(old)
         engine.clear_cache()
 
 
@@ -206,15 +205,15 @@ def test_decision_latency_goes_through_the_program_store(tmp_path):
     from igtrack_jax.params import Config, Params
 
     store = ExecutableCache(tmp_path / "exe")
-    old = engine.set_executable_store(store)
+    old = exe_cache.set_executable_store(store)
     belief = (jnp.array([20.0, 5.0, 15.0, 0.0]), jnp.eye(4), jnp.array([0.0, 50.0, 30.0, 0.0]))
     config = Config(objective="kf", max_horizon=2)
     try:
         engine.clear_cache()
-        lat = engine.decision_latency([belief], Params(), config, calls=3, warmup=1)
+        lat = measure.decision_latency([belief], Params(), config, calls=3, warmup=1)
         assert store.saved == 1 and store.loaded == 0
         assert lat["calls"] == 3 and 0 < lat["min_s"] <= lat["median_s"] <= lat["max_s"]
         # (loading a saved program back: test_executable_cache_round_trip_and_damaged_file)
     finally:
-        engine.set_executable_store(old)
+        exe_cache.set_executable_store(old)
         engine.clear_cache()

@@ -16,6 +16,7 @@ import pytest
 
 import igtrack_jax as ig
 from igtrack_jax import dynamics, motions
+from igtrack_jax.app import exe_cache
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.simulate import PolicyInput, Decision, simulate_trial, trial_keys
 from igtrack_jax.trajectory import STEP_FIELDS, Trajectory, floats_per_step
@@ -121,7 +122,7 @@ def test_user_motion_runs_in_the_closed_loop():
         vy = out.trajectory.truth[:, :, 3]
         np.testing.assert_allclose(vy, np.broadcast_to(0.25 * np.arange(SMALL.steps), vy.shape),
                                    atol=1e-12)
-        assert engine._runs_user_code(engine.simulate_batch_jit, SMALL)
+        assert exe_cache._runs_user_code(engine.simulate_batch_jit, SMALL)
         with pytest.raises(ig.ValidationError, match="already registered"):
             ig.register_motion(name, drift)
     finally:

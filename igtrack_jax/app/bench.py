@@ -58,7 +58,7 @@ import numpy as np
 from tqdm import tqdm
 
 from igtrack_jax import engine, metrics, planner, scenarios
-from igtrack_jax.app import reference
+from igtrack_jax.app import measure, reference
 from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app.formats import json_dumps, write_figure, write_text
 from igtrack_jax.app.inputs import check_out_dir
@@ -206,10 +206,10 @@ def _version() -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    """:func:`igtrack_jax.engine.machine_info` plus the load average at the end."""
+    """:func:`igtrack_jax.app.measure.machine_info` plus the load average at the end."""
     from igtrack_jax.app import xla_threads
 
-    return {**engine.machine_info(), "load_average": _load_average(),
+    return {**measure.machine_info(), "load_average": _load_average(),
             "xla_cpu_threads": xla_threads.applied_threads()}
 
 
@@ -291,13 +291,13 @@ def _belief_indices(rng: np.random.Generator, trials: int, steps: int, n: int):
 
 def _latency(traj, objective: str, calls: int, rng) -> dict[str, Any]:
     """Median and p90 of warm single decisions on closed-loop beliefs
-    (:func:`igtrack_jax.engine.decision_latency`)."""
+    (:func:`igtrack_jax.app.measure.decision_latency`)."""
     params = scenarios.group_params(GROUP)
     config = Config(objective=objective, max_horizon=HORIZON)
     n_trials, n_steps = traj.estimate.shape[:2]
     idx = _belief_indices(rng, n_trials, n_steps, min(calls, n_trials * n_steps))
     beliefs = [(traj.estimate[n, k], traj.estimate_cov[n, k], traj.uav[n, k]) for n, k in idx]
-    return engine.decision_latency(beliefs, params, config, calls=calls, warmup=LATENCY_WARMUP)
+    return measure.decision_latency(beliefs, params, config, calls=calls, warmup=LATENCY_WARMUP)
 
 
 def _reference_settings() -> dict[str, Any]:
@@ -322,11 +322,11 @@ def _reference(traj, objective: str, n: int, repeats: int, rng) -> dict[str, Any
     # JAX: one vmapped call, compiled apart, timed warm (median of `repeats`).
     args = (jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(uav), jnp.asarray(warm),
             jnp.asarray(HORIZON), scenarios.stack([params] * n))
-    compile_s, jax_time, res = engine.time_compiled(planner.decide_many_jit, args, repeats, config)
+    compile_s, jax_time, res = measure.time_compiled(planner.decide_many_jit, args, repeats, config)
     J_jax = np.asarray(res.value, dtype=float)
     actions_jax = np.asarray(res.actions, dtype=float)
     base_config = config.replace(planner=PlannerConfig.preset(BASELINE_PRESET))
-    _, base_time, base_res = engine.time_compiled(planner.decide_many_jit, args, repeats,
+    _, base_time, base_res = measure.time_compiled(planner.decide_many_jit, args, repeats,
                                                   base_config)
     J_base = np.asarray(base_res.value, dtype=float)
 
@@ -439,8 +439,8 @@ def _objective_costs(traj, batch: int, repeats: int, rng) -> dict[str, Any]:
         vg = jax.jit(jax.vmap(jax.value_and_grad(fn), in_axes=in_axes))
         v = jax.jit(jax.vmap(fn, in_axes=in_axes))
         args = (actions, mean, cov, uav, horizon, params)
-        c_vg, t_vg, _ = engine.time_compiled(vg, args, repeats)
-        c_v, t_v, _ = engine.time_compiled(v, args, repeats)
+        c_vg, t_vg, _ = measure.time_compiled(vg, args, repeats)
+        c_v, t_v, _ = measure.time_compiled(v, args, repeats)
         out[name] = {
             "value_and_grad": {"compile_time_s": c_vg, "batch_time_s": t_vg,
                                "per_evaluation_s": t_vg / batch},

@@ -73,13 +73,12 @@ def enable_compile_cache(path: Path) -> None:
     however small or fast to compile, and keep whole compiled programs in
     ``path/executables`` (:mod:`igtrack_jax.app.exe_cache`): a second invocation
     loads them instead of tracing, lowering and compiling."""
-    from igtrack_jax import engine
-    from igtrack_jax.app.exe_cache import EXECUTABLES_DIR, ExecutableCache
+    from igtrack_jax.app.exe_cache import EXECUTABLES_DIR, ExecutableCache, set_executable_store
 
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    engine.set_executable_store(ExecutableCache(path / EXECUTABLES_DIR))
+    set_executable_store(ExecutableCache(path / EXECUTABLES_DIR))
 
 
 def _compile_cache_wanted(args) -> bool:
@@ -779,7 +778,7 @@ def _resume_flags(args) -> None:
 
 def cmd_bench(args, t_start: float) -> int:
     """``igtrack bench``: validate, then ``igtrack_jax.app.bench.run_bench``."""
-    from igtrack_jax import engine
+    from igtrack_jax.app.exe_cache import set_executable_store
 
     bench = _lazy("bench", "bench")
     if bench is None:
@@ -787,7 +786,7 @@ def cmd_bench(args, t_start: float) -> int:
     out_dir = prepare_out_dir(args.out)
     # the bench measures compilation: neither the program store nor JAX's
     # persistent cache may answer it
-    engine.set_executable_store(None)
+    set_executable_store(None)
     jax.config.update("jax_enable_compilation_cache", False)
     result = bench.run_bench(out_dir, quick=args.quick, quiet=args.quiet)
     fmt = getattr(bench, "format_summary", None)

@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from igtrack_jax import engine, metrics
+from igtrack_jax import metrics
 from igtrack_jax.metrics import CONFIDENCE  # noqa: F401  (the level of the studies' intervals)
+from igtrack_jax.app import measure
 from igtrack_jax.app.inputs import (
     check_int,
     check_seed,
@@ -51,8 +52,8 @@ def _version() -> str:
 
 
 def machine_info() -> dict[str, Any]:
-    """Where the numbers were measured (:func:`igtrack_jax.engine.machine_info`)."""
-    return engine.machine_info()
+    """Where the numbers were measured (:func:`igtrack_jax.app.measure.machine_info`)."""
+    return measure.machine_info()
 
 
 def paper_table2() -> dict[str, Any]:
@@ -114,10 +115,10 @@ def _dtype_name(x: np.ndarray) -> str:
 def _single_decision_latency(traj, step: int, params, config: Config, horizon: int):
     """Median wall time [s] of one warm decision on the belief of trial
     :data:`FIGURE_TRIAL` at ``step``, and the first call's time (compile)
-    (:func:`igtrack_jax.engine.decision_latency`)."""
+    (:func:`igtrack_jax.app.measure.decision_latency`)."""
     n = FIGURE_TRIAL
     belief = (traj.estimate[n, step], traj.estimate_cov[n, step], traj.uav[n, step])
-    lat = engine.decision_latency([belief], params, config, calls=LATENCY_CALLS,
+    lat = measure.decision_latency([belief], params, config, calls=LATENCY_CALLS,
                                   warmup=LATENCY_WARMUP - 1, horizon=horizon)
     return {
         "median_s": lat["median_s"],

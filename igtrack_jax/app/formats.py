@@ -310,7 +310,7 @@ def run_summary(result, settings: Mapping[str, Any], version: str, *,
     Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``,
     ``rmse_per_step_m`` (K,), ``decision_time_s``, ``compile_time_s``,
     ``wall_time_s``, ``version``, ``jax_version``, ``machine``
-    (:func:`igtrack_jax.engine.machine_info`), ``planner`` (the full planner
+    (:func:`igtrack_jax.app.measure.machine_info`), ``planner`` (the full planner
     settings, resolved), ``files`` and ``arrays`` (:func:`result_schema`).
 
     Args:
@@ -324,7 +324,8 @@ def run_summary(result, settings: Mapping[str, Any], version: str, *,
     """
     import jax
 
-    from igtrack_jax import engine, metrics
+    from igtrack_jax import metrics
+    from igtrack_jax.app import measure
 
     error = np.asarray(result.trajectory.error)
     return dict(
@@ -336,7 +337,7 @@ def run_summary(result, settings: Mapping[str, Any], version: str, *,
         wall_time_s=float(wall_time_s),
         version=version,
         jax_version=jax.__version__,
-        machine=engine.machine_info(),
+        machine=measure.machine_info(),
         planner=_planner_settings(settings),
         files=[SUMMARY_FILE, RESULTS_FILE, TRIALS_FILE],
         arrays=result_schema(settings.get("objective")),

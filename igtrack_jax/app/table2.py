@@ -15,7 +15,7 @@ apart. Per cell we record
 * the RMSE per step,
 * the decision time per step *amortised over the batch* (the batched run's
   wall time divided by its ``N*K`` decisions; ``RunOutput.decision_time_s``),
-* the latency of a *single warm decision*: :func:`igtrack_jax.engine.decision_latency`
+* the latency of a *single warm decision*: :func:`igtrack_jax.app.measure.decision_latency`
   on one belief of the run (trial 0, step ``K // 2``), called
   :data:`LATENCY_CALLS` times after :data:`LATENCY_WARMUP` warm-up calls, each
   timed with ``block_until_ready``; the median is reported. The planner runs a

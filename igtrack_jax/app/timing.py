@@ -11,7 +11,7 @@ same closed-loop decision problems:
   sequence: straight flight), its finite-difference gradient's objective
   values evaluated one sequence at a time in NumPy, one problem after the other;
 * **vectorised JAX**: the package's planner, one warm single decision at a time
-  (:func:`igtrack_jax.engine.decision_latency`), and the batched closed loop's
+  (:func:`igtrack_jax.app.measure.decision_latency`), and the batched closed loop's
   amortised time per decision (from the run that produced the problems).
 
 Each measurement is repeated ``repeats`` times, the two objectives interleaved
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from igtrack_jax import engine, scenarios
-from igtrack_jax.app import reference
+from igtrack_jax.app import measure, reference
 from igtrack_jax.app.common import PAPER_OBJECTIVES, _out_dir, _progress, _version, machine_info
 from igtrack_jax.app.formats import json_dumps, write_files
 from igtrack_jax.params import Config, check_int, check_seed
@@ -116,7 +116,7 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
                        for m, P, s in np_beliefs]
                 seq[o].append((time.perf_counter() - t0) / problems)
                 nfev[o].append(statistics.fmean(x.nfev for x in res))
-                lat = engine.decision_latency(beliefs, params,
+                lat = measure.decision_latency(beliefs, params,
                                               Config(objective=o, max_horizon=HORIZON),
                                               calls=problems, warmup=2)
                 jax_single[o].append(lat["median_s"])
