@@ -70,7 +70,7 @@ def starts(warm: Array, params: Params, bank_starts=PlannerConfig.bank_starts) -
     The first is the warm start (clipped into the box), then the constant bank
     fractions ``bank_starts`` (``PlannerConfig.bank_starts``) at zero acceleration.
     """
-    x_warm = jnp.clip(warm / action_scale(params), -1.0, 1.0)
+    x_warm = jnp.clip(warm / action_scale(params)[None, :], -1.0, 1.0)
     fixed = jnp.stack(
         [jnp.broadcast_to(jnp.array([0.0, b], warm.dtype), warm.shape) for b in bank_starts]
     )
@@ -213,7 +213,7 @@ def _eliminate_in_order(M: Array) -> Array:
     n = M.shape[0]
 
     def eliminate(k, M):
-        row = M[k] / M[k, k]
+        row = M[k] / M[k, k][None]
         M = M - M[:, k][:, None] * row[None]
         return M.at[k].set(row)
 
@@ -288,7 +288,8 @@ def _sr1_update(B: Array, s: Array, y: Array) -> Array:
     d, rr, ss = _sums_in_order(jnp.stack([r * s, r * r, s * s], axis=1))
     ok = (d * d >= 1e-16 * (rr * ss)) & (d != 0)  # |d| >= 1e-8 |r| |s|, no square root
     ok = ok & jnp.all(jnp.isfinite(r), axis=0) & jnp.isfinite(d)
-    return jnp.where(ok, B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0), B)
+    return jnp.where(ok[None, None], B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0)[None, None],
+                     B)
 
 
 _sr1_update_batch_minor = _batch_minor(_sr1_update, (2, 1, 1), 2)
@@ -444,7 +445,7 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
     scale = action_scale(params)
 
     def loss_exact(x):
-        return loss(x * scale, mean, cov, uav_state, horizon, params)
+        return loss(x * scale[None, :], mean, cov, uav_state, horizon, params)
 
     pc = config.planner
     dt = jnp.dtype(pc.dtype)
@@ -456,7 +457,7 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
     scale_s = action_scale(params_s)
 
     def loss_x(x):
-        return loss(x * scale_s, mean_s, cov_s, uav_s, horizon, params_s)
+        return loss(x * scale_s[None, :], mean_s, cov_s, uav_s, horizon, params_s)
 
     optimizer = make_optimizer(pc) if not differentiable else make_safe_optimizer(pc, dt)
     x0s = starts(warm, params, pc.bank_starts)
@@ -532,7 +533,7 @@ def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> 
     delta = J - jax.lax.stop_gradient(J)
     delta = jnp.where(delta == 0.0, delta, 0.0)  # a non-finite J leaves the value as is
     value = jax.lax.stop_gradient(cand_J[k]) + delta
-    actions, start_values = x * scale, cand_J[:n_starts]
+    actions, start_values = x * scale[None, :], cand_J[:n_starts]
     if not differentiable:
         actions, start_values = jax.lax.stop_gradient((actions, start_values))
     return PlanResult(actions, value, start_values)

@@ -4,13 +4,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
-# Rank promotion "raise" (as diffrax's tests set it) turns every implicit broadcast
-# between arrays of different ranks into an error. Off until the core broadcasts
-# explicitly: igtrack_jax/planner.py promotes ranks in five places (starts: warm /
-# action_scale; decide: x * scale in loss_exact and x * scale_s in loss_x;
-# _eliminate_in_order: M[k] / M[k, k]; _sr1_update: the outer product / d). With
-# those written as explicit broadcasts ([None, :], [None], [None, None]), enable it:
-# jax.config.update("jax_numpy_rank_promotion", "raise")
+# Rank promotion "raise" (as diffrax's tests set it): every implicit broadcast between
+# arrays of different ranks is an error; the package broadcasts explicitly.
+jax.config.update("jax_numpy_rank_promotion", "raise")
 
 import os
 
