@@ -41,10 +41,12 @@ def _positive(x):
 
 
 def test_files_exist(bench_run):
-    out, _ = bench_run
-    for name in ("bench.json", "bench.md", "bench_scaling.png"):
+    out, r = bench_run
+    for name in ("bench.json", "bench.md", "bench_scaling.png", "bench_scaling.pdf"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0
     assert (out / "bench_scaling.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "bench_scaling.pdf").read_bytes()[:5] == b"%PDF-"
+    assert sorted(p.name for p in out.iterdir()) == sorted(r["files"])
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
 
 

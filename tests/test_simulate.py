@@ -2,7 +2,7 @@
 acceptance runs of group I with both objectives, and the horizon grid.
 
 Sizes are tiny (2-3 trials, 4-5 steps, 8 optimiser iterations) except the acceptance
-runs, which are the brief's 16 trials x 60 steps with the default planner settings.
+runs: 16 trials x 60 steps of group I with the default planner settings.
 
 Equality tolerance (batch vs loop, grid vs separate runs): per field,
 ``|got - want| <= 1e-9 |want| + 1e-9 max|want|`` (float64; the compiled programs

@@ -1,8 +1,9 @@
 """The performance benchmark (``igtrack bench``; docs/performance.md).
 
 Everything runs in ONE process, side by side, on the machine at hand, and is
-written to ``bench.json``, ``bench.md`` and ``bench_scaling.png`` (atomically,
-through :mod:`igtrack_jax.io`). Five measurements:
+written to ``bench.json``, ``bench.md`` and the figure ``bench_scaling.png`` and
+``bench_scaling.pdf`` (atomically, through :mod:`igtrack_jax.app.formats`). Five
+measurements:
 
 1. **Batched engine** (:func:`igtrack_jax.engine.run`): group I, ``ig`` and
    ``kf``, ``H = 6``, all trials in one compiled call. Each configuration is run
@@ -60,14 +61,15 @@ from tqdm import tqdm
 from igtrack_jax import engine, metrics, planner, scenarios
 from igtrack_jax.app import measure, reference
 from igtrack_jax.app.common import PAPER_OBJECTIVES
-from igtrack_jax.app.formats import json_dumps, write_figure, write_text
+from igtrack_jax.app.formats import json_dumps, write_files, write_text
 from igtrack_jax.app.inputs import check_out_dir
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.simulate import simulate_batch_jit
 from igtrack_jax.simulate import trial_keys as _trial_keys
 from igtrack_jax.params import Config, PlannerConfig
 
-__all__ = ["Sizes", "FULL", "QUICK", "TARGETS", "run_bench", "format_summary"]
+__all__ = ["Sizes", "FULL", "QUICK", "TARGETS", "run_bench", "format_summary",
+           "scaling_figure_files"]
 
 #: The group, horizon and seed of every measurement.
 GROUP = "I"
@@ -617,8 +619,8 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
 
 def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
               _sizes: Sizes | None = None) -> dict[str, Any]:
-    """Run the whole benchmark in this process; write ``bench.json``, ``bench.md``
-    and ``bench_scaling.png`` to ``out_dir``.
+    """Run the whole benchmark in this process; write ``bench.json``, ``bench.md``,
+    ``bench_scaling.png`` and ``bench_scaling.pdf`` to ``out_dir``.
 
     Args:
       out_dir: output directory (created if missing).
@@ -695,17 +697,37 @@ def run_bench(out_dir, *, quick: bool = False, quiet: bool = False,
     }
     result["cost_ratio"] = _cost_ratios(engine_out, lat, evals)
     result["targets"] = _targets(result)
-    result["files"] = ["bench.json", "bench.md", "bench_scaling.png"]
+    result["files"] = ["bench.json", "bench.md", f"{FIGURE}.png", f"{FIGURE}.pdf"]
     result["wall_time_s"] = time.perf_counter() - t_start
 
     text = json_dumps(result)  # serialise (and check finiteness) before any write
-    write_figure(out / "bench_scaling.png", _scaling_figure(scaling))
+    write_files(scaling_figure_files(scaling, out))
     write_text(out / "bench.md", _markdown(result))
     write_text(out / "bench.json", text)
     return result
 
 
 # --------------------------------------------------------------------------- output
+
+#: File stem of the benchmark's figure (written as ``.png`` and ``.pdf``).
+FIGURE = "bench_scaling"
+
+
+def scaling_figure_files(scaling: dict[str, Any], out_dir) -> dict[Path, bytes]:
+    """The scaling figure, serialised: ``{out_dir/bench_scaling.png: bytes,
+    out_dir/bench_scaling.pdf: bytes}`` (for :func:`igtrack_jax.app.formats.write_files`).
+
+    Drawn from the ``scaling`` section alone, so a saved ``bench.json`` redraws it
+    without measuring anything: ``scaling_figure_files(json.load(f)["scaling"], DIR)``.
+    The PNG is at the figure's own resolution (:data:`igtrack_jax.app.plots.DPI`).
+
+    Args:
+      scaling: ``result["scaling"]`` of :func:`run_bench` (or of ``bench.json``).
+      out_dir: the directory of the two files.
+    """
+    from igtrack_jax.app.plots import DPI, figure_files
+
+    return figure_files(_scaling_figure(scaling), Path(out_dir) / FIGURE, dpi=DPI)
 
 
 def _scaling_figure(scaling: dict[str, Any]):
