@@ -69,9 +69,7 @@ def transition_matrix(dt: Array) -> Array:
 def process_noise(q: Array, dt: Array) -> Array:
     """White-noise-acceleration ``Q(q) = q [[T^3/3 I, T^2/2 I], [T^2/2 I, T I]]``, (4, 4)."""
     I2 = jnp.eye(2, dtype=jnp.result_type(q, dt, float))
-    return q * jnp.block(
-        [[dt**3 / 3 * I2, dt**2 / 2 * I2], [dt**2 / 2 * I2, dt * I2]]
-    )
+    return q * jnp.block([[dt**3 / 3 * I2, dt**2 / 2 * I2], [dt**2 / 2 * I2, dt * I2]])
 
 
 def process_noise_sqrt(q: Array, dt: Array) -> Array:
@@ -83,9 +81,7 @@ def process_noise_sqrt(q: Array, dt: Array) -> Array:
 def rectilinear_step(key: Array, x: Array, params: Params) -> Array:
     """Noisy constant-velocity truth: ``x' = A x + w``, ``w ~ N(0, Q(q_truth))`` (eq. 2)."""
     A = transition_matrix(params.dt)
-    w = process_noise_sqrt(params.q_truth, params.dt) @ jax.random.normal(
-        key, (4,), dtype=x.dtype
-    )
+    w = process_noise_sqrt(params.q_truth, params.dt) @ jax.random.normal(key, (4,), dtype=x.dtype)
     return A @ x + w
 
 

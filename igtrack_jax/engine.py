@@ -101,8 +101,14 @@ class RunOutput(NamedTuple):
 
 def _signature(fn, args, config):
     leaves = jax.tree.leaves(args)
-    return (getattr(fn, "__name__", repr(fn)), id(fn), config, motions.version(),
-            tuple((x.shape, str(x.dtype)) for x in leaves), jax.tree.structure(args))
+    return (
+        getattr(fn, "__name__", repr(fn)),
+        id(fn),
+        config,
+        motions.version(),
+        tuple((x.shape, str(x.dtype)) for x in leaves),
+        jax.tree.structure(args),
+    )
 
 
 #: The program hook (:func:`set_compile_hook`): ``hook(fn, args, config)`` returns
@@ -240,13 +246,17 @@ def _run(fn, args, config, decisions, context: str) -> RunOutput:
 def _leading(tree) -> int:
     sizes = {int(np.shape(x)[0]) if np.ndim(x) else None for x in jax.tree.leaves(tree)}
     if None in sizes or len(sizes) != 1:
-        raise ValidationError("grid", "every leaf of the stacked scenarios and params must "
-                                      f"have the same leading grid axis; got sizes {sorted(map(str, sizes))}")
+        raise ValidationError(
+            "grid",
+            "every leaf of the stacked scenarios and params must "
+            f"have the same leading grid axis; got sizes {sorted(map(str, sizes))}",
+        )
     return sizes.pop()
 
 
-def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
-        horizon: int | None = None) -> RunOutput:
+def run(
+    scenario: Scenario, params: Params, config: Config, *, seed: int = 0, horizon: int | None = None
+) -> RunOutput:
     """All ``config.trials`` trials of one configuration in one compiled call.
 
     Args:
@@ -271,12 +281,18 @@ def run(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
     h = config.max_horizon if horizon is None else check_horizon_within(horizon, config.max_horizon)
     keys = trial_keys(seed, config.trials)
     args = (keys, scenario, params, jnp.asarray(h))
-    return _run(simulate_batch_jit, args, config, config.trials * config.steps,
-                f"objective {config.objective}, H = {h}, seed {seed}")
+    return _run(
+        simulate_batch_jit,
+        args,
+        config,
+        config.trials * config.steps,
+        f"objective {config.objective}, H = {h}, seed {seed}",
+    )
 
 
-def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
-             seed: int = 0) -> RunOutput:
+def run_grid(
+    scenarios: Scenario, params: Params, horizons, config: Config, *, seed: int = 0
+) -> RunOutput:
     """A grid of configurations in one compiled call (leading axis ``G`` on every
     leaf of ``scenarios`` and ``params``, and on ``horizons``; build them with
     :func:`igtrack_jax.scenarios.stack`), arrays ``(G, N, K, ...)``.
@@ -295,15 +311,24 @@ def run_grid(scenarios: Scenario, params: Params, horizons, config: Config, *,
     if horizons.ndim != 1 or not np.issubdtype(horizons.dtype, np.integer):
         raise ValidationError("horizons", f"must be a 1-D integer array, got {horizons!r}")
     if horizons.size and not (1 <= horizons.min() and horizons.max() <= config.max_horizon):
-        raise ValidationError("horizons", f"must lie in [1, max_horizon = {config.max_horizon}], "
-                                          f"got {horizons.tolist()}")
+        raise ValidationError(
+            "horizons",
+            f"must lie in [1, max_horizon = {config.max_horizon}], got {horizons.tolist()}",
+        )
     G = _leading((scenarios, params))
     if horizons.shape[0] != G:
-        raise ValidationError("horizons", f"must have the grid's length {G}, got {horizons.shape[0]}")
+        raise ValidationError(
+            "horizons", f"must have the grid's length {G}, got {horizons.shape[0]}"
+        )
     keys = trial_keys(seed, config.trials)
     args = (keys, scenarios, params, jnp.asarray(horizons))
-    return _run(simulate_grid_jit, args, config, G * config.trials * config.steps,
-                f"objective {config.objective}, horizons {horizons.tolist()}, seed {seed}")
+    return _run(
+        simulate_grid_jit,
+        args,
+        config,
+        G * config.trials * config.steps,
+        f"objective {config.objective}, horizons {horizons.tolist()}, seed {seed}",
+    )
 
 
 # --------------------------------------------------------------------------- batched service
@@ -376,8 +401,9 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
             check_target_state(p.target_mean)
             check_covariance_matrix(p.target_cov, "target_cov")
             if p.warm_start is not None and np.shape(p.warm_start) != (p.horizon, 2):
-                raise ValidationError("warm_start", f"must have shape ({p.horizon}, 2), "
-                                                    f"got {np.shape(p.warm_start)}")
+                raise ValidationError(
+                    "warm_start", f"must have shape ({p.horizon}, 2), got {np.shape(p.warm_start)}"
+                )
         except ValidationError as err:
             raise err.within(f"problems[{i}]") from None
         batches.setdefault((p.objective, int(p.horizon)), []).append(i)
@@ -389,19 +415,30 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
     for (objective, H), idx in batches.items():
         # stacked on the host with NumPy: no small eager JAX programs to trace and compile
         batch = [problems[i] for i in idx]
-        warm = np.stack([np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start)
-                         for p in batch])
+        warm = np.stack(
+            [np.zeros((H, 2)) if p.warm_start is None else np.asarray(p.warm_start) for p in batch]
+        )
         args = (
             np.stack([np.asarray(p.target_mean) for p in batch]).astype(f64),
             np.stack([np.asarray(p.target_cov) for p in batch]).astype(f64),
             np.stack([np.asarray(p.uav_state) for p in batch]).astype(f64),
             warm.astype(f64),
             np.asarray(H),
-            jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
-                         *[p.params for p in batch]),
+            jax.tree.map(
+                lambda *xs: np.stack([np.asarray(x) for x in xs]), *[p.params for p in batch]
+            ),
         )
-        jobs.append((idx, H, (decide_many_jit, args,
-                           Config(objective=objective, max_horizon=H, planner=planner))))
+        jobs.append(
+            (
+                idx,
+                H,
+                (
+                    decide_many_jit,
+                    args,
+                    Config(objective=objective, max_horizon=H, planner=planner),
+                ),
+            )
+        )
     # every group's planner compiled (or loaded) at once, then the groups solved in turn
     compile_s = compile_concurrently([job for _, _, job in jobs])
     for idx, H, job in jobs:

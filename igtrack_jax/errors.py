@@ -68,8 +68,9 @@ def _concrete(x: Any) -> np.ndarray | None:
     return np.asarray(x, dtype=float)
 
 
-def check_int(value: Any, field: str, minimum: int | None = None,
-               maximum: int | None = None) -> int:
+def check_int(
+    value: Any, field: str, minimum: int | None = None, maximum: int | None = None
+) -> int:
     """An integer (not bool, not float) within ``[minimum, maximum]``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ValidationError(field, f"must be an integer, got {_show(value)}")
@@ -103,8 +104,13 @@ def check_number(value: Any, field: str) -> float:
     return x
 
 
-def check_distinct(values: Iterable, field: str, check: Callable[[Any], Any] | None = None, *,
-                   within: str | None = None) -> list:
+def check_distinct(
+    values: Iterable,
+    field: str,
+    check: Callable[[Any], Any] | None = None,
+    *,
+    within: str | None = None,
+) -> list:
     """The rule of every list setting (groups, horizons, objectives, grid values, ...):
     at least one item, each checked by ``check(item)`` (which returns the checked value
     or raises :class:`ValidationError`), none twice; the order kept.

@@ -64,7 +64,9 @@ def _fields(trajectory: Any) -> list[tuple[str, np.ndarray]]:
     elif isinstance(trajectory, dict):
         items = trajectory.items()
     else:
-        raise TypeError(f"expected a Trajectory or a mapping of arrays, got {type(trajectory).__name__}")
+        raise TypeError(
+            f"expected a Trajectory or a mapping of arrays, got {type(trajectory).__name__}"
+        )
     return [(name, np.asarray(x)) for name, x in items]
 
 
@@ -99,10 +101,10 @@ def first_nonfinite(trajectory: Any, *, batch_dims: int | None = None) -> NonFin
         if not bad.any():
             continue
         # earliest step first: move the step axis to the front
-        lead = np.moveaxis(bad, batch_dims - 1, 0)       # (K, [G,] N)
+        lead = np.moveaxis(bad, batch_dims - 1, 0)  # (K, [G,] N)
         idx = np.unravel_index(int(np.argmax(lead.reshape(-1))), lead.shape)
         step, rest = int(idx[0]), tuple(int(i) for i in idx[1:])
-        grid, trial = (rest if batch_dims == 3 else (None,) + rest)
+        grid, trial = rest if batch_dims == 3 else (None,) + rest
         key = (step, -1 if grid is None else grid, trial, order)
         if best is None or key < best[0]:
             best = (key, name, step, grid, trial)

@@ -52,12 +52,20 @@ def _fixed_action_value(params, actions, mean, cov, uav_state, horizon, objectiv
     return fn(x * scale, mean, cov, uav_state, horizon, params)
 
 
-_fixed_action_grad_jit = jax.jit(jax.value_and_grad(_fixed_action_value),
-                                 static_argnames=("objective",))
+_fixed_action_grad_jit = jax.jit(
+    jax.value_and_grad(_fixed_action_value), static_argnames=("objective",)
+)
 
 
-def fixed_action_gradient(actions: Array, mean: Array, cov: Array, uav_state: Array,
-                          horizon, params: Params, objective: str) -> tuple[Array, Params]:
+def fixed_action_gradient(
+    actions: Array,
+    mean: Array,
+    cov: Array,
+    uav_state: Array,
+    horizon,
+    params: Params,
+    objective: str,
+) -> tuple[Array, Params]:
     """``(J, dJ/dp)`` of ``objective`` at the *normalised* actions
     ``x = actions / (accel_max, bank_max)`` held fixed: ``J(x scale(p), p)``.
 
@@ -66,14 +74,27 @@ def fixed_action_gradient(actions: Array, mean: Array, cov: Array, uav_state: Ar
     (an action at a bound stays at the bound), which is what the envelope
     theorem needs (:func:`value_gradient`).
     """
-    return _fixed_action_grad_jit(params, jnp.asarray(actions), jnp.asarray(mean),
-                                  jnp.asarray(cov), jnp.asarray(uav_state),
-                                  jnp.asarray(horizon), objective)
+    return _fixed_action_grad_jit(
+        params,
+        jnp.asarray(actions),
+        jnp.asarray(mean),
+        jnp.asarray(cov),
+        jnp.asarray(uav_state),
+        jnp.asarray(horizon),
+        objective,
+    )
 
 
-def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
-                   config: Config = Config(), warm: Array | None = None,
-                   horizon: Array | int | None = None) -> Params:
+def value_gradient(
+    mean: Array,
+    cov: Array,
+    uav_state: Array,
+    params: Params,
+    *,
+    config: Config = Config(),
+    warm: Array | None = None,
+    horizon: Array | int | None = None,
+) -> Params:
     """Envelope-theorem gradient of the planner's value ``V(p) = J(x*(p), p)``.
 
     ``dV/dp = dJ/dp`` at the planner's chosen normalised actions ``x*``
@@ -92,12 +113,14 @@ def value_gradient(mean: Array, cov: Array, uav_state: Array, params: Params, *,
       A :class:`Params` pytree of ``dV/dp`` (zero for leaves the objective does
       not use, e.g. ``q_truth``; ``q_filter`` only for covariance-based objectives).
     """
-    return value_and_gradient(mean, cov, uav_state, params, config=config, warm=warm,
-                              horizon=horizon)[1]
+    return value_and_gradient(
+        mean, cov, uav_state, params, config=config, warm=warm, horizon=horizon
+    )[1]
 
 
-def value_and_gradient(mean, cov, uav_state, params: Params, *, config: Config = Config(),
-                       warm=None, horizon=None) -> tuple[Array, Params]:
+def value_and_gradient(
+    mean, cov, uav_state, params: Params, *, config: Config = Config(), warm=None, horizon=None
+) -> tuple[Array, Params]:
     """``(V, dV/dp)`` of :func:`value_gradient`; ``V`` is ``plan(...).value``."""
     mean = jnp.asarray(mean)
     dtype = jnp.result_type(mean, float)
@@ -105,16 +128,18 @@ def value_and_gradient(mean, cov, uav_state, params: Params, *, config: Config =
     if horizon is None:
         horizon = config.max_horizon
     res = plan(mean, cov, uav_state, params, config=config, warm=warm, horizon=horizon)
-    _, grad = fixed_action_gradient(res.actions, mean, cov, uav_state, horizon, params,
-                                    config.objective)
+    _, grad = fixed_action_gradient(
+        res.actions, mean, cov, uav_state, horizon, params, config.objective
+    )
     return res.value, grad
 
 
 # ------------------------------------------------------------------ fixed flight
 
 
-def replay(key: Array, scenario: Scenario, params: Params, actions: Array,
-           config: Config) -> Trajectory:
+def replay(
+    key: Array, scenario: Scenario, params: Params, actions: Array, config: Config
+) -> Trajectory:
     """The closed loop of one trial along a *given* action sequence ``actions`` (K, 2):
     :func:`igtrack_jax.simulate.simulate_trial` with the
     :func:`~igtrack_jax.simulate.fixed_actions` policy (``K == config.steps``).
@@ -124,23 +149,31 @@ def replay(key: Array, scenario: Scenario, params: Params, actions: Array,
     exactly. Differentiable in ``params``: this is the fixed-flight closed loop.
     """
     if actions.shape[-2] != config.steps:
-        raise ValueError(f"actions: {actions.shape[-2]} steps, but config.steps is "
-                         f"{config.steps}")
-    return simulate_trial(key, scenario, params, config.max_horizon, config,
-                          policy=fixed_actions(actions))
+        raise ValueError(f"actions: {actions.shape[-2]} steps, but config.steps is {config.steps}")
+    return simulate_trial(
+        key, scenario, params, config.max_horizon, config, policy=fixed_actions(actions)
+    )
 
 
 def replay_batch(keys, scenario, params, actions, config: Config) -> Trajectory:
     """``vmap`` of :func:`replay` over trials: keys (N,), actions (N, K, 2)."""
-    return jax.vmap(replay, in_axes=(0, None, None, 0, None))(keys, scenario, params,
-                                                              actions, config)
+    return jax.vmap(replay, in_axes=(0, None, None, 0, None))(
+        keys, scenario, params, actions, config
+    )
 
 
 # ------------------------------------------------------- closed loop through planner
 
 
-def closed_loop(key: Array, scenario: Scenario, params: Params, horizon: Array,
-                config: Config, *, differentiable: bool = False):
+def closed_loop(
+    key: Array,
+    scenario: Scenario,
+    params: Params,
+    horizon: Array,
+    config: Config,
+    *,
+    differentiable: bool = False,
+):
     """One trial of the closed loop returning ``(errors (K,), actions (K, 2))``.
 
     It is :func:`igtrack_jax.simulate.simulate_trial` keeping the errors and the
@@ -149,9 +182,15 @@ def closed_loop(key: Array, scenario: Scenario, params: Params, horizon: Array,
     (``decide(..., differentiable=True)``) so that ``jax.grad`` sees the
     planner's reaction to ``params`` through the actions.
     """
-    return simulate_trial(key, scenario, params, horizon, config,
-                          record=lambda rec: (rec.error, rec.actions),
-                          differentiable=differentiable)
+    return simulate_trial(
+        key,
+        scenario,
+        params,
+        horizon,
+        config,
+        record=lambda rec: (rec.error, rec.actions),
+        differentiable=differentiable,
+    )
 
 
 # ------------------------------------------------------------------------ metrics
@@ -192,10 +231,12 @@ def _through_planner(metric, keys, scenario, params, horizon, config):
     return metric(err)
 
 
-_fixed_jit = jax.jit(jax.value_and_grad(_fixed_flight, argnums=3),
-                     static_argnames=("metric", "config"))
-_through_jit = jax.jit(jax.value_and_grad(_through_planner, argnums=3),
-                       static_argnames=("metric", "config"))
+_fixed_jit = jax.jit(
+    jax.value_and_grad(_fixed_flight, argnums=3), static_argnames=("metric", "config")
+)
+_through_jit = jax.jit(
+    jax.value_and_grad(_through_planner, argnums=3), static_argnames=("metric", "config")
+)
 _replay_metric_jit = jax.jit(_fixed_flight, static_argnames=("metric", "config"))
 
 
@@ -204,9 +245,17 @@ def closed_loop_actions(keys, scenario, params, horizon, config: Config) -> Arra
     return simulate_batch_jit(keys, scenario, params, jnp.asarray(horizon), config).actions
 
 
-def closed_loop_gradient(metric, keys: Array, scenario: Scenario, params: Params,
-                         horizon, config: Config, *, through_planner: bool = False,
-                         actions: Array | None = None) -> tuple[Array, Params]:
+def closed_loop_gradient(
+    metric,
+    keys: Array,
+    scenario: Scenario,
+    params: Params,
+    horizon,
+    config: Config,
+    *,
+    through_planner: bool = False,
+    actions: Array | None = None,
+) -> tuple[Array, Params]:
     """Value and ``Params`` gradient of a closed-loop metric.
 
     Args:
@@ -252,8 +301,9 @@ def replay_metric(metric, keys, scenario, params, actions, config: Config) -> Ar
 # ---------------------------------------------------------------- finite differences
 
 
-def central_difference(fn: Callable[[Params], Array], params: Params, leaf: str,
-                       step: float) -> Array:
+def central_difference(
+    fn: Callable[[Params], Array], params: Params, leaf: str, step: float
+) -> Array:
     """``(fn(p + step e_leaf) - fn(p - step e_leaf)) / (2 step)`` for one Params leaf."""
     base = getattr(params, leaf)
     up = fn(params._replace(**{leaf: base + step}))

@@ -115,9 +115,18 @@ from igtrack_jax.simulate import Trajectory, simulate_batch, simulate_trial, tri
 from igtrack_jax.trajectory import floats_per_step
 
 __all__ = [
-    "CHUNK_BYTES", "GRID_FIELDS", "Grid", "SweepResult", "ChunkedRun", "TrialSummaries",
+    "CHUNK_BYTES",
+    "GRID_FIELDS",
+    "Grid",
+    "SweepResult",
+    "ChunkedRun",
+    "TrialSummaries",
     "ChunkStore",
-    "make_grid", "run_sweep", "sweep_grid", "run_chunked", "default_chunk_size",
+    "make_grid",
+    "run_sweep",
+    "sweep_grid",
+    "run_chunked",
+    "default_chunk_size",
 ]
 
 #: Names a grid may sweep: the Params fields, then the scenario knobs.
@@ -128,7 +137,6 @@ CHUNK_BYTES = 256 * 2**20
 
 #: Float64 numbers per trial and step in a Trajectory (the step record's declaration).
 _FLOATS_PER_STEP = floats_per_step()
-
 
 
 #: Most (point, trial) pairs of a default metrics-only chunk: beyond this the
@@ -188,7 +196,9 @@ def _pairs(fields) -> list[tuple[str, list]]:
     out = []
     for item in fields:
         if not (isinstance(item, (tuple, list)) and len(item) == 2):
-            raise ValidationError("grid", f"each entry must be a (name, values) pair, got {_show(item)}")
+            raise ValidationError(
+                "grid", f"each entry must be a (name, values) pair, got {_show(item)}"
+            )
         out.append((item[0], item[1]))
     return out
 
@@ -214,26 +224,35 @@ def _check_list(values, field: str, check) -> list:
 
 def _check_motion(m) -> str:
     if m not in MOTIONS:
-        raise ValidationError("motions", f"unknown motion {m!r}; expected names from "
-                                         f"{MOTIONS.names()}")
+        raise ValidationError(
+            "motions", f"unknown motion {m!r}; expected names from {MOTIONS.names()}"
+        )
     return m
 
 
 def _check_group(g) -> str:
     if g not in GROUPS:
-        raise ValidationError("groups", f"unknown group {g!r}; expected names from {sorted(GROUPS)}")
+        raise ValidationError(
+            "groups", f"unknown group {g!r}; expected names from {sorted(GROUPS)}"
+        )
     return g
 
 
-_SCENARIO_FIELD_KNOBS = {"P0": ("p0_scale", "p0_pos", "p0_vel"),
-                         "uav0": ("uav_heading", "uav_speed"),
-                         "target0": ("target_speed", "circle_direction"),
-                         "omega": ("target_speed", "circle_direction")}
+_SCENARIO_FIELD_KNOBS = {
+    "P0": ("p0_scale", "p0_pos", "p0_vel"),
+    "uav0": ("uav_heading", "uav_speed"),
+    "target0": ("target_speed", "circle_direction"),
+    "omega": ("target_speed", "circle_direction"),
+}
 
 
-def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
-              horizons: Sequence[int] = (PAPER_HORIZON,),
-              motions: Sequence[str] | None = None) -> Grid:
+def make_grid(
+    fields=None,
+    *,
+    groups: Sequence[str] = ("I",),
+    horizons: Sequence[int] = (PAPER_HORIZON,),
+    motions: Sequence[str] | None = None,
+) -> Grid:
     """Validate a grid spec and stack its points.
 
     Args:
@@ -260,9 +279,12 @@ def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
     spec: list[tuple[str, list[float]]] = []
     for name, values in _pairs(fields):
         if not isinstance(name, str) or name not in GRID_FIELDS:
-            raise ValidationError(str(name), f"unknown grid field; expected a Params field "
-                                             f"{list(PARAM_FIELDS)} or a scenario knob "
-                                             f"{list(SCENARIO_KNOBS)}")
+            raise ValidationError(
+                str(name),
+                f"unknown grid field; expected a Params field "
+                f"{list(PARAM_FIELDS)} or a scenario knob "
+                f"{list(SCENARIO_KNOBS)}",
+            )
         if name in [n for n, _ in spec]:
             raise ValidationError(name, "is given twice; give each grid field once")
         spec.append((name, _check_values(name, values)))
@@ -274,7 +296,7 @@ def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
     coords, scs, ps, hz = [], [], [], []
     base = {g: (group_scenario(g), group_params(g)) for g in gs}
     for combo in itertools.product(gs, *([] if ms is None else [ms]), *[v for _, v in spec], hs):
-        head, combo = combo[:len(lead)], combo[len(lead) - 1:]
+        head, combo = combo[: len(lead)], combo[len(lead) - 1 :]
         g, values, h = head[0], dict(zip([n for n, _ in spec], combo[1:-1])), combo[-1]
         coords.append({**dict(zip(lead, head)), **values, "horizon": int(h)})
         sc, p = base[g]
@@ -292,8 +314,11 @@ def make_grid(fields=None, *, groups: Sequence[str] = ("I",),
         validate_params(params)
     except ValidationError as err:
         if err.field == "v_max" and "v_min" in swept and "v_max" not in swept:
-            raise ValidationError("v_min", f"must be < v_max ({float(np.min(params.v_max)):g}), "
-                                           f"got {float(np.max(params.v_min)):g}") from None
+            raise ValidationError(
+                "v_min",
+                f"must be < v_max ({float(np.min(params.v_max)):g}), "
+                f"got {float(np.max(params.v_min)):g}",
+            ) from None
         raise
     try:
         validate_scenario(scenarios)
@@ -367,8 +392,7 @@ def _bad_bits(rec: Trajectory, lead: int):
 
 def _step_metrics(rec: Trajectory):
     """What a metrics-only step keeps: its error [m], position NEES and non-finite bits."""
-    return (rec.error, position_nees(rec.estimate, rec.estimate_cov, rec.truth),
-            _bad_bits(rec, 0))
+    return (rec.error, position_nees(rec.estimate, rec.estimate_cov, rec.truth), _bad_bits(rec, 0))
 
 
 def _summaries(error, nees, bits, mask) -> TrialSummaries:
@@ -401,11 +425,13 @@ def _chunk(key_data, mask, scenarios, params, horizons, config: _Spec):
     def point(sc, p, h):
         if spec.keep:
             return simulate_batch(keys, sc, p, h, spec.config)
-        return jax.vmap(lambda k: simulate_trial(k, sc, p, h, spec.config,
-                                                 record=_step_metrics))(keys)
+        return jax.vmap(lambda k: simulate_trial(k, sc, p, h, spec.config, record=_step_metrics))(
+            keys
+        )
 
     out = jax.vmap(point, in_axes=(spec.sc_axes, spec.p_axes, spec.h_axis))(
-        scenarios, params, horizons)
+        scenarios, params, horizons
+    )
     if spec.keep:
         nees = position_nees(out.estimate, out.estimate_cov, out.truth)
         return out, _summaries(out.error, nees, _bad_bits(out, 3), mask)
@@ -436,8 +462,9 @@ _chunk_jit = jax.jit(_chunk, static_argnames=("config",))
 
 def _varying(tree) -> tuple:
     """Per leaf: 0 when it differs between points (leading axis), else None."""
-    return type(tree)(*[0 if not np.all(np.asarray(x) == np.asarray(x)[:1]) else None
-                        for x in tree])
+    return type(tree)(
+        *[0 if not np.all(np.asarray(x) == np.asarray(x)[:1]) else None for x in tree]
+    )
 
 
 def _chunk_shape(P: int, N: int, chunk_size: int) -> tuple[int, int]:
@@ -453,29 +480,49 @@ def _chunk_shape(P: int, N: int, chunk_size: int) -> tuple[int, int]:
 
 #: Per-chunk host arrays (what a :class:`ChunkStore` keeps; ``traj_<field>`` too in
 #: full mode).
-_PIECE = ("trial_mean_error", "trial_final_error", "trial_mean_nees", "sq_error_sum",
-          "nees_sum", "first_bad_step", "bad_fields")
+_PIECE = (
+    "trial_mean_error",
+    "trial_final_error",
+    "trial_mean_nees",
+    "sq_error_sum",
+    "nees_sum",
+    "first_bad_step",
+    "bad_fields",
+)
 
 
 def _valid_piece(piece, real_p: int, real_t: int, K: int, keep: bool) -> bool:
     """Whether a stored chunk has every array with the chunk's shapes (else recompute)."""
     try:
-        shapes = {name: (real_p, K) if name in ("sq_error_sum", "nees_sum") else (real_p, real_t)
-                  for name in _PIECE}
+        shapes = {
+            name: (real_p, K) if name in ("sq_error_sum", "nees_sum") else (real_p, real_t)
+            for name in _PIECE
+        }
         ok = all(np.shape(piece[n]) == shp for n, shp in shapes.items())
         ok = ok and np.shape(piece["run_time_s"]) == ()
         if keep:
-            ok = ok and all(np.shape(piece["traj_" + f])[:3] == (real_p, real_t, K)
-                            for f in Trajectory._fields)
+            ok = ok and all(
+                np.shape(piece["traj_" + f])[:3] == (real_p, real_t, K) for f in Trajectory._fields
+            )
         return bool(ok)
     except (KeyError, TypeError):
         return False
 
 
-def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config: Config, *,
-              seed: int, chunk_size: int | None, metrics_only: bool,
-              devices: int | None, store: ChunkStore | None = None,
-              tag: Mapping[str, Any] | None = None, progress=None) -> dict:
+def _evaluate(
+    scenarios: Scenario,
+    params: Params,
+    horizons: np.ndarray,
+    config: Config,
+    *,
+    seed: int,
+    chunk_size: int | None,
+    metrics_only: bool,
+    devices: int | None,
+    store: ChunkStore | None = None,
+    tag: Mapping[str, Any] | None = None,
+    progress=None,
+) -> dict:
     """All points x trials of one config, chunk by chunk; host NumPy results.
 
     ``store`` keeps and returns finished chunks (tagged ``{**tag, points, trials}``);
@@ -486,8 +533,11 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
         number of the first chunk that has one (before that chunk is stored).
     """
     P, N, K = len(horizons), config.trials, config.steps
-    chunk = (default_chunk_size(K, metrics_only) if chunk_size is None
-             else check_int(chunk_size, "chunk_size", 1))
+    chunk = (
+        default_chunk_size(K, metrics_only)
+        if chunk_size is None
+        else check_int(chunk_size, "chunk_size", 1)
+    )
     try:
         m = parallel.mesh(devices)
     except ValueError as e:
@@ -499,18 +549,27 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
     sc_axes, p_axes = _varying(scenarios), _varying(params)
     many_h = not np.all(horizons == horizons[0])
     h_axis = 0 if many_h or all(a is None for a in (*sc_axes, *p_axes)) else None
-    spec = _Spec(config, sc_axes, p_axes, h_axis, not metrics_only,
-                 tuple(int(d.id) for d in m.devices.flat))
+    spec = _Spec(
+        config, sc_axes, p_axes, h_axis, not metrics_only, tuple(int(d.id) for d in m.devices.flat)
+    )
     rep, shd = parallel.replicated(m), parallel.sharded(m)
     dtype = np.asarray(scenarios.target0).dtype
 
     def pick(tree, axes, idx):
-        return type(tree)(*[parallel.put(np.asarray(x)[idx] if a == 0 else np.asarray(x)[0], rep)
-                            for x, a in zip(tree, axes)])
+        return type(tree)(
+            *[
+                parallel.put(np.asarray(x)[idx] if a == 0 else np.asarray(x)[0], rep)
+                for x, a in zip(tree, axes)
+            ]
+        )
 
-    out = dict(trial_mean_error=np.zeros((P, N), dtype), trial_final_error=np.zeros((P, N), dtype),
-               trial_mean_nees=np.zeros((P, N), dtype), sq_error_sum=np.zeros((P, K), dtype),
-               nees_sum=np.zeros((P, K), dtype))
+    out = dict(
+        trial_mean_error=np.zeros((P, N), dtype),
+        trial_final_error=np.zeros((P, N), dtype),
+        trial_mean_nees=np.zeros((P, N), dtype),
+        sq_error_sum=np.zeros((P, K), dtype),
+        nees_sum=np.zeros((P, K), dtype),
+    )
     traj_host = None
     run_s, compile_s, compiled_now, calls, computed = 0.0, 0.0, False, 0, 0
     total = -(-P // gp) * -(-N // nt)
@@ -532,9 +591,16 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
         dt = time.perf_counter() - t
         computed += 1
         traj, st = parallel.gather(res)
-        piece = {name: np.asarray(getattr(st, name))[:real_p, :real_t]
-                 for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees",
-                              "first_bad_step", "bad_fields")}
+        piece = {
+            name: np.asarray(getattr(st, name))[:real_p, :real_t]
+            for name in (
+                "trial_mean_error",
+                "trial_final_error",
+                "trial_mean_nees",
+                "first_bad_step",
+                "bad_fields",
+            )
+        }
         piece["sq_error_sum"] = np.asarray(st.sq_error_sum)[:real_p]
         piece["nees_sum"] = np.asarray(st.nees_sum)[:real_p]
         if traj is not None:
@@ -568,18 +634,35 @@ def _evaluate(scenarios: Scenario, params: Params, horizons: np.ndarray, config:
             out["nees_sum"][ps] += piece["nees_sum"]
             if spec.keep:
                 if traj_host is None:
-                    traj_host = Trajectory(*[
-                        np.zeros((P, N) + piece["traj_" + f].shape[2:], piece["traj_" + f].dtype)
-                        for f in Trajectory._fields])
+                    traj_host = Trajectory(
+                        *[
+                            np.zeros(
+                                (P, N) + piece["traj_" + f].shape[2:], piece["traj_" + f].dtype
+                            )
+                            for f in Trajectory._fields
+                        ]
+                    )
                 for f, dst in zip(Trajectory._fields, traj_host):
                     dst[ps, ts] = piece["traj_" + f]
             del piece
             if progress is not None:
                 progress(calls, total)
-    out.update(trajectory=traj_host, compile_time_s=compile_s, compiled_now=compiled_now,
-               run_time_s=run_s, decisions=P * N * K, computed_chunks=computed,
-               chunk=dict(chunk_size=chunk, trials_per_chunk=nt, padded_trials_per_chunk=nt_pad,
-                          points_per_chunk=gp, calls=calls, **parallel.info(m)))
+    out.update(
+        trajectory=traj_host,
+        compile_time_s=compile_s,
+        compiled_now=compiled_now,
+        run_time_s=run_s,
+        decisions=P * N * K,
+        computed_chunks=computed,
+        chunk=dict(
+            chunk_size=chunk,
+            trials_per_chunk=nt,
+            padded_trials_per_chunk=nt_pad,
+            points_per_chunk=gp,
+            calls=calls,
+            **parallel.info(m),
+        ),
+    )
     return out
 
 
@@ -628,13 +711,21 @@ class SweepResult(NamedTuple):
     calls: tuple
     settings: dict
 
-    METRICS = ("mean_error_m", "ci95_low_m", "ci95_high_m", "final_rmse_m", "mean_nees",
-               "decision_time_s")
+    METRICS = (
+        "mean_error_m",
+        "ci95_low_m",
+        "ci95_high_m",
+        "final_rmse_m",
+        "mean_nees",
+        "decision_time_s",
+    )
 
     def rows(self) -> list[dict]:
         """One dict per point: its coordinates, then the scalar metrics."""
-        return [{**c, **{m: float(getattr(self, m)[i]) for m in self.METRICS}}
-                for i, c in enumerate(self.coords)]
+        return [
+            {**c, **{m: float(getattr(self, m)[i]) for m in self.METRICS}}
+            for i, c in enumerate(self.coords)
+        ]
 
     def columns(self) -> dict[str, list]:
         """The rows as columns ``{name: [value per point]}``."""
@@ -647,14 +738,25 @@ def _check_names(values, field: str, registry) -> list[str]:
         if v not in registry:
             raise ValidationError(field, f"unknown name {v!r}; expected one of {registry.names()}")
         return v
+
     return _check_list(values, field, one)
 
 
-def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Sequence[str] = ("cmkf",),
-              trials: int = PAPER_TRIALS, steps: int = PAPER_STEPS, seed: int = PAPER_SEED,
-              planner: PlannerConfig | None = None, chunk_size: int | None = None,
-              metrics_only: bool = False, devices: int | None = None,
-              store: ChunkStore | None = None, progress=None) -> SweepResult:
+def run_sweep(
+    grid: Grid,
+    *,
+    objectives: Sequence[str] = ("ig",),
+    filters: Sequence[str] = ("cmkf",),
+    trials: int = PAPER_TRIALS,
+    steps: int = PAPER_STEPS,
+    seed: int = PAPER_SEED,
+    planner: PlannerConfig | None = None,
+    chunk_size: int | None = None,
+    metrics_only: bool = False,
+    devices: int | None = None,
+    store: ChunkStore | None = None,
+    progress=None,
+) -> SweepResult:
     """Run a :class:`Grid` for every objective and filter (one compiled program each,
     see the module docstring), chunked and sharded.
 
@@ -688,28 +790,64 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
         check_int(chunk_size, "chunk_size", 1)
     planner = PlannerConfig() if planner is None else planner
     h_max = int(np.max(grid.horizons))
-    configs = [(o, f, validate_config(Config(objective=o, filter=f, max_horizon=h_max,
-                                             trials=trials, steps=steps, planner=planner)))
-               for o in objs for f in fils]
+    configs = [
+        (
+            o,
+            f,
+            validate_config(
+                Config(
+                    objective=o,
+                    filter=f,
+                    max_horizon=h_max,
+                    trials=trials,
+                    steps=steps,
+                    planner=planner,
+                )
+            ),
+        )
+        for o in objs
+        for f in fils
+    ]
     parts, coords, calls = [], [], []
     for o, f, cfg in configs:
         try:
-            r = _evaluate(grid.scenarios, grid.params, grid.horizons, cfg, seed=seed,
-                          chunk_size=chunk_size, metrics_only=metrics_only, devices=devices,
-                          store=store, tag={"objective": o, "filter": f},
-                          progress=None if progress is None else
-                          (lambda d, t, o=o, f=f: progress(o, f, d, t)))
+            r = _evaluate(
+                grid.scenarios,
+                grid.params,
+                grid.horizons,
+                cfg,
+                seed=seed,
+                chunk_size=chunk_size,
+                metrics_only=metrics_only,
+                devices=devices,
+                store=store,
+                tag={"objective": o, "filter": f},
+                progress=None
+                if progress is None
+                else (lambda d, t, o=o, f=f: progress(o, f, d, t)),
+            )
         except NonFiniteError as e:
-            point = ", ".join(f"{k}={v if isinstance(v, str) else _show(v)}"
-                              for k, v in grid.coords[e.where.grid].items())
-            raise NonFiniteError(e.where, f"grid sweep (objective {o}, filter {f}; "
-                                          f"{point})") from None
+            point = ", ".join(
+                f"{k}={v if isinstance(v, str) else _show(v)}"
+                for k, v in grid.coords[e.where.grid].items()
+            )
+            raise NonFiniteError(
+                e.where, f"grid sweep (objective {o}, filter {f}; {point})"
+            ) from None
         parts.append(r)
         coords += [{"objective": o, "filter": f, **c} for c in grid.coords]
-        calls.append({"objective": o, "filter": f, "compile_time_s": r["compile_time_s"],
-                      "compiled_now": r["compiled_now"], "run_time_s": r["run_time_s"],
-                      "decisions": r["decisions"],
-                      "decision_time_s": r["run_time_s"] / max(r["decisions"], 1), **r["chunk"]})
+        calls.append(
+            {
+                "objective": o,
+                "filter": f,
+                "compile_time_s": r["compile_time_s"],
+                "compiled_now": r["compiled_now"],
+                "run_time_s": r["run_time_s"],
+                "decisions": r["decisions"],
+                "decision_time_s": r["run_time_s"] / max(r["decisions"], 1),
+                **r["chunk"],
+            }
+        )
 
     def cat(name):
         return np.concatenate([r[name] for r in parts])
@@ -723,21 +861,42 @@ def run_sweep(grid: Grid, *, objectives: Sequence[str] = ("ig",), filters: Seque
     if not metrics_only:
         traj = Trajectory(*[np.concatenate(xs) for xs in zip(*[r["trajectory"] for r in parts])])
     return SweepResult(
-        names=("objective", "filter") + tuple(grid.names), coords=tuple(coords),
-        mean_error_m=ci[:, 0], ci95_low_m=ci[:, 1], ci95_high_m=ci[:, 2],
-        final_rmse_m=rmse[:, -1], mean_nees=cat("trial_mean_nees").mean(axis=1),
-        decision_time_s=dts, rmse_per_step_m=rmse, nees_per_step=nees_step,
-        trial_mean_error_m=tme, trial_final_error_m=cat("trial_final_error"),
-        trial_mean_nees=cat("trial_mean_nees"), trajectory=traj, calls=tuple(calls),
-        settings=dict(trials=trials, steps=steps, seed=seed, max_horizon=h_max,
-                      metrics_only=bool(metrics_only), chunk_size=chunk_size,
-                      confidence=CONFIDENCE, planner=planner.to_dict()),
+        names=("objective", "filter") + tuple(grid.names),
+        coords=tuple(coords),
+        mean_error_m=ci[:, 0],
+        ci95_low_m=ci[:, 1],
+        ci95_high_m=ci[:, 2],
+        final_rmse_m=rmse[:, -1],
+        mean_nees=cat("trial_mean_nees").mean(axis=1),
+        decision_time_s=dts,
+        rmse_per_step_m=rmse,
+        nees_per_step=nees_step,
+        trial_mean_error_m=tme,
+        trial_final_error_m=cat("trial_final_error"),
+        trial_mean_nees=cat("trial_mean_nees"),
+        trajectory=traj,
+        calls=tuple(calls),
+        settings=dict(
+            trials=trials,
+            steps=steps,
+            seed=seed,
+            max_horizon=h_max,
+            metrics_only=bool(metrics_only),
+            chunk_size=chunk_size,
+            confidence=CONFIDENCE,
+            planner=planner.to_dict(),
+        ),
     )
 
 
-def sweep_grid(fields=None, *, groups: Sequence[str] = ("I",),
-               horizons: Sequence[int] = (PAPER_HORIZON,),
-               motions: Sequence[str] | None = None, **kwargs) -> SweepResult:
+def sweep_grid(
+    fields=None,
+    *,
+    groups: Sequence[str] = ("I",),
+    horizons: Sequence[int] = (PAPER_HORIZON,),
+    motions: Sequence[str] | None = None,
+    **kwargs,
+) -> SweepResult:
     """:func:`make_grid` then :func:`run_sweep` (``kwargs``: its keyword arguments).
 
     Example::
@@ -746,8 +905,7 @@ def sweep_grid(fields=None, *, groups: Sequence[str] = ("I",),
                             groups=["I"], objectives=["ig", "kf"], trials=200, steps=100)
         for row in res.rows(): print(row)
     """
-    return run_sweep(make_grid(fields, groups=groups, horizons=horizons, motions=motions),
-                     **kwargs)
+    return run_sweep(make_grid(fields, groups=groups, horizons=horizons, motions=motions), **kwargs)
 
 
 # --------------------------------------------------------------------------- one configuration
@@ -786,14 +944,24 @@ class ChunkedRun(NamedTuple):
         """The :class:`~igtrack_jax.engine.RunOutput` (needs the trajectory)."""
         if self.trajectory is None:
             raise ValueError("a metrics-only run has no trajectory")
-        return engine.RunOutput(self.trajectory, self.compile_time_s, self.run_time_s,
-                                self.decisions, self.compiled_now)
+        return engine.RunOutput(
+            self.trajectory, self.compile_time_s, self.run_time_s, self.decisions, self.compiled_now
+        )
 
 
-def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int = 0,
-                horizon: int | None = None, chunk_size: int | None = None,
-                metrics_only: bool = False, devices: int | None = None,
-                store: ChunkStore | None = None, progress=None) -> ChunkedRun:
+def run_chunked(
+    scenario: Scenario,
+    params: Params,
+    config: Config,
+    *,
+    seed: int = 0,
+    horizon: int | None = None,
+    chunk_size: int | None = None,
+    metrics_only: bool = False,
+    devices: int | None = None,
+    store: ChunkStore | None = None,
+    progress=None,
+) -> ChunkedRun:
     """:func:`igtrack_jax.run` in bounded memory: the same trials (same keys), in
     chunks of at most ``chunk_size`` trials, sharded over ``devices`` local devices
     per process (and every process after :func:`igtrack_jax.parallel.initialize`).
@@ -814,20 +982,37 @@ def run_chunked(scenario: Scenario, params: Params, config: Config, *, seed: int
         check_int(chunk_size, "chunk_size", 1)
     h = config.max_horizon if horizon is None else check_horizon_within(horizon, config.max_horizon)
     sc = jax.tree.map(lambda x: np.asarray(x)[None], scenario)
-    p = jax.tree.map(lambda x: np.asarray(x, dtype=np.asarray(scenario.target0).dtype)[None],
-                     params)
+    p = jax.tree.map(
+        lambda x: np.asarray(x, dtype=np.asarray(scenario.target0).dtype)[None], params
+    )
     try:
-        r = _evaluate(sc, p, np.asarray([h]), config, seed=seed, chunk_size=chunk_size,
-                      metrics_only=metrics_only, devices=devices, store=store,
-                      tag={"objective": config.objective, "filter": config.filter},
-                      progress=progress)
+        r = _evaluate(
+            sc,
+            p,
+            np.asarray([h]),
+            config,
+            seed=seed,
+            chunk_size=chunk_size,
+            metrics_only=metrics_only,
+            devices=devices,
+            store=store,
+            tag={"objective": config.objective, "filter": config.filter},
+            progress=progress,
+        )
     except NonFiniteError as e:
         raise NonFiniteError(e.where._replace(grid=None), "") from None
     N = config.trials
     traj = None if r["trajectory"] is None else Trajectory(*[x[0] for x in r["trajectory"]])
     return ChunkedRun(
-        trajectory=traj, trial_mean_error_m=r["trial_mean_error"][0],
-        trial_final_error_m=r["trial_final_error"][0], trial_mean_nees=r["trial_mean_nees"][0],
-        rmse_per_step_m=np.sqrt(r["sq_error_sum"][0] / N), nees_per_step=r["nees_sum"][0] / N,
-        compile_time_s=r["compile_time_s"], run_time_s=r["run_time_s"],
-        decisions=r["decisions"], compiled_now=r["compiled_now"], chunk=r["chunk"])
+        trajectory=traj,
+        trial_mean_error_m=r["trial_mean_error"][0],
+        trial_final_error_m=r["trial_final_error"][0],
+        trial_mean_nees=r["trial_mean_nees"][0],
+        rmse_per_step_m=np.sqrt(r["sq_error_sum"][0] / N),
+        nees_per_step=r["nees_sum"][0] / N,
+        compile_time_s=r["compile_time_s"],
+        run_time_s=r["run_time_s"],
+        decisions=r["decisions"],
+        compiled_now=r["compiled_now"],
+        chunk=r["chunk"],
+    )

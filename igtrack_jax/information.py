@@ -21,7 +21,11 @@ def fisher_entries(dx: Array, dy: Array, params: Params) -> tuple[Array, Array, 
     r2 = n2 + params.altitude**2
     alpha = 1.0 / (r2**3 * params.sigma_r**2) + 8.0 / r2**2
     beta = 1.0 / (params.sigma_phi**2 * (n2 + params.eps**2) ** 2)
-    return alpha * dx * dx + beta * dy * dy, (alpha - beta) * dx * dy, alpha * dy * dy + beta * dx * dx
+    return (
+        alpha * dx * dx + beta * dy * dy,
+        (alpha - beta) * dx * dy,
+        alpha * dy * dy + beta * dx * dx,
+    )
 
 
 def fisher_information(d: Array, params: Params) -> Array:

@@ -72,7 +72,9 @@ def conversion_jacobian(r_m: Array, rho_m: Array, c: Array, s: Array) -> Array:
     return jnp.array([[k * c, -rho_m * s], [k * s, rho_m * c]])
 
 
-def converted_cov_entries(r_m: Array, c: Array, s: Array, params: Params) -> tuple[Array, Array, Array]:
+def converted_cov_entries(
+    r_m: Array, c: Array, s: Array, params: Params
+) -> tuple[Array, Array, Array]:
     """Entries ``(R00, R01, R11)`` of ``R = J C_m J^T`` (eq. 13) in closed form.
 
     With ``k = r_m/rho_m``, ``C1 = r_m^4 sigma_r^2``, ``C2 = sigma_phi^2``:
@@ -207,8 +209,9 @@ class Filter(NamedTuple):
 FILTERS: Registry[Filter] = Registry("filter")
 
 
-def register_filter(name: str, predict: Callable, update: Callable, *,
-                    description: str = "") -> None:
+def register_filter(
+    name: str, predict: Callable, update: Callable, *, description: str = ""
+) -> None:
     """Add a filter: its ``predict`` and ``update`` functions (pure, jit-able).
 
     Raises:
@@ -222,8 +225,9 @@ def get_filter(name: str) -> Filter:
     return FILTERS.get(name)
 
 
-register_filter("cmkf", predict, cmkf_update,
-                description="converted-measurement Kalman filter (eqs. 7-13, 18)")
+register_filter(
+    "cmkf", predict, cmkf_update, description="converted-measurement Kalman filter (eqs. 7-13, 18)"
+)
 
 
 # --------------------------------------------------------------- further filters
@@ -254,13 +258,15 @@ def predicted_measurement(mean: Array, uav_pos: Array, params: Params):
     b = jnp.arctan2(jnp.where(far, dy, 0.0), jnp.where(far, dx, 1.0))
     q = n2 + params.eps**2
     zero = jnp.zeros((), mean.dtype)
-    Hx = jnp.stack([jnp.stack([dx / r, dy / r, zero, zero]),
-                    jnp.stack([-dy / q, dx / q, zero, zero])])
+    Hx = jnp.stack(
+        [jnp.stack([dx / r, dy / r, zero, zero]), jnp.stack([-dy / q, dx / q, zero, zero])]
+    )
     return r, b, Hx
 
 
-def ekf_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
-               params: Params) -> tuple[Array, Array]:
+def ekf_update(
+    mean: Array, cov: Array, measurement: Array, uav_pos: Array, params: Params
+) -> tuple[Array, Array]:
     """EKF update on the raw ``(r_m, b_m)`` measurement (an option; not the paper's filter).
 
     Measurement model ``z = (r, b) + v``, ``v ~ N(0, C(r))``,
@@ -282,8 +288,9 @@ def ekf_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
     return mean_new, symmetrize(cov_new)
 
 
-def cmkf_pred_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array,
-                     params: Params) -> tuple[Array, Array]:
+def cmkf_pred_update(
+    mean: Array, cov: Array, measurement: Array, uav_pos: Array, params: Params
+) -> tuple[Array, Array]:
     """Converted-measurement update with ``R`` at the *predicted* position.
 
     The converted position ``z`` is :func:`convert`'s; its covariance is
@@ -298,7 +305,15 @@ def cmkf_pred_update(mean: Array, cov: Array, measurement: Array, uav_pos: Array
     return linear_update(mean, cov, z, R)
 
 
-register_filter("ekf", predict, ekf_update,
-                description="EKF on the raw (range, bearing), noise at the predicted range")
-register_filter("cmkf-pred", predict, cmkf_pred_update,
-                description="converted-measurement filter, R at the predicted position")
+register_filter(
+    "ekf",
+    predict,
+    ekf_update,
+    description="EKF on the raw (range, bearing), noise at the predicted range",
+)
+register_filter(
+    "cmkf-pred",
+    predict,
+    cmkf_pred_update,
+    description="converted-measurement filter, R at the predicted position",
+)

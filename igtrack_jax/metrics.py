@@ -53,8 +53,9 @@ def per_trial_error(error: np.ndarray) -> np.ndarray:
     return np.mean(np.asarray(error), axis=-1)
 
 
-def mean_confidence_interval(samples: np.ndarray,
-                             level: float = CONFIDENCE) -> tuple[float, float, float]:
+def mean_confidence_interval(
+    samples: np.ndarray, level: float = CONFIDENCE
+) -> tuple[float, float, float]:
     """Mean and a normal-approximation two-sided ``level`` interval over the last axis.
 
     Returns ``(mean, low, high)``; with N = 200 trials the normal quantile is a
@@ -88,9 +89,14 @@ def position_nees(estimate, estimate_cov, truth):
 # --------------------------------------------------------------------------- bands
 
 
-def rmse_confidence_band(error: np.ndarray, confidence: float = CONFIDENCE, *,
-                         method: str = "bootstrap", resamples: int = BOOTSTRAP_RESAMPLES,
-                         seed: int = BOOTSTRAP_SEED):
+def rmse_confidence_band(
+    error: np.ndarray,
+    confidence: float = CONFIDENCE,
+    *,
+    method: str = "bootstrap",
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+):
     """RMSE per step and its confidence band.
 
     ``method="bootstrap"`` (the default, used by every figure): the percentile
@@ -132,7 +138,7 @@ def rmse_confidence_band(error: np.ndarray, confidence: float = CONFIDENCE, *,
         raise ValueError(f"method must be 'bootstrap' or 'normal', got {method!r}")
     rng = np.random.default_rng(seed)
     counts = rng.multinomial(n, np.full(n, 1.0 / n), size=int(resamples))  # (B, N)
-    boot = np.sqrt(counts @ sq / n)                                          # (B, K)
+    boot = np.sqrt(counts @ sq / n)  # (B, K)
     low, high = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2], axis=0)
     return rmse, low, high
 
@@ -165,9 +171,11 @@ def chi2_interval(dof: int, confidence: float = CONFIDENCE) -> tuple[float, floa
     """
     lo_p, hi_p = (1 - confidence) / 2, (1 + confidence) / 2
     if dof % 2:
+
         def wh(p):
             z = NormalDist().inv_cdf(p)
             return dof * (1 - 2 / (9 * dof) + z * math.sqrt(2 / (9 * dof))) ** 3
+
         return max(wh(lo_p), 0.0), wh(hi_p)
 
     def quantile(p):

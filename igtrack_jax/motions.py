@@ -80,8 +80,9 @@ def version() -> int:
     return _version[0]
 
 
-def register_motion(name: str, step: Callable, *, description: str = "",
-                    stateful: bool = False) -> Motion:
+def register_motion(
+    name: str, step: Callable, *, description: str = "", stateful: bool = False
+) -> Motion:
     """Register a target motion under ``name``.
 
     Args:
@@ -102,13 +103,16 @@ def register_motion(name: str, step: Callable, *, description: str = "",
       ValidationError: naming ``motion`` for a bad or taken name, or a non-callable step.
     """
     if not callable(step):
-        raise ValidationError("motion", f"the step of {name!r} must be callable, got "
-                                        f"{type(step).__name__}")
+        raise ValidationError(
+            "motion", f"the step of {name!r} must be callable, got {type(step).__name__}"
+        )
     if stateful:
         fn = step
     else:
+
         def fn(key, x, latent, scenario, params, _step=step):
             return _step(key, x, scenario, params), latent
+
         fn.__wrapped__ = step  # the user's code, for the program store's user-code check
     motion = Motion(name, fn, description, len(MOTIONS))
     MOTIONS.register(name, motion)
@@ -140,8 +144,9 @@ def motion_name(index) -> str:
     for m in MOTIONS.values():
         if m.index == int(index):
             return m.name
-    raise ValidationError("motion", f"no registered motion has index {index!r}; the motions "
-                                    f"are {_listing()}")
+    raise ValidationError(
+        "motion", f"no registered motion has index {index!r}; the motions are {_listing()}"
+    )
 
 
 def _listing() -> str:
@@ -153,8 +158,9 @@ def in_order() -> list[Motion]:
     return sorted(MOTIONS.values(), key=lambda m: m.index)
 
 
-def truth_step(key: Array, x: Array, latent: Array, scenario: Scenario,
-               params: Params) -> tuple[Array, Array]:
+def truth_step(
+    key: Array, x: Array, latent: Array, scenario: Scenario, params: Params
+) -> tuple[Array, Array]:
     """Advance the true target one step with the scenario's motion.
 
     Args:
@@ -203,16 +209,19 @@ def coordinated_turn(x: Array, rate: Array, dt: Array) -> Array:
     w = jnp.where(small, 1.0, rate)
     a2 = a * a
     S = jnp.where(small, dt * (1.0 - a2 / 6.0 + a2 * a2 / 120.0), jnp.sin(a) / w)
-    C = jnp.where(small, dt * a * (0.5 - a2 / 24.0 + a2 * a2 / 720.0),
-                  2.0 * jnp.sin(0.5 * a) ** 2 / w)
+    C = jnp.where(
+        small, dt * a * (0.5 - a2 / 24.0 + a2 * a2 / 720.0), 2.0 * jnp.sin(0.5 * a) ** 2 / w
+    )
     c, s = jnp.cos(a), jnp.sin(a)
     vx, vy = x[2], x[3]
-    return jnp.stack([x[0] + S * vx - C * vy, x[1] + C * vx + S * vy,
-                      c * vx - s * vy, s * vx + c * vy])
+    return jnp.stack(
+        [x[0] + S * vx - C * vy, x[1] + C * vx + S * vy, c * vx - s * vy, s * vx + c * vy]
+    )
 
 
-def random_turn_step(key: Array, x: Array, latent: Array, scenario: Scenario,
-                     params: Params) -> tuple[Array, Array]:
+def random_turn_step(
+    key: Array, x: Array, latent: Array, scenario: Scenario, params: Params
+) -> tuple[Array, Array]:
     """The manoeuvring target: piecewise-constant turn rate (``docs/theory.md``).
 
     ``latent[0]`` is the current turn rate ``w`` [rad/s]. At each step a manoeuvre
@@ -231,12 +240,21 @@ def random_turn_step(key: Array, x: Array, latent: Array, scenario: Scenario,
 
 
 RECTILINEAR = register_motion(
-    "rectilinear", _rectilinear, stateful=True,
-    description="noisy constant velocity, x' = A x + w, w ~ N(0, Q(q_truth)) (eqs. 2-3)").index
+    "rectilinear",
+    _rectilinear,
+    stateful=True,
+    description="noisy constant velocity, x' = A x + w, w ~ N(0, Q(q_truth)) (eqs. 2-3)",
+).index
 CIRCULAR = register_motion(
-    "circular", _circular, stateful=True,
-    description="constant turn rate omega about center, exact rotation").index
+    "circular",
+    _circular,
+    stateful=True,
+    description="constant turn rate omega about center, exact rotation",
+).index
 RANDOM_TURN = register_motion(
-    "random-turn", random_turn_step, stateful=True,
+    "random-turn",
+    random_turn_step,
+    stateful=True,
     description="manoeuvring: piecewise-constant turn rate, Poisson switches (mean "
-                "turn_interval) to U(-turn_rate_max, turn_rate_max)").index
+    "turn_interval) to U(-turn_rate_max, turn_rate_max)",
+).index

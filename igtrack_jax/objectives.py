@@ -159,9 +159,16 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
             return w[i][0] * m[j][0] + w[i][1] * m[j][1]
 
         Pe = (
-            p00 - dP(0, 0), p01 - dP(0, 1), p02 - dP(0, 2), p03 - dP(0, 3),
-            p11 - dP(1, 1), p12 - dP(1, 2), p13 - dP(1, 3),
-            p22 - dP(2, 2), p23 - dP(2, 3), p33 - dP(3, 3),
+            p00 - dP(0, 0),
+            p01 - dP(0, 1),
+            p02 - dP(0, 2),
+            p03 - dP(0, 3),
+            p11 - dP(1, 1),
+            p12 - dP(1, 2),
+            p13 - dP(1, 3),
+            p22 - dP(2, 2),
+            p23 - dP(2, 3),
+            p33 - dP(3, 3),
         )
         tr = Pe[0] + Pe[4] + Pe[7] + Pe[9]
         J = J + jnp.where(i <= horizon, tr, 0.0)
@@ -218,9 +225,15 @@ class Objective(NamedTuple):
 OBJECTIVES: Registry[Objective] = Registry("objective")
 
 
-def register_objective(name: str, fn: Callable, *, maximize: bool, description: str = "",
-                       newton_iterations: int = 0,
-                       quasi_newton_iterations: int | None = None) -> None:
+def register_objective(
+    name: str,
+    fn: Callable,
+    *,
+    maximize: bool,
+    description: str = "",
+    newton_iterations: int = 0,
+    quasi_newton_iterations: int | None = None,
+) -> None:
     """Add an objective (see the module docstring for ``fn``'s signature).
 
     Args:
@@ -240,8 +253,9 @@ def register_objective(name: str, fn: Callable, *, maximize: bool, description: 
       ValidationError: if the name is taken.
     """
     quasi = None if quasi_newton_iterations is None else int(quasi_newton_iterations)
-    OBJECTIVES.register(name, Objective(fn, bool(maximize), description, int(newton_iterations),
-                                        quasi))
+    OBJECTIVES.register(
+        name, Objective(fn, bool(maximize), description, int(newton_iterations), quasi)
+    )
 
 
 def get_objective(name: str) -> Objective:
@@ -252,11 +266,21 @@ def get_objective(name: str) -> Objective:
 # The IG landscape has narrow ridges (a pass within ~eps of the predicted target
 # makes det G spike) that Adam's fixed-size steps miss: polish with Newton; the
 # SR1 polish needs 16 of its cheaper steps to match 6 exact ones (docs/performance.md).
-register_objective("ig", ig_objective, maximize=True, newton_iterations=6,
-                   quasi_newton_iterations=16,
-                   description="sum of determinants of the cumulative FIM (eq. 28, 32)")
-register_objective("kf", kf_objective, maximize=False, newton_iterations=0,
-                   description="sum of traces of the predicted KF covariance (eq. 19)")
+register_objective(
+    "ig",
+    ig_objective,
+    maximize=True,
+    newton_iterations=6,
+    quasi_newton_iterations=16,
+    description="sum of determinants of the cumulative FIM (eq. 28, 32)",
+)
+register_objective(
+    "kf",
+    kf_objective,
+    maximize=False,
+    newton_iterations=0,
+    description="sum of traces of the predicted KF covariance (eq. 19)",
+)
 
 
 def planning_loss(name: str) -> Callable:
@@ -401,8 +425,14 @@ def _det4_sym_blocks(A, B, C):
         return rows[0][j] * rows[1][k] - rows[0][k] * rows[1][j]
 
     # (S, complement, sign) with sign (-1)^(0+1+j+k) for 0-based columns j < k
-    pairs = (((0, 1), (2, 3), 1.0), ((0, 2), (1, 3), -1.0), ((0, 3), (1, 2), 1.0),
-             ((1, 2), (0, 3), 1.0), ((1, 3), (0, 2), -1.0), ((2, 3), (0, 1), 1.0))
+    pairs = (
+        ((0, 1), (2, 3), 1.0),
+        ((0, 2), (1, 3), -1.0),
+        ((0, 3), (1, 2), 1.0),
+        ((1, 2), (0, 3), 1.0),
+        ((1, 3), (0, 2), -1.0),
+        ((2, 3), (0, 1), 1.0),
+    )
     total = 0.0
     for (j, k), (l, m), sign in pairs:
         total = total + sign * minor(top, j, k) * minor(bot, l, m)
@@ -461,9 +491,24 @@ def ig4_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arr
 # seeded problems per objective (horizons 3 and 6, all groups, near/far/overhead):
 # ig-logdet and pcrlb are smooth (48/48 within 1% with Adam alone, 0 polish);
 # ig-4x4 has the IG ridges, squared (47/48 with 6 Newton steps, 48/48 with 12).
-register_objective("ig-logdet", ig_logdet_objective, maximize=True, newton_iterations=0,
-         description="sum of log det(I + P_pos G_i): Bayesian D-optimal information gain")
-register_objective("pcrlb", pcrlb_objective, maximize=False, newton_iterations=0,
-         description="sum of position traces of the posterior Cramer-Rao bound")
-register_objective("ig-4x4", ig4_objective, maximize=True, newton_iterations=12,
-         description="sum of det of the cumulative 4x4 FIM about (position, velocity)")
+register_objective(
+    "ig-logdet",
+    ig_logdet_objective,
+    maximize=True,
+    newton_iterations=0,
+    description="sum of log det(I + P_pos G_i): Bayesian D-optimal information gain",
+)
+register_objective(
+    "pcrlb",
+    pcrlb_objective,
+    maximize=False,
+    newton_iterations=0,
+    description="sum of position traces of the posterior Cramer-Rao bound",
+)
+register_objective(
+    "ig-4x4",
+    ig4_objective,
+    maximize=True,
+    newton_iterations=12,
+    description="sum of det of the cumulative 4x4 FIM about (position, velocity)",
+)

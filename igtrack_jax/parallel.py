@@ -31,8 +31,13 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "trials"
 
 
-def initialize(coordinator: str | None = None, num_processes: int | None = None,
-               process_id: int | None = None, *, cpu_collectives: str = "gloo") -> None:
+def initialize(
+    coordinator: str | None = None,
+    num_processes: int | None = None,
+    process_id: int | None = None,
+    *,
+    cpu_collectives: str = "gloo",
+) -> None:
     """Join JAX's distributed runtime (before any JAX computation in this process).
 
     With ``coordinator`` (``"HOST:PORT"`` of process 0), ``num_processes`` and
@@ -47,8 +52,9 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     if coordinator is None and num_processes is None and process_id is None:
         jax.distributed.initialize()
     else:
-        jax.distributed.initialize(coordinator_address=coordinator,
-                                   num_processes=num_processes, process_id=process_id)
+        jax.distributed.initialize(
+            coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
+        )
 
 
 def mesh(devices: int | None = None) -> Mesh:
@@ -61,8 +67,9 @@ def mesh(devices: int | None = None) -> Mesh:
     local = jax.local_device_count()
     n = local if devices is None else int(devices)
     if not 1 <= n <= local:
-        raise ValueError(f"devices: must be in [1, {local}] (local devices of this "
-                         f"process), got {devices}")
+        raise ValueError(
+            f"devices: must be in [1, {local}] (local devices of this process), got {devices}"
+        )
     chosen = []
     for p in range(jax.process_count()):
         mine = [d for d in jax.devices() if d.process_index == p]
@@ -100,7 +107,10 @@ def is_writer() -> bool:
 
 def info(m: Mesh) -> dict:
     """Where a run ran: processes, devices per process, total devices, platform."""
-    return {"processes": jax.process_count(), "process_index": jax.process_index(),
-            "devices": int(m.devices.size),
-            "devices_per_process": int(m.devices.size) // jax.process_count(),
-            "platform": m.devices.flat[0].platform}
+    return {
+        "processes": jax.process_count(),
+        "process_index": jax.process_index(),
+        "devices": int(m.devices.size),
+        "devices_per_process": int(m.devices.size) // jax.process_count(),
+        "platform": m.devices.flat[0].platform,
+    }

@@ -140,8 +140,19 @@ def as_params(**overrides) -> Params:
 
 
 #: Params fields that must be ``> 0``, and ``>= 0``; every field is in one of them.
-POSITIVE_PARAMS = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_min", "v_max",
-                   "accel_max", "bank_max", "eps", "turn_interval")
+POSITIVE_PARAMS = (
+    "dt",
+    "altitude",
+    "g",
+    "sigma_r",
+    "sigma_phi",
+    "v_min",
+    "v_max",
+    "accel_max",
+    "bank_max",
+    "eps",
+    "turn_interval",
+)
 NONNEGATIVE_PARAMS = ("q_filter", "q_truth", "turn_rate_max")
 assert set(POSITIVE_PARAMS) | set(NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
 
@@ -156,8 +167,9 @@ def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
     """
     check_int(planner.iterations, "planner.iterations", 0, 100_000)
     if check_number(planner.learning_rate, "planner.learning_rate") <= 0:
-        raise ValidationError("planner.learning_rate",
-                              f"must be > 0, got {_show(planner.learning_rate)}")
+        raise ValidationError(
+            "planner.learning_rate", f"must be > 0, got {_show(planner.learning_rate)}"
+        )
     f = check_number(planner.final_lr_fraction, "planner.final_lr_fraction")
     if not 0.0 <= f <= 1.0:
         raise ValidationError("planner.final_lr_fraction", f"must be in [0, 1], got {f:g}")
@@ -167,18 +179,21 @@ def validate_planner_config(planner: "PlannerConfig") -> "PlannerConfig":
     check_int(planner.screen_iterations, "planner.screen_iterations", 0, 100_000)
     check_int(planner.hessian_every, "planner.hessian_every", 1, 1000)
     if planner.hessian_update not in HESSIAN_UPDATES:
-        raise ValidationError("planner.hessian_update",
-                              f"must be one of {list(HESSIAN_UPDATES)}, "
-                              f"got {_show(planner.hessian_update)}")
+        raise ValidationError(
+            "planner.hessian_update",
+            f"must be one of {list(HESSIAN_UPDATES)}, got {_show(planner.hessian_update)}",
+        )
     if planner.newton_iterations is not None:
         check_int(planner.newton_iterations, "planner.newton_iterations", 0, 1000)
     if planner.dtype not in PLANNER_DTYPES:
-        raise ValidationError("planner.dtype", f"must be one of {list(PLANNER_DTYPES)}, "
-                                               f"got {_show(planner.dtype)}")
+        raise ValidationError(
+            "planner.dtype", f"must be one of {list(PLANNER_DTYPES)}, got {_show(planner.dtype)}"
+        )
     for i, b in enumerate(planner.bank_starts):
         if not -1.0 <= check_number(b, f"planner.bank_starts[{i}]") <= 1.0:
-            raise ValidationError(f"planner.bank_starts[{i}]",
-                                  f"must be a fraction of bank_max in [-1, 1], got {b:g}")
+            raise ValidationError(
+                f"planner.bank_starts[{i}]", f"must be a fraction of bank_max in [-1, 1], got {b:g}"
+            )
     return planner
 
 
@@ -210,12 +225,16 @@ def validate_params(params: Params, *, pairs: bool = True) -> Params:
             raise ValidationError(name, f"must be >= 0, got {_show(x[~(x >= 0)].ravel()[0])}")
     bank = vals["bank_max"]
     if bank is not None and not np.all(bank < math.pi / 2):
-        raise ValidationError("bank_max", f"must be < pi/2 (tan of the bank angle in eq. 1), "
-                                          f"got {_show(bank[~(bank < math.pi / 2)].ravel()[0])}")
+        raise ValidationError(
+            "bank_max",
+            f"must be < pi/2 (tan of the bank angle in eq. 1), "
+            f"got {_show(bank[~(bank < math.pi / 2)].ravel()[0])}",
+        )
     lo, hi = vals["v_min"], vals["v_max"]
     if pairs and lo is not None and hi is not None and not np.all(lo < hi):
-        raise ValidationError("v_max", f"must be > v_min ({_show(np.max(lo))}), "
-                                       f"got {_show(np.min(hi))}")
+        raise ValidationError(
+            "v_max", f"must be > v_min ({_show(np.max(lo))}), got {_show(np.min(hi))}"
+        )
     return params
 
 
@@ -237,8 +256,9 @@ def check_covariance_matrix(P: Any, field: str) -> np.ndarray:
         idx = np.unravel_index(int(np.argmax(asym)), P.shape)
         i, j = idx[-2], idx[-1]
         Pm = P[idx[:-2]]
-        raise ValidationError(field, f"must be symmetric; [{i}][{j}] = {Pm[i, j]:g} but "
-                                     f"[{j}][{i}] = {Pm[j, i]:g}")
+        raise ValidationError(
+            field, f"must be symmetric; [{i}][{j}] = {Pm[i, j]:g} but [{j}][{i}] = {Pm[j, i]:g}"
+        )
     P = 0.5 * (P + np.swapaxes(P, -1, -2))
     lam_min = float(np.min(np.linalg.eigvalsh(P)))
     try:
@@ -247,8 +267,9 @@ def check_covariance_matrix(P: Any, field: str) -> np.ndarray:
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
-        raise ValidationError(field, f"must be positive definite; smallest eigenvalue "
-                                     f"{lam_min:.6g}")
+        raise ValidationError(
+            field, f"must be positive definite; smallest eigenvalue {lam_min:.6g}"
+        )
     return P
 
 
@@ -260,8 +281,9 @@ def check_uav_state(s: Any, field: str = "uav_state") -> np.ndarray:
     if not np.all(np.isfinite(s)):
         raise ValidationError(field, "must be finite")
     if not np.all(s[..., 2] > 0):
-        raise ValidationError(f"{field}[2]", f"the speed v must be > 0, got "
-                                             f"{float(np.min(s[..., 2])):g}")
+        raise ValidationError(
+            f"{field}[2]", f"the speed v must be > 0, got {float(np.min(s[..., 2])):g}"
+        )
     return s
 
 
@@ -292,8 +314,9 @@ def validate_scenario(scenario: Scenario) -> Scenario:
     check_target_state(scenario.target0, "target0")
     motion = np.asarray(scenario.motion, dtype=float)
     if not np.all((motion >= 0) & (motion == np.round(motion))):
-        raise ValidationError("motion", f"must be a motion index (an integer >= 0), "
-                                        f"got {_show(motion)}")
+        raise ValidationError(
+            "motion", f"must be a motion index (an integer >= 0), got {_show(motion)}"
+        )
     for name in ("center", "omega"):
         if not np.all(np.isfinite(np.asarray(getattr(scenario, name), dtype=float))):
             raise ValidationError(name, "must be finite")
@@ -367,15 +390,16 @@ class PlannerConfig:
           ValidationError: naming ``field`` for an unknown name.
         """
         if not isinstance(name, str) or name not in PLANNER_PRESETS:
-            raise ValidationError(field, f"unknown planner preset {_show(name)}; expected one "
-                                         f"of {list(PLANNER_PRESETS)}")
+            raise ValidationError(
+                field,
+                f"unknown planner preset {_show(name)}; expected one of {list(PLANNER_PRESETS)}",
+            )
         return cls(**PLANNER_PRESETS[name])
 
     @property
     def preset_name(self) -> str | None:
         """The name of the preset these settings equal, or ``None`` (changed settings)."""
-        return next((name for name in PLANNER_PRESETS if PlannerConfig.preset(name) == self),
-                    None)
+        return next((name for name in PLANNER_PRESETS if PlannerConfig.preset(name) == self), None)
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` (validated again)."""
@@ -396,9 +420,19 @@ class PlannerConfig:
 #: The named :meth:`PlannerConfig.preset` settings (changes from the field defaults).
 PLANNER_PRESETS: dict[str, dict] = {
     "default": {},
-    "v0.1": dict(iterations=20, learning_rate=0.3, final_lr_fraction=0.02, polish=1,
-                 newton_iterations=None, dtype="float64", bank_starts=(0.0, 1.0, -1.0),
-                 keep=None, screen_iterations=0, hessian_every=1, hessian_update="none"),
+    "v0.1": dict(
+        iterations=20,
+        learning_rate=0.3,
+        final_lr_fraction=0.02,
+        polish=1,
+        newton_iterations=None,
+        dtype="float64",
+        bank_starts=(0.0, 1.0, -1.0),
+        keep=None,
+        screen_iterations=0,
+        hessian_every=1,
+        hessian_update="none",
+    ),
 }
 
 

@@ -132,8 +132,11 @@ def _adam_finish(carry, loss_x):
     x, _, best_x, best_loss, best_J = carry
     loss_last, J_last = loss_x(x)
     better = loss_last < best_loss
-    return (jnp.where(better, x, best_x), jnp.where(better, loss_last, best_loss),
-            jnp.where(better, J_last, best_J))
+    return (
+        jnp.where(better, x, best_x),
+        jnp.where(better, loss_last, best_loss),
+        jnp.where(better, J_last, best_J),
+    )
 
 
 def _solve_from(x0, loss_x, optimizer, iterations):
@@ -156,11 +159,17 @@ def _screened_search(x0s, loss_x, optimizer, iterations, screen_iterations, keep
     best_loss = carry[3]
     _, top = jax.lax.top_k(-jnp.where(jnp.isnan(best_loss), jnp.inf, best_loss), keep)
     kept = jax.tree.map(lambda a: a[top], carry)
-    kept = jax.vmap(lambda c: _adam_steps(c, loss_x, optimizer,
-                                          iterations - screen_iterations))(kept)
+    kept = jax.vmap(lambda c: _adam_steps(c, loss_x, optimizer, iterations - screen_iterations))(
+        kept
+    )
     kx, kl, kJ = jax.vmap(lambda c: _adam_finish(c, loss_x))(kept)
-    return (carry[2].at[top].set(kx), best_loss.at[top].set(kl), carry[4].at[top].set(kJ),
-            loss0, J0)
+    return (
+        carry[2].at[top].set(kx),
+        best_loss.at[top].set(kl),
+        carry[4].at[top].set(kJ),
+        loss0,
+        J0,
+    )
 
 
 def _batch_minor(fn, core_ndims: tuple, out_core_ndim: int):
@@ -190,7 +199,7 @@ def _batch_minor(fn, core_ndims: tuple, out_core_ndim: int):
     @wrapped.def_vmap
     def rule(axis_size, in_batched, *args):
         i = in_batched.index(True)
-        batch_shape = args[i].shape[1 + core_ndims[i]:]
+        batch_shape = args[i].shape[1 + core_ndims[i] :]
         last = not batch_shape or axis_size >= batch_shape[-1]
         moved = []
         for a, batched, core in zip(args, in_batched, core_ndims):
@@ -199,7 +208,9 @@ def _batch_minor(fn, core_ndims: tuple, out_core_ndim: int):
                 moved.append(jnp.moveaxis(a, 0, dest))
             else:
                 a = jnp.expand_dims(a, dest)
-                moved.append(jnp.broadcast_to(a, a.shape[:dest] + (axis_size,) + a.shape[dest + 1:]))
+                moved.append(
+                    jnp.broadcast_to(a, a.shape[:dest] + (axis_size,) + a.shape[dest + 1 :])
+                )
         out = wrapped(*moved)
         return jnp.moveaxis(out, -1 if last else out_core_ndim, 0), True
 
@@ -288,15 +299,17 @@ def _sr1_update(B: Array, s: Array, y: Array) -> Array:
     d, rr, ss = _sums_in_order(jnp.stack([r * s, r * r, s * s], axis=1))
     ok = (d * d >= 1e-16 * (rr * ss)) & (d != 0)  # |d| >= 1e-8 |r| |s|, no square root
     ok = ok & jnp.all(jnp.isfinite(r), axis=0) & jnp.isfinite(d)
-    return jnp.where(ok[None, None], B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0)[None, None],
-                     B)
+    return jnp.where(
+        ok[None, None], B + r[:, None] * r[None, :] / jnp.where(ok, d, 1.0)[None, None], B
+    )
 
 
 _sr1_update_batch_minor = _batch_minor(_sr1_update, (2, 1, 1), 2)
 
 
-def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_update="none",
-                   batch_minor=True):
+def _newton_polish(
+    x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_update="none", batch_minor=True
+):
     """Projected Levenberg-Marquardt-damped Newton steps on the box, from ``x0``.
 
     Adam's fixed-size steps cannot climb the narrow ridges of the IG objective
@@ -337,8 +350,11 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
 
     hess_fn = jax.jacfwd(grad_and_hessian, has_aux=True)
 
-    trial_point, sr1_update = ((_trial_point_batch_minor, _sr1_update_batch_minor) if batch_minor
-                               else (_trial_point, _sr1_update))
+    trial_point, sr1_update = (
+        (_trial_point_batch_minor, _sr1_update_batch_minor)
+        if batch_minor
+        else (_trial_point, _sr1_update)
+    )
 
     def damping(ok, lam):
         return jnp.clip(jnp.where(ok, lam * 0.25, lam * 4.0), 1e-10, 1e10)
@@ -369,8 +385,14 @@ def _newton_polish(x0, loss0, J0, loss_x, iterations, hessian_every=1, hessian_u
         ok = loss_new < loss  # False for NaN too
         B = sr1_update(B, x_new - x, g_new - g)
         pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
-        return (pick(x_new, x), pick(loss_new, loss), pick(J_new, J), damping(ok, lam), B,
-                pick(g_new, g))
+        return (
+            pick(x_new, x),
+            pick(loss_new, loss),
+            pick(J_new, J),
+            damping(ok, lam),
+            B,
+            pick(g_new, g),
+        )
 
     def sr1_group(carry, n):
         x, loss, J, lam = carry
@@ -418,8 +440,17 @@ def resolved_newton_iterations(config: Config) -> int:
     return int(config.planner.newton_iterations)
 
 
-def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, *,
-           differentiable: bool = False) -> PlanResult:
+def decide(
+    mean,
+    cov,
+    uav_state,
+    warm,
+    horizon,
+    params: Params,
+    config: Config,
+    *,
+    differentiable: bool = False,
+) -> PlanResult:
     """One decision (pure; ``vmap`` it for many, :func:`decide_jit` compiles it). See :func:`plan`.
 
     Stage 1: projected Adam from every start (``vmap``). Stage 2: projected
@@ -466,8 +497,13 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
     keep = x0s.shape[0] if pc.keep is None else min(pc.keep, x0s.shape[0])
     if keep < x0s.shape[0]:
         best_x, best_loss, best_J, loss0, J0 = _screened_search(
-            x0s.astype(dt), loss_x, optimizer, pc.iterations,
-            min(pc.screen_iterations, pc.iterations), keep)
+            x0s.astype(dt),
+            loss_x,
+            optimizer,
+            pc.iterations,
+            min(pc.screen_iterations, pc.iterations),
+            keep,
+        )
     else:
         best_x, best_loss, best_J, loss0, J0 = jax.vmap(
             lambda x0: _solve_from(x0, loss_x, optimizer, pc.iterations)
@@ -476,9 +512,16 @@ def decide(mean, cov, uav_state, warm, horizon, params: Params, config: Config, 
         m = min(pc.polish, best_loss.shape[0])
         _, top = jax.lax.top_k(-best_loss, m)
         px, pl, pJ = jax.vmap(
-            lambda x, l, j: _newton_polish(x, l, j, loss_x, newton_iterations,
-                                           pc.hessian_every, pc.hessian_update,
-                                           batch_minor=not differentiable)
+            lambda x, l, j: _newton_polish(
+                x,
+                l,
+                j,
+                loss_x,
+                newton_iterations,
+                pc.hessian_every,
+                pc.hessian_update,
+                batch_minor=not differentiable,
+            )
         )(best_x[top], best_loss[top], best_J[top])
         best_x = best_x.at[top].set(px)
         best_loss, best_J = best_loss.at[top].set(pl), best_J.at[top].set(pJ)
@@ -543,15 +586,15 @@ def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> 
 decide_jit = jax.jit(decide, static_argnames=("config",))
 
 
-def decide_many(mean, cov, uav_state, warm, horizon, params: Params,
-                config: Config) -> PlanResult:
+def decide_many(mean, cov, uav_state, warm, horizon, params: Params, config: Config) -> PlanResult:
     """:func:`decide` ``vmap``-ped over problems (pure).
 
     Leading axis ``B`` on ``mean`` (B, 4), ``cov`` (B, 4, 4), ``uav_state`` (B, 4),
     ``warm`` (B, H_max, 2) and every ``params`` leaf (B,); ``horizon`` is shared.
     """
     return jax.vmap(lambda m, P, s, w, prm: decide(m, P, s, w, horizon, prm, config))(
-        mean, cov, uav_state, warm, params)
+        mean, cov, uav_state, warm, params
+    )
 
 
 #: Jitted :func:`decide_many`: many decisions in one compiled call.
@@ -610,8 +653,9 @@ def plan(
         check_uav_state(uav_state, "uav_state")
         check_horizon_within(int(horizon), config.max_horizon, "horizon")
         if np.shape(warm) != (config.max_horizon, 2):
-            raise ValidationError("warm", f"must have shape ({config.max_horizon}, 2), "
-                                          f"got {np.shape(warm)}")
+            raise ValidationError(
+                "warm", f"must have shape ({config.max_horizon}, 2), got {np.shape(warm)}"
+            )
     return decide_jit(mean, cov, uav_state, warm, jnp.asarray(horizon), params, config)
 
 

@@ -42,6 +42,4 @@ def measure(key: Array, target_pos: Array, uav_pos: Array, params: Params) -> Ar
     """
     r, b = measure_clean(target_pos, uav_pos, params)
     e = jax.random.normal(key, (2,), dtype=r.dtype)
-    return jnp.stack(
-        [r + params.sigma_r * r**2 * e[0], wrap_angle(b + params.sigma_phi * e[1])]
-    )
+    return jnp.stack([r + params.sigma_r * r**2 * e[0], wrap_angle(b + params.sigma_phi * e[1])])

@@ -42,8 +42,9 @@ class Registry(Mapping, Generic[T]):
           ValidationError: if ``name`` is not a non-empty string or is taken.
         """
         if not isinstance(name, str) or not name:
-            raise ValidationError(self.kind, f"a {self.kind} name must be a non-empty "
-                                             f"string, got {name!r}")
+            raise ValidationError(
+                self.kind, f"a {self.kind} name must be a non-empty string, got {name!r}"
+            )
         if name in self._entries:
             raise ValidationError(self.kind, f"{name!r} is already registered; choose a new name")
         self._entries[name] = entry
@@ -57,8 +58,9 @@ class Registry(Mapping, Generic[T]):
         try:
             return self._entries[name]
         except (KeyError, TypeError):
-            raise ValidationError(self.kind, f"unknown {self.kind} {name!r}; expected one "
-                                             f"of {self.names()}") from None
+            raise ValidationError(
+                self.kind, f"unknown {self.kind} {name!r}; expected one of {self.names()}"
+            ) from None
 
     def unregister(self, name: str) -> None:
         """Remove ``name`` (for tests of temporary entries). Do not register a

@@ -77,8 +77,9 @@ def with_motion(scenario: Scenario, motion: str) -> Scenario:
     Raises:
       ValidationError: naming ``motion`` for an unregistered name.
     """
-    return scenario._replace(motion=jnp.full(jnp.shape(scenario.motion), motion_index(motion),
-                                             dtype=jnp.int32))
+    return scenario._replace(
+        motion=jnp.full(jnp.shape(scenario.motion), motion_index(motion), dtype=jnp.int32)
+    )
 
 
 def group_scenario(group: str, motion: str | None = None) -> Scenario:
@@ -97,8 +98,9 @@ def _lookup(group: str) -> Group:
     try:
         return GROUPS[group]
     except KeyError:
-        raise ValidationError("group", f"unknown group {group!r}; expected one of "
-                                       f"{sorted(GROUPS)}") from None
+        raise ValidationError(
+            "group", f"unknown group {group!r}; expected one of {sorted(GROUPS)}"
+        ) from None
 
 
 # --------------------------------------------------------------------------- scenario knobs
@@ -154,8 +156,9 @@ def set_target_speed(scenario: Scenario, value) -> Scenario:
     v = jnp.asarray(value, dtype=scenario.target0.dtype)
     vel = scenario.target0[2:]
     norm = jnp.linalg.norm(vel)
-    unit = jnp.where(norm > 0, vel / jnp.where(norm > 0, norm, 1.0),
-                     jnp.array([1.0, 0.0], dtype=vel.dtype))
+    unit = jnp.where(
+        norm > 0, vel / jnp.where(norm > 0, norm, 1.0), jnp.array([1.0, 0.0], dtype=vel.dtype)
+    )
     radius = jnp.linalg.norm(scenario.target0[:2] - scenario.center)
     sign = jnp.where(scenario.omega < 0, -1.0, 1.0)
     circ = scenario.motion == CIRCULAR
@@ -209,7 +212,8 @@ def _direction(x):
 #: The scenario knobs, in the order they are applied to a grid point (``p0_scale``
 #: before the blocks it scales, ``target_speed`` before ``circle_direction``).
 SCENARIO_KNOBS: dict[str, Knob] = {
-    k.name: k for k in (
+    k.name: k
+    for k in (
         Knob("p0_scale", set_p0_scale, "1", "> 0", _positive),
         Knob("p0_pos", set_p0_pos, "m^2", "> 0", _positive),
         Knob("p0_vel", set_p0_vel, "m^2/s^2", "> 0", _positive),

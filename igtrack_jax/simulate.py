@@ -71,10 +71,20 @@ def planner_policy(config: Config, *, differentiable: bool = False) -> Policy:
         (``decide(..., differentiable=True)``, :mod:`igtrack_jax.gradients`); the
         default computes the same decisions without that.
     """
+
     def policy(inp: PolicyInput) -> Decision:
-        res = decide(inp.mean, inp.cov, inp.uav, inp.warm, inp.horizon, inp.params, config,
-                     differentiable=differentiable)
+        res = decide(
+            inp.mean,
+            inp.cov,
+            inp.uav,
+            inp.warm,
+            inp.horizon,
+            inp.params,
+            config,
+            differentiable=differentiable,
+        )
         return Decision(res.actions, res.value)
+
     return policy
 
 
@@ -86,9 +96,11 @@ def fixed_actions(actions: Array) -> Policy:
     ``plan_value``, bit for bit (the same random numbers): the *fixed-flight* closed
     loop of :mod:`igtrack_jax.gradients`.
     """
+
     def policy(inp: PolicyInput) -> Decision:
         plan = jnp.zeros_like(inp.warm).at[0].set(actions[inp.step])
         return Decision(plan, jnp.zeros((), inp.mean.dtype))
+
     return policy
 
 
@@ -108,8 +120,14 @@ def initial_state(key: Array, scenario: Scenario, config: Config) -> LoopState:
 
 
 def simulate_trial(
-    key: Array, scenario: Scenario, params: Params, horizon: Array, config: Config,
-    record=None, differentiable: bool = False, policy: Policy | None = None,
+    key: Array,
+    scenario: Scenario,
+    params: Params,
+    horizon: Array,
+    config: Config,
+    record=None,
+    differentiable: bool = False,
+    policy: Policy | None = None,
 ) -> Trajectory:
     """One Monte Carlo trial of ``config.steps`` steps (docs/theory.md): the one closed
     loop of the package.
@@ -155,13 +173,23 @@ def simulate_trial(
         u0 = dec.actions[0]
         # 5. advance UAV and truth; predict the belief to k+1
         uav_next = uav_step(state.uav, u0, params)
-        truth_next, motion_next = truth_step(motion_key, state.truth, state.motion,
-                                             scenario, params)
+        truth_next, motion_next = truth_step(
+            motion_key, state.truth, state.motion, scenario, params
+        )
         mean_p, cov_p = filt.predict(mean, cov, params)
-        nxt = LoopState(uav_next, truth_next, motion_next, mean_p, cov_p,
-                        shift_plan(dec.actions, horizon))
-        rec = Trajectory(truth=state.truth, estimate=mean, estimate_cov=cov, uav=state.uav,
-                         actions=u0, measurements=z, error=err, plan_value=dec.value)
+        nxt = LoopState(
+            uav_next, truth_next, motion_next, mean_p, cov_p, shift_plan(dec.actions, horizon)
+        )
+        rec = Trajectory(
+            truth=state.truth,
+            estimate=mean,
+            estimate_cov=cov,
+            uav=state.uav,
+            actions=u0,
+            measurements=z,
+            error=err,
+            plan_value=dec.value,
+        )
         return nxt, (rec if record is None else record(rec))
 
     steps = jnp.arange(config.steps)

@@ -30,6 +30,7 @@ UAV_STATE = (("x", "y", "v", "theta"), ("m", "m", "m/s", "rad"))
 
 def _product_units(units) -> list[list[str]]:
     """Units of ``a_i b_j`` for components of units ``units`` (a covariance's)."""
+
     def times(a: str, b: str) -> str:
         pa = a.split("/", 1)
         pb = b.split("/", 1)
@@ -39,6 +40,7 @@ def _product_units(units) -> list[list[str]]:
         if len(den) == 2 and den[0] == den[1]:
             return f"{num}/{den[0]}^2"
         return f"{num}/{den[0]}" if den else num
+
     return [[times(a, b) for b in units] for a in units]
 
 
@@ -78,19 +80,38 @@ _U, _UU = UAV_STATE
 #: The per-step record, in :class:`Trajectory` order.
 STEP_FIELDS: tuple[StepField, ...] = (
     StepField("truth", (("state", _T),), list(_TU), "true target state at step k"),
-    StepField("estimate", (("state", _T),), list(_TU),
-              "posterior belief mean after the update at step k"),
-    StepField("estimate_cov", (("state_row", _T), ("state_col", _T)), _product_units(_TU),
-              "posterior belief covariance at step k"),
-    StepField("uav", (("uav_state", _U),), list(_UU), "UAV state the radar measured from at step k"),
-    StepField("actions", (("action", ("a", "phi")),), ["m/s^2", "rad"],
-              "action applied at step k (acceleration, bank angle)"),
-    StepField("measurements", (("measurement", ("r_m", "b_m")),), ["m", "rad"],
-              "slant range and bearing measured at step k"),
+    StepField(
+        "estimate", (("state", _T),), list(_TU), "posterior belief mean after the update at step k"
+    ),
+    StepField(
+        "estimate_cov",
+        (("state_row", _T), ("state_col", _T)),
+        _product_units(_TU),
+        "posterior belief covariance at step k",
+    ),
+    StepField(
+        "uav", (("uav_state", _U),), list(_UU), "UAV state the radar measured from at step k"
+    ),
+    StepField(
+        "actions",
+        (("action", ("a", "phi")),),
+        ["m/s^2", "rad"],
+        "action applied at step k (acceleration, bank angle)",
+    ),
+    StepField(
+        "measurements",
+        (("measurement", ("r_m", "b_m")),),
+        ["m", "rad"],
+        "slant range and bearing measured at step k",
+    ),
     StepField("error", (), "m", "tracking error |estimate[:2] - truth[:2]| at step k"),
-    StepField("plan_value", (), None,
-              "objective value J of the decision at step k (ig: sum of det G_i, maximised; "
-              "kf: sum of tr P_i, minimised)"),
+    StepField(
+        "plan_value",
+        (),
+        None,
+        "objective value J of the decision at step k (ig: sum of det G_i, maximised; "
+        "kf: sum of tr P_i, minimised)",
+    ),
 )
 
 #: The field names, in order.
@@ -103,9 +124,12 @@ Trajectory.__doc__ = (
     "per :data:`STEP_FIELDS` entry.\n\n"
     "Index ``k`` holds step ``k`` of docs/theory.md: ``uav[k]`` is the state the radar "
     "measured from, ``actions[k]`` the action applied there.\n\n"
-    "Attributes:\n" + "".join(
+    "Attributes:\n"
+    + "".join(
         f"  {f.name}: {f.description} ({', '.join(['K', *map(str, f.shape)])}).\n"
-        for f in STEP_FIELDS))
+        for f in STEP_FIELDS
+    )
+)
 
 
 def step_field(name: str) -> StepField:

@@ -58,8 +58,11 @@ def _sincos_f32(x: Array) -> tuple[Array, Array]:
     r = ((x - k * jnp.float32(_P1)) - k * jnp.float32(_P2)) - k * jnp.float32(_P3)
     z = r * r
     s = r + r * z * (jnp.float32(_S[0]) + z * (jnp.float32(_S[1]) + z * jnp.float32(_S[2])))
-    c = (jnp.float32(1.0) - jnp.float32(0.5) * z
-         + z * z * (jnp.float32(_C[0]) + z * (jnp.float32(_C[1]) + z * jnp.float32(_C[2]))))
+    c = (
+        jnp.float32(1.0)
+        - jnp.float32(0.5) * z
+        + z * z * (jnp.float32(_C[0]) + z * (jnp.float32(_C[1]) + z * jnp.float32(_C[2])))
+    )
     q = k.astype(jnp.int32) & 3  # quadrant; two's complement makes -1 & 3 == 3
     swap = (q & 1) == 1
     sin = jnp.where(swap, c, s)

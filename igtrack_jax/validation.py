@@ -27,11 +27,15 @@ def validate_config(config: Config) -> Config:
       ValidationError: naming ``objective`` or ``filter``, with the registered names.
     """
     if config.objective not in objectives.OBJECTIVES:
-        raise ValidationError("objective", f"unknown objective {config.objective!r}; "
-                                           f"expected one of {objectives.OBJECTIVES.names()}")
+        raise ValidationError(
+            "objective",
+            f"unknown objective {config.objective!r}; "
+            f"expected one of {objectives.OBJECTIVES.names()}",
+        )
     if config.filter not in kalman.FILTERS:
-        raise ValidationError("filter", f"unknown filter {config.filter!r}; "
-                                        f"expected one of {kalman.FILTERS.names()}")
+        raise ValidationError(
+            "filter", f"unknown filter {config.filter!r}; expected one of {kalman.FILTERS.names()}"
+        )
     return config
 
 
@@ -50,6 +54,7 @@ def validate_scenario(scenario: Scenario) -> Scenario:
     unknown = [int(i) for i in idx if int(i) not in known]
     if unknown:
         listing = ", ".join(f"{m.index} ({m.name})" for m in motions.in_order())
-        raise ValidationError("motion", f"no registered motion has index {unknown[0]}; "
-                                        f"expected one of {listing}")
+        raise ValidationError(
+            "motion", f"no registered motion has index {unknown[0]}; expected one of {listing}"
+        )
     return scenario

@@ -39,8 +39,9 @@ def igtrack_command(*argv) -> list[str]:
 def run_igtrack(*argv, timeout: float = 600, **kwargs) -> subprocess.CompletedProcess:
     """``python -m igtrack_jax ARGV`` in a subprocess, text output captured
     (``kwargs`` go to :func:`subprocess.run`: ``input``, ``env``, ``cwd``, ``check``)."""
-    return subprocess.run(igtrack_command(*argv), capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+    return subprocess.run(
+        igtrack_command(*argv), capture_output=True, text=True, timeout=timeout, **kwargs
+    )
 
 
 def one_error_line(err: str, field: str, *, at_start: bool = False) -> str:
@@ -61,12 +62,21 @@ def one_error_line(err: str, field: str, *, at_start: bool = False) -> str:
 
 def finite(*trees) -> bool:
     """Every leaf of every argument (arrays, scalars or pytrees of them) is finite."""
-    return all(bool(np.all(np.isfinite(np.asarray(x))))
-               for tree in trees for x in jax.tree.leaves(tree))
+    return all(
+        bool(np.all(np.isfinite(np.asarray(x)))) for tree in trees for x in jax.tree.leaves(tree)
+    )
 
 
-def random_problems(rng: np.random.Generator, n: int, horizon: int, *, h_max: int,
-                    d_min: float = 50.0, d_max: float = 3000.0, symmetric: bool = False):
+def random_problems(
+    rng: np.random.Generator,
+    n: int,
+    horizon: int,
+    *,
+    h_max: int,
+    d_min: float = 50.0,
+    d_max: float = 3000.0,
+    symmetric: bool = False,
+):
     """``n`` random decision problems ``(actions (h_max, 2), mean, cov, uav, horizon)``:
     the UAV anywhere in ``[-500, 500]^2`` m at 25-35 m/s, the target at ``d_min`` to
     ``d_max`` (log-uniform) in a uniform direction with a ``N(0, 15)`` velocity, a
@@ -74,18 +84,21 @@ def random_problems(rng: np.random.Generator, n: int, horizon: int, *, h_max: in
     ``symmetric``), the actions uniform in the paper's box (5 m/s^2, pi/4)."""
     out = []
     for _ in range(n):
-        uav = np.array([*rng.uniform(-500, 500, 2), rng.uniform(25, 35),
-                        rng.uniform(-math.pi, math.pi)])
+        uav = np.array(
+            [*rng.uniform(-500, 500, 2), rng.uniform(25, 35), rng.uniform(-math.pi, math.pi)]
+        )
         dist = math.exp(rng.uniform(math.log(d_min), math.log(d_max)))
         ang = rng.uniform(-math.pi, math.pi)
-        mean = np.concatenate([uav[:2] + dist * np.array([math.cos(ang), math.sin(ang)]),
-                               rng.normal(0, 15, 2)])
+        mean = np.concatenate(
+            [uav[:2] + dist * np.array([math.cos(ang), math.sin(ang)]), rng.normal(0, 15, 2)]
+        )
         Qm, _ = np.linalg.qr(rng.normal(size=(4, 4)))
         cov = Qm @ np.diag(np.exp(rng.uniform(0, math.log(200), 4))) @ Qm.T
         if symmetric:
             cov = 0.5 * (cov + cov.T)
-        actions = np.stack([rng.uniform(-5, 5, h_max),
-                            rng.uniform(-math.pi / 4, math.pi / 4, h_max)], 1)
+        actions = np.stack(
+            [rng.uniform(-5, 5, h_max), rng.uniform(-math.pi / 4, math.pi / 4, h_max)], 1
+        )
         out.append((actions, mean, cov, uav, horizon))
     return out
 

@@ -56,9 +56,17 @@ def _imported_modules(path: Path) -> set[str]:
 def test_import_linter_contract_holds():
     """``lint-imports`` (the layers contract in ``pyproject.toml``) passes."""
     out = subprocess.run(
-        [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command;"
-         " sys.exit(lint_imports_command())", "--no-cache"],
-        capture_output=True, text=True, cwd=ROOT)
+        [
+            sys.executable,
+            "-c",
+            "import sys; from importlinter.cli import lint_imports_command;"
+            " sys.exit(lint_imports_command())",
+            "--no-cache",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "1 kept, 0 broken" in out.stdout, out.stdout
 
@@ -91,10 +99,14 @@ def test_core_module_imports(path):
     assert not [m for m in mods if m.startswith("igtrack_jax.app")], path.name
     assert not [m for m in mods if m.split(".")[0] in HEAVY], path.name
     tree = ast.parse(path.read_text())
-    local = {n.module if isinstance(n, ast.ImportFrom) else a.name
-             for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
-             for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))
-             for a in n.names}
+    local = {
+        n.module if isinstance(n, ast.ImportFrom) else a.name
+        for f in ast.walk(tree)
+        if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+        for n in ast.walk(f)
+        if isinstance(n, (ast.Import, ast.ImportFrom))
+        for a in n.names
+    }
     assert local <= LOCAL_IMPORTS.get(path.name, set()), (path.name, local)
 
 
@@ -109,18 +121,38 @@ def test_import_igtrack_jax_loads_no_application_code():
         "or m.startswith('igtrack_jax.app'))\n"
         "print(bad)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    )
     assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_public_api_names():
     """The names the README and the docs use exist at the top level."""
-    for name in ("run", "run_grid", "RunOutput", "plan", "solve_problems", "PlanProblem",
-                 "Config", "PlannerConfig", "Params", "Scenario", "ValidationError",
-                 "group_params", "group_scenario", "GROUPS", "stack", "avg_tracking_error",
-                 "rmse_per_step", "register_objective", "get_objective", "register_filter",
-                 "get_filter", "__version__"):
+    for name in (
+        "run",
+        "run_grid",
+        "RunOutput",
+        "plan",
+        "solve_problems",
+        "PlanProblem",
+        "Config",
+        "PlannerConfig",
+        "Params",
+        "Scenario",
+        "ValidationError",
+        "group_params",
+        "group_scenario",
+        "GROUPS",
+        "stack",
+        "avg_tracking_error",
+        "rmse_per_step",
+        "register_objective",
+        "get_objective",
+        "register_filter",
+        "get_filter",
+        "__version__",
+    ):
         assert hasattr(ig, name), name
     assert set(ig.__all__) <= set(dir(ig))
 
@@ -193,27 +225,33 @@ def test_scenario_rules():
     assert _field_of(ig.run, sc._replace(target0=jnp.full(4, jnp.inf)), p, SMALL) == "target0"
 
 
-@pytest.mark.parametrize("kwargs,field", [
-    (dict(trials=0), "trials"),
-    (dict(steps=-1), "steps"),
-    (dict(max_horizon=0), "max_horizon"),
-    (dict(max_horizon=51), "max_horizon"),
-    (dict(trials=2.5), "trials"),
-    (dict(planner="fast"), "planner"),
-])
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [
+        (dict(trials=0), "trials"),
+        (dict(steps=-1), "steps"),
+        (dict(max_horizon=0), "max_horizon"),
+        (dict(max_horizon=51), "max_horizon"),
+        (dict(trials=2.5), "trials"),
+        (dict(planner="fast"), "planner"),
+    ],
+)
 def test_config_rules(kwargs, field):
     assert _field_of(ig.Config, **kwargs) == field
 
 
-@pytest.mark.parametrize("kwargs,field", [
-    (dict(iterations=-1), "planner.iterations"),
-    (dict(learning_rate=0.0), "planner.learning_rate"),
-    (dict(final_lr_fraction=2.0), "planner.final_lr_fraction"),
-    (dict(polish=-1), "planner.polish"),
-    (dict(newton_iterations=-2), "planner.newton_iterations"),
-    (dict(dtype="float16"), "planner.dtype"),
-    (dict(bank_starts=(0.0, 1.5)), "planner.bank_starts[1]"),
-])
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [
+        (dict(iterations=-1), "planner.iterations"),
+        (dict(learning_rate=0.0), "planner.learning_rate"),
+        (dict(final_lr_fraction=2.0), "planner.final_lr_fraction"),
+        (dict(polish=-1), "planner.polish"),
+        (dict(newton_iterations=-2), "planner.newton_iterations"),
+        (dict(dtype="float16"), "planner.dtype"),
+        (dict(bank_starts=(0.0, 1.5)), "planner.bank_starts[1]"),
+    ],
+)
 def test_planner_config_rules(kwargs, field):
     assert _field_of(ig.PlannerConfig, **kwargs) == field
 
@@ -249,15 +287,18 @@ def _cli(argv, capsys):
     return rc, out, err
 
 
-@pytest.mark.parametrize("toml,field", [
-    ("[params]\nsigma_r = -1\n", "params.sigma_r"),
-    ("[params]\nbank_max = 1.6\n", "params.bank_max"),
-    ("[params]\nv_min = 40\n", "params.v_min"),
-    ("[params]\nq_filter = -1\n", "params.q_filter"),
-    ("trials = 0\n", "trials"),
-    ("horizon = 99\n", "horizon"),
-    ("[planner]\nlearning_rate = -0.1\n", "planner.learning_rate"),
-])
+@pytest.mark.parametrize(
+    "toml,field",
+    [
+        ("[params]\nsigma_r = -1\n", "params.sigma_r"),
+        ("[params]\nbank_max = 1.6\n", "params.bank_max"),
+        ("[params]\nv_min = 40\n", "params.v_min"),
+        ("[params]\nq_filter = -1\n", "params.q_filter"),
+        ("trials = 0\n", "trials"),
+        ("horizon = 99\n", "horizon"),
+        ("[planner]\nlearning_rate = -0.1\n", "planner.learning_rate"),
+    ],
+)
 def test_domain_rules_through_cli(tmp_path, capsys, toml, field):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(toml)
@@ -307,8 +348,9 @@ def test_license_exists():
 
 def test_no_reference_outside_the_repository():
     """No tracked text file points at a contract or folder outside the repository."""
-    files = subprocess.run(["git", "ls-files"], capture_output=True, text=True, cwd=ROOT,
-                           check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "ls-files"], capture_output=True, text=True, cwd=ROOT, check=True
+    ).stdout.split()
     pattern = re.compile(r"\.\./shared|\bSPEC\b")
     hits = []
     for name in files:
@@ -319,6 +361,7 @@ def test_no_reference_outside_the_repository():
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError:
             continue
-        hits += [f"{name}:{i + 1}" for i, line in enumerate(text.splitlines())
-                 if pattern.search(line)]
+        hits += [
+            f"{name}:{i + 1}" for i, line in enumerate(text.splitlines()) if pattern.search(line)
+        ]
     assert not hits, hits[:20]

@@ -18,15 +18,39 @@ pytestmark = pytest.mark.slow
 
 #: Smaller than quick mode: the batched runs double as the N = 4, H = 6 scaling point,
 #: so the scaling adds two compilations (N = 2; H = 1).
-TINY = bench.Sizes(trials=4, steps=3, latency_calls=5, reference_problems=3, jax_repeats=1,
-                   scaling_steps=3, scaling_trials=(2, 4), scaling_horizons=(1, 6),
-                   scaling_fixed_trials=4, fit_min_trials=2, objective_batch=8,
-                   objective_repeats=2, preset_repeats=1)
+TINY = bench.Sizes(
+    trials=4,
+    steps=3,
+    latency_calls=5,
+    reference_problems=3,
+    jax_repeats=1,
+    scaling_steps=3,
+    scaling_trials=(2, 4),
+    scaling_horizons=(1, 6),
+    scaling_fixed_trials=4,
+    fit_min_trials=2,
+    objective_batch=8,
+    objective_repeats=2,
+    preset_repeats=1,
+)
 
-SECTIONS = ("version", "mode", "machine", "planner", "sizes", "versus_baseline", "engine",
-            "latency",
-            "reference", "scaling", "objective_evaluation", "cost_ratio", "targets",
-            "files", "wall_time_s")
+SECTIONS = (
+    "version",
+    "mode",
+    "machine",
+    "planner",
+    "sizes",
+    "versus_baseline",
+    "engine",
+    "latency",
+    "reference",
+    "scaling",
+    "objective_evaluation",
+    "cost_ratio",
+    "targets",
+    "files",
+    "wall_time_s",
+)
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +87,13 @@ def test_engine_and_latency_numbers(bench_run):
     for o in PAPER_OBJECTIVES:
         e = r["engine"][o]
         assert e["decisions"] == TINY.trials * TINY.steps
-        for key in ("decisions_per_s", "decision_time_s", "run_time_s", "first_run_time_s",
-                    "avg_tracking_error_m"):
+        for key in (
+            "decisions_per_s",
+            "decision_time_s",
+            "run_time_s",
+            "first_run_time_s",
+            "avg_tracking_error_m",
+        ):
             assert _positive(e[key]), (o, key, e[key])
         assert math.isfinite(e["compile_time_s"]) and e["compile_time_s"] >= 0.0
         t = r["latency"][o]
@@ -93,8 +122,7 @@ def test_scaling_fits(bench_run):
     sc = r["scaling"]
     assert [p["trials"] for p in sc["trials"]["points"]] == list(TINY.scaling_trials)
     assert [p["horizon"] for p in sc["horizon"]["points"]] == list(TINY.scaling_horizons)
-    assert sc["trials"]["fit_over"] == [n for n in TINY.scaling_trials
-                                        if n >= TINY.fit_min_trials]
+    assert sc["trials"]["fit_over"] == [n for n in TINY.scaling_trials if n >= TINY.fit_min_trials]
     for axis in ("trials", "horizon"):
         assert math.isfinite(sc[axis]["exponent"])
         assert all(_positive(p["run_time_s"]) for p in sc[axis]["points"])
@@ -103,13 +131,21 @@ def test_scaling_fits(bench_run):
 def test_cost_ratios(bench_run):
     _, r = bench_run
     cr = r["cost_ratio"]
-    for key in ("per_decision_batched", "per_decision_single",
-                "per_evaluation_value_and_grad", "per_evaluation_value"):
+    for key in (
+        "per_decision_batched",
+        "per_decision_single",
+        "per_evaluation_value_and_grad",
+        "per_evaluation_value",
+    ):
         assert _positive(cr[key]), key
     ops = cr["paper"]["table1_operations_H6"]
     assert ops["ig"]["additions"] == 178 and ops["ig"]["multiplications"] == 354
-    assert (ops["kf"]["additions"], ops["kf"]["multiplications"], ops["kf"]["sin"],
-            ops["kf"]["cos"]) == (1637, 3810, 6, 6)
+    assert (
+        ops["kf"]["additions"],
+        ops["kf"]["multiplications"],
+        ops["kf"]["sin"],
+        ops["kf"]["cos"],
+    ) == (1637, 3810, 6, 6)
     assert cr["paper"]["claim_time_ratio"] == 0.5
 
 
@@ -162,6 +198,5 @@ def test_out_must_not_be_a_file(tmp_path):
 
 def test_operation_counts():
     ops = bench.paper_operation_counts(1)
-    assert ops["ig"] == {"additions": 28, "multiplications": 59, "sin": 0, "cos": 0,
-                         "total": 87}
+    assert ops["ig"] == {"additions": 28, "multiplications": 59, "sin": 0, "cos": 0, "total": 87}
     assert ops["kf"]["total"] == 272 + 635 + 1 + 1

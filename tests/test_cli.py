@@ -42,17 +42,40 @@ from igtrack_jax.scenarios import group_params, group_scenario
 
 P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
 TINY = TINY_RUN
-SUMMARY_KEYS = {"config", "avg_tracking_error_m", "rmse_per_step_m", "decision_time_s",
-                "compile_time_s", "wall_time_s", "version", "jax_version", "machine",
-                "planner", "files", "arrays"}
-RESULT_SHAPES = dict(truth=(2, 3, 4), estimate=(2, 3, 4), estimate_cov=(2, 3, 4, 4),
-                     uav=(2, 3, 4), actions=(2, 3, 2), measurements=(2, 3, 2), error=(2, 3),
-                     plan_value=(2, 3))
+SUMMARY_KEYS = {
+    "config",
+    "avg_tracking_error_m",
+    "rmse_per_step_m",
+    "decision_time_s",
+    "compile_time_s",
+    "wall_time_s",
+    "version",
+    "jax_version",
+    "machine",
+    "planner",
+    "files",
+    "arrays",
+}
+RESULT_SHAPES = dict(
+    truth=(2, 3, 4),
+    estimate=(2, 3, 4),
+    estimate_cov=(2, 3, 4, 4),
+    uav=(2, 3, 4),
+    actions=(2, 3, 2),
+    measurements=(2, 3, 2),
+    error=(2, 3),
+    plan_value=(2, 3),
+)
 
 
 def problem(**changes):
-    base = dict(objective="ig", horizon=2, uav_state=[0.0, 50.0, 30.0, 0.0],
-                target_mean=[0.0, 0.0, 15.0, 0.0], target_cov=P0)
+    base = dict(
+        objective="ig",
+        horizon=2,
+        uav_state=[0.0, 50.0, 30.0, 0.0],
+        target_mean=[0.0, 0.0, 15.0, 0.0],
+        target_cov=P0,
+    )
     base.update(changes)
     return base
 
@@ -61,10 +84,17 @@ def problem(**changes):
 MANY = [
     problem(),
     problem(objective="kf", horizon=3, target_mean=[30.0, -20.0, 10.0, 5.0]),
-    problem(target_mean=[120.0, 40.0, -5.0, 12.0], uav_state=[10.0, -30.0, 28.0, 1.0],
-            params={"sigma_r": 8e-4, "accel_max": 3.0}),
-    problem(objective="kf", horizon=3, uav_state=[-50.0, 0.0, 32.0, -0.5],
-            params={"bank_max": 0.5, "q_filter": 5.0}),
+    problem(
+        target_mean=[120.0, 40.0, -5.0, 12.0],
+        uav_state=[10.0, -30.0, 28.0, 1.0],
+        params={"sigma_r": 8e-4, "accel_max": 3.0},
+    ),
+    problem(
+        objective="kf",
+        horizon=3,
+        uav_state=[-50.0, 0.0, 32.0, -0.5],
+        params={"bank_max": 0.5, "q_filter": 5.0},
+    ),
 ]
 
 
@@ -90,9 +120,13 @@ def check_plan_output(doc, problems):
         assert isinstance(res["value"], float) and res["value"] > 0
         # the value is the J of the returned actions (independent evaluation)
         J = _objective(prob["objective"])(
-            jnp.asarray(a), jnp.asarray(prob["target_mean"]),
-            jnp.asarray(prob.get("target_cov", P0)), jnp.asarray(prob["uav_state"]),
-            jnp.asarray(prob["horizon"]), params)
+            jnp.asarray(a),
+            jnp.asarray(prob["target_mean"]),
+            jnp.asarray(prob.get("target_cov", P0)),
+            jnp.asarray(prob["uav_state"]),
+            jnp.asarray(prob["horizon"]),
+            params,
+        )
         assert res["value"] == pytest.approx(float(J), rel=1e-9)
 
 
@@ -121,11 +155,14 @@ def test_plan_many_batched_matches_single_planner(tmp_path, capsys):
     # actions, 1e-6 relative on the values, as tests/test_planner.py::VMAP_TOL)
     for res, prob in zip(doc["results"], MANY):
         H = prob["horizon"]
-        ref = plan(jnp.asarray(prob["target_mean"]), jnp.asarray(P0),
-                   jnp.asarray(prob["uav_state"]), group_params("I", **prob.get("params", {})),
-                   config=Config(objective=prob["objective"], max_horizon=H))
-        np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-4,
-                                   atol=1e-4)
+        ref = plan(
+            jnp.asarray(prob["target_mean"]),
+            jnp.asarray(P0),
+            jnp.asarray(prob["uav_state"]),
+            group_params("I", **prob.get("params", {})),
+            config=Config(objective=prob["objective"], max_horizon=H),
+        )
+        np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-4, atol=1e-4)
         assert res["value"] == pytest.approx(float(ref.value), rel=1e-6)
     # the per-problem params reach their problem: different problems, different plans
     assert doc["results"][0]["value"] != doc["results"][2]["value"]
@@ -167,24 +204,29 @@ def test_subprocess_bad_input_exits_2():
     proc = run_igtrack("plan", "-", input=json.dumps(bad), timeout=300)
     assert proc.returncode == 2
     assert proc.stdout == ""
-    assert one_error_line(proc.stderr, "params.sigma_r") == \
-        "igtrack: error: params.sigma_r: must be > 0, got -1.0"
+    assert (
+        one_error_line(proc.stderr, "params.sigma_r")
+        == "igtrack: error: params.sigma_r: must be > 0, got -1.0"
+    )
 
 
 # --------------------------------------------------------------------------- run
 
 
 def load_run(out_dir: Path):
-    assert sorted(p.name for p in out_dir.iterdir()) == ["results.npz", "summary.json",
-                                                          "trials.csv"]
+    assert sorted(p.name for p in out_dir.iterdir()) == [
+        "results.npz",
+        "summary.json",
+        "trials.csv",
+    ]
     summary = json.loads((out_dir / "summary.json").read_text())
     with np.load(out_dir / "results.npz") as z:
-        arrays = {k: z[k] for k in z.files if k != "schema"}   # schema: the labels (JSON)
+        arrays = {k: z[k] for k in z.files if k != "schema"}  # schema: the labels (JSON)
     return summary, arrays
 
 
 def test_run_end_to_end(tmp_path, capsys):
-    out_dir = tmp_path / "new" / "run"          # created, parents too
+    out_dir = tmp_path / "new" / "run"  # created, parents too
     rc, out, err = call(["run", *TINY, "--out", out_dir], capsys)
     assert rc == 0 and err == ""
     assert str(out_dir / "summary.json") in out and "m" in out
@@ -193,19 +235,22 @@ def test_run_end_to_end(tmp_path, capsys):
     assert {k: v.shape for k, v in arrays.items()} == RESULT_SHAPES
     assert all(v.dtype == np.float64 for v in arrays.values())
     cfg = summary["config"]
-    assert {k: cfg[k] for k in ("group", "objective", "horizon", "trials", "steps", "seed")} \
-        == dict(group="I", objective="ig", horizon=2, trials=2, steps=3, seed=0)
+    assert {
+        k: cfg[k] for k in ("group", "objective", "horizon", "trials", "steps", "seed")
+    } == dict(group="I", objective="ig", horizon=2, trials=2, steps=3, seed=0)
     assert cfg["params"] == {k: float(v) for k, v in group_params("I")._asdict().items()}
     assert cfg["planner"]["iterations"] == PlannerConfig().iterations
     assert summary["version"] == igtrack_jax.__version__
     # docs/theory.md metrics, recomputed from the arrays
     e = arrays["error"]
     np.testing.assert_allclose(
-        e, np.linalg.norm(arrays["estimate"][..., :2] - arrays["truth"][..., :2], axis=-1),
-        rtol=1e-12, atol=1e-12)
+        e,
+        np.linalg.norm(arrays["estimate"][..., :2] - arrays["truth"][..., :2], axis=-1),
+        rtol=1e-12,
+        atol=1e-12,
+    )
     assert summary["avg_tracking_error_m"] == pytest.approx(float(e.mean()), rel=1e-12)
-    np.testing.assert_allclose(summary["rmse_per_step_m"], np.sqrt((e**2).mean(axis=0)),
-                               rtol=1e-12)
+    np.testing.assert_allclose(summary["rmse_per_step_m"], np.sqrt((e**2).mean(axis=0)), rtol=1e-12)
     assert summary["decision_time_s"] > 0 and summary["compile_time_s"] >= 0
     assert summary["wall_time_s"] >= summary["compile_time_s"]
     p = group_params("I")
@@ -217,23 +262,25 @@ def test_run_end_to_end(tmp_path, capsys):
 
 def test_run_config_file_with_flag_override(tmp_path, capsys):
     toml = tmp_path / "cfg.toml"
-    toml.write_text('group = "I"\nobjective = "ig"\nhorizon = 2\ntrials = 2\nsteps = 3\n'
-                    'seed = 3\n\n[params]\nsigma_r = 2e-4\n')
+    toml.write_text(
+        'group = "I"\nobjective = "ig"\nhorizon = 2\ntrials = 2\nsteps = 3\n'
+        "seed = 3\n\n[params]\nsigma_r = 2e-4\n"
+    )
     out_a, out_b = tmp_path / "a", tmp_path / "b"
-    rc, out, err = call(["run", "--config", toml, "--seed", "5", "--quiet", "--out", out_a],
-                        capsys)
+    rc, out, err = call(["run", "--config", toml, "--seed", "5", "--quiet", "--out", out_a], capsys)
     assert rc == 0 and out == "" and err == ""
     summary, arrays = load_run(out_a)
     cfg = summary["config"]
-    assert cfg["seed"] == 5                      # the flag wins over the file
-    assert (cfg["trials"], cfg["steps"], cfg["horizon"]) == (2, 3, 2)   # from the file
-    assert cfg["params"]["sigma_r"] == 2e-4      # the file's params table
+    assert cfg["seed"] == 5  # the flag wins over the file
+    assert (cfg["trials"], cfg["steps"], cfg["horizon"]) == (2, 3, 2)  # from the file
+    assert cfg["params"]["sigma_r"] == 2e-4  # the file's params table
     assert {k: v.shape for k, v in arrays.items()} == RESULT_SHAPES
     # the same configuration given by flags alone gives the same trajectories
     toml_b = tmp_path / "b.toml"
     toml_b.write_text("[params]\nsigma_r = 2e-4\n")
-    rc, _, _ = call(["run", "--config", toml_b, *TINY, "--seed", "5", "--quiet",
-                     "--out", out_b], capsys)
+    rc, _, _ = call(
+        ["run", "--config", toml_b, *TINY, "--seed", "5", "--quiet", "--out", out_b], capsys
+    )
     assert rc == 0
     _, arrays_b = load_run(out_b)
     for k in arrays:
@@ -246,8 +293,7 @@ def test_planner_preset_by_flag_and_by_file(tmp_path, capsys):
     (recorded in full in summary.json); a file's ``iterations`` applies on top of the
     preset, and a flag chooses the preset over the file's."""
     v01 = PlannerConfig.preset("v0.1")
-    rc, _, _ = call(["run", *TINY, "--planner", "v0.1", "--quiet", "--out", tmp_path / "a"],
-                    capsys)
+    rc, _, _ = call(["run", *TINY, "--planner", "v0.1", "--quiet", "--out", tmp_path / "a"], capsys)
     assert rc == 0
     summary_a, arrays_a = load_run(tmp_path / "a")
     assert summary_a["config"]["planner"] == {"preset": "v0.1", **v01.to_dict()}
@@ -259,16 +305,32 @@ def test_planner_preset_by_flag_and_by_file(tmp_path, capsys):
     for k in arrays_a:
         np.testing.assert_array_equal(arrays_a[k], arrays_b[k])
     # the run is the engine's run with the preset's settings
-    ref = engine.run(group_scenario("I"), group_params("I"),
-                     Config(max_horizon=2, trials=2, steps=3, planner=v01), seed=0).trajectory
+    ref = engine.run(
+        group_scenario("I"),
+        group_params("I"),
+        Config(max_horizon=2, trials=2, steps=3, planner=v01),
+        seed=0,
+    ).trajectory
     np.testing.assert_array_equal(arrays_a["actions"], np.asarray(ref.actions))
     np.testing.assert_array_equal(arrays_a["error"], np.asarray(ref.error))
     rc, _, _ = call(["run", *TINY, "--quiet", "--out", tmp_path / "c"], capsys)
     summary_c = load_run(tmp_path / "c")[0]
     assert summary_c["config"]["planner"] == {"preset": "default", **PlannerConfig().to_dict()}
     toml = _write(tmp_path, "v01_it.toml", '[planner]\npreset = "v0.1"\niterations = 7\n')
-    rc, _, _ = call(["run", "--config", toml, *TINY, "--planner", "default", "--quiet",
-                     "--out", tmp_path / "d"], capsys)
+    rc, _, _ = call(
+        [
+            "run",
+            "--config",
+            toml,
+            *TINY,
+            "--planner",
+            "default",
+            "--quiet",
+            "--out",
+            tmp_path / "d",
+        ],
+        capsys,
+    )
     assert rc == 0
     planner_d = load_run(tmp_path / "d")[0]["config"]["planner"]
     assert planner_d == {"preset": None, **PlannerConfig(iterations=7).to_dict()}
@@ -280,10 +342,13 @@ def test_plan_with_preset_matches_the_preset_planner(tmp_path, capsys):
     rc, out, err = call(["plan", "--planner", "v0.1", f], capsys)
     assert rc == 0 and err == ""
     res = json.loads(out)["results"][0]
-    ref = plan(jnp.asarray(problem()["target_mean"]), jnp.asarray(P0),
-               jnp.asarray(problem()["uav_state"]), group_params("I"),
-               config=Config(objective="ig", max_horizon=2,
-                             planner=PlannerConfig.preset("v0.1")))
+    ref = plan(
+        jnp.asarray(problem()["target_mean"]),
+        jnp.asarray(P0),
+        jnp.asarray(problem()["uav_state"]),
+        group_params("I"),
+        config=Config(objective="ig", max_horizon=2, planner=PlannerConfig.preset("v0.1")),
+    )
     np.testing.assert_allclose(res["actions"], np.asarray(ref.actions), rtol=1e-9, atol=1e-12)
     assert res["value"] == pytest.approx(float(ref.value), rel=1e-9)
 
@@ -335,9 +400,18 @@ BAD_PLAN = [
     ("inverted_bounds", problem(params={"v_min": 36.0}), "params.v_min"),
     ("inverted_vmax", problem(params={"v_max": 20.0}), "params.v_max"),
     ("unknown_objective", problem(objective="entropy"), "objective"),
-    ("non_pd_cov_list", {"problems": [problem(), problem(
-        target_cov=[[1.0, 2, 0, 0], [2, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])]},
-     "problems[1].target_cov"),
+    (
+        "non_pd_cov_list",
+        {
+            "problems": [
+                problem(),
+                problem(
+                    target_cov=[[1.0, 2, 0, 0], [2, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
+                ),
+            ]
+        },
+        "problems[1].target_cov",
+    ),
     ("zero_speed", problem(uav_state=[0.0, 0.0, 0.0, 0.0]), "uav_state[2]"),
 ]
 
@@ -387,14 +461,14 @@ def test_run_bad_input_writes_nothing(tmp_path, capsys, name, flags, field):
     _write(tmp_path, "unknown.toml", "[planner]\nrestarts = 3\n")
     _write(tmp_path, "neg.toml", "[params]\nsigma_r = -2e-4\n")
     _write(tmp_path, "inverted.toml", "[params]\nv_min = 40\n")
-    _write(tmp_path, "preset.toml", '[planner]\npreset = 1\n')
+    _write(tmp_path, "preset.toml", "[planner]\npreset = 1\n")
     _write(tmp_path, "iters.toml", '[planner]\npreset = "v0.1"\niterations = "many"\n')
     out_dir = tmp_path / "out"
     argv = ["run", *[f.format(tmp=tmp_path) for f in flags], "--out", out_dir]
     rc, out, err = call(argv, capsys)
     assert rc == 2 and out == ""
     one_error_line(err, field)
-    assert not out_dir.exists()          # validated before anything was written
+    assert not out_dir.exists()  # validated before anything was written
 
 
 def test_run_out_is_a_file(tmp_path, capsys):
@@ -405,27 +479,31 @@ def test_run_out_is_a_file(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["sweep", "--horizons", "1,x,3"], "horizons"),
-    (["sweep", "--horizons", ""], "horizons"),
-    (["sweep", "--horizons", "0,1"], "horizons"),
-    (["sweep", "--horizons", "1,2", "--groups", "I,V"], "groups"),
-    (["sweep", "--horizons", "1,2", "--objective", "mi"], "objective"),
-    (["sweep", "--horizons", "1,2", "--trials", "-3"], "trials"),
-    (["sweep"], "--horizons"),
-    (["table2", "--steps", "0"], "steps"),
-    (["table2", "--horizon", "0"], "horizon"),
-    (["table2", "--seed", "x"], "seed"),
-    (["table2", "--planner", "fast"], "planner"),
-    (["bench", "--quick", "--fast"], "--fast"),
-    ([], "COMMAND"),
-    (["frobnicate"], "frobnicate"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["sweep", "--horizons", "1,x,3"], "horizons"),
+        (["sweep", "--horizons", ""], "horizons"),
+        (["sweep", "--horizons", "0,1"], "horizons"),
+        (["sweep", "--horizons", "1,2", "--groups", "I,V"], "groups"),
+        (["sweep", "--horizons", "1,2", "--objective", "mi"], "objective"),
+        (["sweep", "--horizons", "1,2", "--trials", "-3"], "trials"),
+        (["sweep"], "--horizons"),
+        (["table2", "--steps", "0"], "steps"),
+        (["table2", "--horizon", "0"], "horizon"),
+        (["table2", "--seed", "x"], "seed"),
+        (["table2", "--planner", "fast"], "planner"),
+        (["bench", "--quick", "--fast"], "--fast"),
+        ([], "COMMAND"),
+        (["frobnicate"], "frobnicate"),
+    ],
+)
 def test_study_commands_validate_before_delegating(tmp_path, capsys, monkeypatch, argv, field):
     # No study module may be used for a validation error (sentinels without functions).
     for name in ("table2", "sweep", "bench"):
-        monkeypatch.setitem(sys.modules, f"igtrack_jax.app.{name}",
-                            types.ModuleType(f"igtrack_jax.app.{name}"))
+        monkeypatch.setitem(
+            sys.modules, f"igtrack_jax.app.{name}", types.ModuleType(f"igtrack_jax.app.{name}")
+        )
     out_dir = tmp_path / "out"
     extra = ["--out", out_dir] if argv and argv[0] in ("sweep", "table2", "bench") else []
     rc, out, err = call([*argv, *extra], capsys)
@@ -446,19 +524,55 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
         monkeypatch.setitem(sys.modules, module.__name__, module)
 
     assert call(["table2", "--trials", "3", "--quiet", "--out", tmp_path / "t"], capsys)[0] == 0
-    assert call(["sweep", "--horizons", "1, 4,2", "--groups", "III", "--steps", "7",
-                 "--out", tmp_path / "s"], capsys)[0] == 0
+    assert (
+        call(
+            [
+                "sweep",
+                "--horizons",
+                "1, 4,2",
+                "--groups",
+                "III",
+                "--steps",
+                "7",
+                "--out",
+                tmp_path / "s",
+            ],
+            capsys,
+        )[0]
+        == 0
+    )
     assert call(["bench", "--quick", "--out", tmp_path / "b"], capsys)[0] == 0
-    assert calls["table2"] == (tmp_path / "t", dict(trials=3, steps=100, seed=0, horizon=6,
-                                                    quiet=True, resume=False,
-                                                    overwrite=False,
-                                                    objectives=list(PAPER_OBJECTIVES),
-                                                    filter="cmkf", planner="default"))
-    assert calls["sweep"] == (tmp_path / "s", dict(horizons=[1, 4, 2], trials=200, steps=7,
-                                                   seed=0, groups=["III"], objective="ig",
-                                                   quiet=False, resume=False,
-                                                   overwrite=False, filter="cmkf",
-                                                   motion=None))
+    assert calls["table2"] == (
+        tmp_path / "t",
+        dict(
+            trials=3,
+            steps=100,
+            seed=0,
+            horizon=6,
+            quiet=True,
+            resume=False,
+            overwrite=False,
+            objectives=list(PAPER_OBJECTIVES),
+            filter="cmkf",
+            planner="default",
+        ),
+    )
+    assert calls["sweep"] == (
+        tmp_path / "s",
+        dict(
+            horizons=[1, 4, 2],
+            trials=200,
+            steps=7,
+            seed=0,
+            groups=["III"],
+            objective="ig",
+            quiet=False,
+            resume=False,
+            overwrite=False,
+            filter="cmkf",
+            motion=None,
+        ),
+    )
     assert calls["bench"] == (tmp_path / "b", dict(quick=True, quiet=False))
 
 
@@ -499,12 +613,15 @@ def test_help_exits_zero(capsys):
 
 def test_atomic_writers_round_trip(tmp_path):
     io.write_json(tmp_path / "a.json", {"x": np.float64(1.5), "y": np.arange(3), "p": tmp_path})
-    assert json.loads((tmp_path / "a.json").read_text()) == \
-        {"x": 1.5, "y": [0, 1, 2], "p": str(tmp_path)}
+    assert json.loads((tmp_path / "a.json").read_text()) == {
+        "x": 1.5,
+        "y": [0, 1, 2],
+        "p": str(tmp_path),
+    }
     io.write_text(tmp_path / "b.md", "| a |\n")
     assert (tmp_path / "b.md").read_text() == "| a |\n"
     io.write_npz(tmp_path / "c.data", a=np.eye(2), b=np.zeros((2, 3), np.int32))
-    with np.load(tmp_path / "c.data") as z:       # exactly the given name, no ".npz" added
+    with np.load(tmp_path / "c.data") as z:  # exactly the given name, no ".npz" added
         np.testing.assert_array_equal(z["a"], np.eye(2))
         assert z["b"].dtype == np.int32
     import matplotlib
@@ -518,7 +635,7 @@ def test_atomic_writers_round_trip(tmp_path):
     plt.close(fig)
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["a.json", "b.md", "c.data", "d.png"]      # no temporary files left
+    assert names == ["a.json", "b.md", "c.data", "d.png"]  # no temporary files left
     umask = os.umask(0)
     os.umask(umask)
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o666 & ~umask
@@ -528,7 +645,7 @@ def test_atomic_write_failure_keeps_old_file(tmp_path):
     target = tmp_path / "s.json"
     io.write_json(target, {"old": 1})
     with pytest.raises(ValueError):
-        io.write_json(target, {"bad": float("nan")})   # strict JSON: NaN rejected
+        io.write_json(target, {"bad": float("nan")})  # strict JSON: NaN rejected
     assert json.loads(target.read_text()) == {"old": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["s.json"]
 

@@ -13,8 +13,12 @@ import pytest
 from helpers import run_igtrack
 from igtrack_jax.app import cli, inputs
 
-FLAGS_WITHOUT_DEFAULT = (argparse._StoreTrueAction, argparse._HelpAction,
-                         argparse._VersionAction, argparse._SubParsersAction)
+FLAGS_WITHOUT_DEFAULT = (
+    argparse._StoreTrueAction,
+    argparse._HelpAction,
+    argparse._VersionAction,
+    argparse._SubParsersAction,
+)
 
 
 def _subparsers(parser):

@@ -19,9 +19,13 @@ import pytest
 from helpers import TINY_RUN, run_igtrack
 from igtrack_jax.app import cli, exe_cache, measure
 
-PROBLEM = {"objective": "kf", "horizon": 2, "uav_state": [0.0, 50.0, 30.0, 0.0],
-           "target_mean": [20.0, 5.0, 15.0, 0.0],
-           "target_cov": [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]}
+PROBLEM = {
+    "objective": "kf",
+    "horizon": 2,
+    "uav_state": [0.0, 50.0, 30.0, 0.0],
+    "target_mean": [20.0, 5.0, 15.0, 0.0],
+    "target_cov": [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]],
+}
 
 
 def _plan(tmp_path, problem_file, *extra, env_extra=None):
@@ -101,8 +105,14 @@ def _program(objective="kf", n=2):
     config = Config(objective=objective, max_horizon=2)
     p = jax.tree.map(lambda x: jnp.full((n,), x, jnp.float64), Params())
     uav = jnp.tile(jnp.array([0.0, 50.0, 30.0, 0.0]), (n, 1))
-    args = (jnp.tile(jnp.array([20.0, 5.0, 15.0, 0.0]), (n, 1)), jnp.tile(jnp.eye(4), (n, 1, 1)),
-            uav, jnp.zeros((n, 2, 2)), jnp.asarray(2), p)
+    args = (
+        jnp.tile(jnp.array([20.0, 5.0, 15.0, 0.0]), (n, 1)),
+        jnp.tile(jnp.eye(4), (n, 1, 1)),
+        uav,
+        jnp.zeros((n, 2, 2)),
+        jnp.asarray(2),
+        p,
+    )
     return planner.decide_many_jit, args, config
 
 
@@ -117,8 +127,9 @@ def test_stable_key_covers_config_shapes_and_refuses_user_code():
     assert exe_cache.stable_key(fn, args, dataclasses.replace(config, objective="ig")) != key
     assert exe_cache.stable_key(*_program(n=3)) != key
     f64 = exe_cache.stable_key(fn, args, config)
-    args32 = tuple(a.astype(jnp.float32) if hasattr(a, "dtype") and a.dtype == jnp.float64
-                   else a for a in args)
+    args32 = tuple(
+        a.astype(jnp.float32) if hasattr(a, "dtype") and a.dtype == jnp.float64 else a for a in args
+    )
     assert exe_cache.stable_key(fn, args32, config) != f64
 
     def user_kf(*a):
@@ -126,10 +137,15 @@ def test_stable_key_covers_config_shapes_and_refuses_user_code():
 
     register_objective("user_kf_for_key_test", user_kf, maximize=False)
     try:
-        assert exe_cache.stable_key(fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")) is None
+        assert (
+            exe_cache.stable_key(
+                fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")
+            )
+            is None
+        )
     finally:
         OBJECTIVES.unregister("user_kf_for_key_test")
-    assert exe_cache.stable_key(lambda *a: a, args, None) is None          # a function from here
+    assert exe_cache.stable_key(lambda *a: a, args, None) is None  # a function from here
 
 
 def test_executable_cache_round_trip_and_damaged_file(tmp_path):
@@ -152,10 +168,10 @@ def test_executable_cache_round_trip_and_damaged_file(tmp_path):
         for x, y in zip(a, b):
             assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
         (f,) = (tmp_path / "exe").iterdir()
-        f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])       # truncated
+        f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])  # truncated
         engine.clear_cache()
         _, _, now = engine.compiled(fn, args, config)
-        assert now and store.loaded == 1 and store.saved == 2           # compiled again
+        assert now and store.loaded == 1 and store.saved == 2  # compiled again
     finally:
         exe_cache.set_executable_store(old)
         engine.clear_cache()
@@ -185,8 +201,8 @@ def test_compile_concurrently_fills_the_cache_with_the_same_programs():
     engine.clear_cache()
     try:
         assert engine.compile_concurrently(jobs) > 0
-        assert engine.cache_size() == 3                       # the duplicate compiled once
-        assert engine.compile_concurrently(jobs) == 0.0         # all cached now
+        assert engine.cache_size() == 3  # the duplicate compiled once
+        assert engine.compile_concurrently(jobs) == 0.0  # all cached now
         for fn, args, config in jobs:
             out, timing = engine.call_compiled(fn, args, config)
             assert not timing.compiled_now

@@ -26,8 +26,13 @@ P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
 
 
 def problem(**changes):
-    base = dict(objective="ig", horizon=3, uav_state=[0.0, 50.0, 30.0, 0.0],
-                target_mean=[0.0, 0.0, 15.0, 0.0], target_cov=P0)
+    base = dict(
+        objective="ig",
+        horizon=3,
+        uav_state=[0.0, 50.0, 30.0, 0.0],
+        target_mean=[0.0, 0.0, 15.0, 0.0],
+        target_cov=P0,
+    )
     base.update(changes)
     return base
 
@@ -66,8 +71,9 @@ def test_nonnegative_params(name):
     assert field_of(C.check_params, {name: -1e-9}) == f"params.{name}"
 
 
-@pytest.mark.parametrize("bad", [None, True, False, "1e-4", [1e-4], {"v": 1}, math.nan,
-                                 math.inf, -math.inf])
+@pytest.mark.parametrize(
+    "bad", [None, True, False, "1e-4", [1e-4], {"v": 1}, math.nan, math.inf, -math.inf]
+)
 def test_param_values_must_be_finite_numbers(bad):
     with pytest.raises(ConfigError) as info:
         C.check_params({"sigma_r": bad})
@@ -78,8 +84,20 @@ def test_param_values_must_be_finite_numbers(bad):
 
 def test_every_params_field_has_a_rule_and_valid_values_pass():
     assert set(P.POSITIVE_PARAMS) | set(P.NONNEGATIVE_PARAMS) == set(PARAM_FIELDS)
-    good = dict(dt=0.25, altitude=80, g=9.8, sigma_r=2e-4, sigma_phi=0.01, v_min=20,
-                v_max=40, accel_max=3, bank_max=1.2, q_filter=2, q_truth=0, eps=0.5)
+    good = dict(
+        dt=0.25,
+        altitude=80,
+        g=9.8,
+        sigma_r=2e-4,
+        sigma_phi=0.01,
+        v_min=20,
+        v_max=40,
+        accel_max=3,
+        bank_max=1.2,
+        q_filter=2,
+        q_truth=0,
+        eps=0.5,
+    )
     out = C.check_params(good)
     assert out == {k: float(v) for k, v in good.items()}
     assert all(type(v) is float for v in out.values())
@@ -87,8 +105,10 @@ def test_every_params_field_has_a_rule_and_valid_values_pass():
 
 def test_unknown_param_rejected_by_name():
     assert field_of(C.check_params, {"sigma_x": 1.0}) == "params.sigma_x"
-    assert field_of(C.check_params, {"sigma_x": 1.0}, field="problems[3].params") == \
-        "problems[3].params.sigma_x"
+    assert (
+        field_of(C.check_params, {"sigma_x": 1.0}, field="problems[3].params")
+        == "problems[3].params.sigma_x"
+    )
 
 
 def test_params_must_be_a_mapping():
@@ -186,15 +206,20 @@ def test_covariance_accepts_pd_and_symmetrises_roundoff():
     assert out[0, 1] == pytest.approx(5.0, abs=1e-9)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: np.diag([100.0, 100.0, 25.0, -1.0]),                     # indefinite
-    lambda: np.diag([100.0, 100.0, 25.0, 0.0]),                      # singular
-    lambda: np.outer([1.0, 2, 3, 4], [1.0, 2, 3, 4]),                # rank one
-    lambda: np.array(P0) + np.triu(np.ones((4, 4)), 1),              # asymmetric
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: np.diag([100.0, 100.0, 25.0, -1.0]),  # indefinite
+        lambda: np.diag([100.0, 100.0, 25.0, 0.0]),  # singular
+        lambda: np.outer([1.0, 2, 3, 4], [1.0, 2, 3, 4]),  # rank one
+        lambda: np.array(P0) + np.triu(np.ones((4, 4)), 1),  # asymmetric
+    ],
+)
 def test_covariance_rejects(make):
-    assert field_of(C.check_covariance, make().tolist(), "problems[2].target_cov") == \
-        "problems[2].target_cov"
+    assert (
+        field_of(C.check_covariance, make().tolist(), "problems[2].target_cov")
+        == "problems[2].target_cov"
+    )
 
 
 def test_covariance_shape_and_entries():
@@ -218,34 +243,40 @@ def test_single_problem():
 
 
 def test_problem_list_keeps_order_and_params():
-    probs = [problem(), problem(objective="kf", horizon=2, params={"sigma_r": 8e-4}),
-             problem(warm_start=[[1, 0.1], [2, 0.2], [3, 0.3]])]
+    probs = [
+        problem(),
+        problem(objective="kf", horizon=2, params={"sigma_r": 8e-4}),
+        problem(warm_start=[[1, 0.1], [2, 0.2], [3, 0.3]]),
+    ]
     out = C.parse_plan_input(json.dumps({"problems": probs}))
     assert [(p.objective, p.horizon) for p in out] == [("ig", 3), ("kf", 2), ("ig", 3)]
     assert float(out[1].params.sigma_r) == 8e-4 and float(out[0].params.sigma_r) == 1e-4
     np.testing.assert_array_equal(out[2].warm_start, [[1, 0.1], [2, 0.2], [3, 0.3]])
 
 
-@pytest.mark.parametrize("changes, field", [
-    (dict(objective="mi"), "objective"),
-    (dict(horizon=0), "horizon"),
-    (dict(horizon=3.5), "horizon"),
-    (dict(uav_state=[0, 0, 30]), "uav_state"),
-    (dict(uav_state=[0, 0, 0, 0]), "uav_state[2]"),
-    (dict(uav_state=[0, 0, -30, 0]), "uav_state[2]"),
-    (dict(uav_state=[0, None, 30, 0]), "uav_state[1]"),
-    (dict(target_mean=[0, 0, 15]), "target_mean"),
-    (dict(target_mean=[0, 0, "15", 0]), "target_mean[2]"),
-    (dict(target_cov=np.diag([1.0, 1, 1, -1]).tolist()), "target_cov"),
-    (dict(params={"sigma_r": -1e-4}), "params.sigma_r"),
-    (dict(params={"sigma_r": None}), "params.sigma_r"),
-    (dict(params={"v_min": 50}), "params.v_min"),
-    (dict(params={"colour": 1}), "params.colour"),
-    (dict(params=3), "params"),
-    (dict(warm_start=[[0, 0]] * 2), "warm_start"),           # horizon is 3
-    (dict(warm_start=[[0, 0, 0]] * 3), "warm_start[0]"),
-    (dict(extra=1), "extra"),
-])
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        (dict(objective="mi"), "objective"),
+        (dict(horizon=0), "horizon"),
+        (dict(horizon=3.5), "horizon"),
+        (dict(uav_state=[0, 0, 30]), "uav_state"),
+        (dict(uav_state=[0, 0, 0, 0]), "uav_state[2]"),
+        (dict(uav_state=[0, 0, -30, 0]), "uav_state[2]"),
+        (dict(uav_state=[0, None, 30, 0]), "uav_state[1]"),
+        (dict(target_mean=[0, 0, 15]), "target_mean"),
+        (dict(target_mean=[0, 0, "15", 0]), "target_mean[2]"),
+        (dict(target_cov=np.diag([1.0, 1, 1, -1]).tolist()), "target_cov"),
+        (dict(params={"sigma_r": -1e-4}), "params.sigma_r"),
+        (dict(params={"sigma_r": None}), "params.sigma_r"),
+        (dict(params={"v_min": 50}), "params.v_min"),
+        (dict(params={"colour": 1}), "params.colour"),
+        (dict(params=3), "params"),
+        (dict(warm_start=[[0, 0]] * 2), "warm_start"),  # horizon is 3
+        (dict(warm_start=[[0, 0, 0]] * 3), "warm_start[0]"),
+        (dict(extra=1), "extra"),
+    ],
+)
 def test_problem_errors_name_the_field(changes, field):
     single = json.dumps(problem(**changes))
     assert field_of(C.parse_plan_input, single) == field
@@ -302,11 +333,22 @@ learning_rate = 0.1
 def test_parse_run_toml_and_resolve():
     values = C.parse_run_toml(GOOD_TOML, "cfg.toml")
     s = C.resolve_run(values)
-    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == \
-        ("III", "kf", 4, 10, 20, 7)
+    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == (
+        "III",
+        "kf",
+        4,
+        10,
+        20,
+        7,
+    )
     assert dict(s.params) == {"sigma_r": 2e-4, "altitude": 120.0}
-    assert s.config() == Config(objective="kf", max_horizon=4, trials=10, steps=20,
-                                planner=PlannerConfig(iterations=15, learning_rate=0.1))
+    assert s.config() == Config(
+        objective="kf",
+        max_horizon=4,
+        trials=10,
+        steps=20,
+        planner=PlannerConfig(iterations=15, learning_rate=0.1),
+    )
     d = s.to_dict()
     assert d["params"]["sigma_r"] == 2e-4 and d["params"]["q_filter"] == 5.0  # group III
     assert d["planner"]["iterations"] == 15 and d["planner"]["learning_rate"] == 0.1
@@ -316,8 +358,14 @@ def test_parse_run_toml_and_resolve():
 
 def test_resolve_precedence_defaults_file_flags():
     s = C.resolve_run()
-    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == \
-        ("I", "ig", 6, 200, 100, 0)                      # docs/theory.md defaults
+    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == (
+        "I",
+        "ig",
+        6,
+        200,
+        100,
+        0,
+    )  # docs/theory.md defaults
     assert s.config().planner.iterations == PlannerConfig().iterations
     file_values = C.parse_run_toml('group = "II"\nseed = 3\ntrials = 5\n')
     s = C.resolve_run(file_values, dict(seed=9, horizon=None, group=None))
@@ -331,28 +379,31 @@ def test_resolve_checks_merged_speed_bounds():
     assert field_of(C.resolve_run, values) == "params.v_min"
 
 
-@pytest.mark.parametrize("text, field", [
-    ("colour = 1\n", "colour"),
-    ("[params]\nsigma_x = 1\n", "params.sigma_x"),
-    ("[params]\nsigma_r = -1e-4\n", "params.sigma_r"),
-    ("[params]\nsigma_r = nan\n", "params.sigma_r"),
-    ("[params]\nsigma_r = '1e-4'\n", "params.sigma_r"),
-    ("[params]\nv_min = 30\nv_max = 20\n", "params.v_min"),
-    ("params = 3\n", "params"),
-    ("[planner]\nsteps = 3\n", "planner.steps"),
-    ("[planner]\niterations = -1\n", "planner.iterations"),
-    ("[planner]\nlearning_rate = -0.1\n", "planner.learning_rate"),
-    ("planner = 1\n", "planner"),
-    ("horizon = '6'\n", "horizon"),
-    ("horizon = 0\n", "horizon"),
-    ("trials = 0\n", "trials"),
-    ("steps = 1.5\n", "steps"),
-    ("seed = -1\n", "seed"),
-    ("objective = 'mi'\n", "objective"),
-    ("group = 'V'\n", "group"),
-    ("group = \n", "run.toml"),
-    ("[params\n", "run.toml"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("colour = 1\n", "colour"),
+        ("[params]\nsigma_x = 1\n", "params.sigma_x"),
+        ("[params]\nsigma_r = -1e-4\n", "params.sigma_r"),
+        ("[params]\nsigma_r = nan\n", "params.sigma_r"),
+        ("[params]\nsigma_r = '1e-4'\n", "params.sigma_r"),
+        ("[params]\nv_min = 30\nv_max = 20\n", "params.v_min"),
+        ("params = 3\n", "params"),
+        ("[planner]\nsteps = 3\n", "planner.steps"),
+        ("[planner]\niterations = -1\n", "planner.iterations"),
+        ("[planner]\nlearning_rate = -0.1\n", "planner.learning_rate"),
+        ("planner = 1\n", "planner"),
+        ("horizon = '6'\n", "horizon"),
+        ("horizon = 0\n", "horizon"),
+        ("trials = 0\n", "trials"),
+        ("steps = 1.5\n", "steps"),
+        ("seed = -1\n", "seed"),
+        ("objective = 'mi'\n", "objective"),
+        ("group = 'V'\n", "group"),
+        ("group = \n", "run.toml"),
+        ("[params\n", "run.toml"),
+    ],
+)
 def test_toml_errors(text, field):
     assert field_of(C.parse_run_toml, text, "run.toml") == field
 
@@ -377,8 +428,14 @@ def test_packaged_configs_reproduce_the_groups(group):
     assert path.name == f"group_{group}.toml" and path.is_file()
     s = C.resolve_run(C.load_run_toml(path))
     # docs/theory.md: the paper's sizes and the group's table row, exactly.
-    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == \
-        (group, "ig", 6, 200, 100, 0)
+    assert (s.group, s.objective, s.horizon, s.trials, s.steps, s.seed) == (
+        group,
+        "ig",
+        6,
+        200,
+        100,
+        0,
+    )
     expected = {k: float(v) for k, v in group_params(group)._asdict().items()}
     assert s.to_dict()["params"] == expected
     g = GROUPS[group]
@@ -395,7 +452,12 @@ def test_planner_presets_are_named_and_checked():
     assert PlannerConfig.preset("default") == PlannerConfig()
     v01 = PlannerConfig.preset("v0.1")
     assert (v01.iterations, v01.dtype, v01.keep, v01.hessian_every, v01.hessian_update) == (
-        20, "float64", None, 1, "none")
+        20,
+        "float64",
+        None,
+        1,
+        "none",
+    )
     assert PlannerConfig().preset_name == "default" and v01.preset_name == "v0.1"
     assert v01.replace(iterations=7).preset_name is None
     assert PlannerConfig(iterations=20).preset_name is None

@@ -111,9 +111,7 @@ def test_uav_heading_is_not_wrapped():
 def test_transition_matrix_closed_form(dt):
     """A = [[I, T I], [0, I]] (eq. 3), exact; and A^n = [[I, nT I], [0, I]] (rtol 1e-13)."""
     T = dt
-    expected = np.array(
-        [[1, 0, T, 0], [0, 1, 0, T], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float
-    )
+    expected = np.array([[1, 0, T, 0], [0, 1, 0, T], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
     A = np.asarray(dynamics.transition_matrix(jnp.asarray(dt)))
     np.testing.assert_array_equal(A, expected)
     An = np.linalg.matrix_power(A, 7)
@@ -139,7 +137,9 @@ def test_process_noise_closed_form_and_van_loan(q, dt):
     E = scipy.linalg.expm(M)
     Phi = E[4:, 4:].T
     Qd = Phi @ E[:4, 4:]
-    np.testing.assert_allclose(Phi, np.asarray(dynamics.transition_matrix(jnp.asarray(dt))), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(
+        Phi, np.asarray(dynamics.transition_matrix(jnp.asarray(dt))), rtol=1e-12, atol=1e-14
+    )
     np.testing.assert_allclose(Q, Qd, rtol=1e-10, atol=1e-14)
 
 

@@ -29,8 +29,15 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 Z95 = 1.959963984540054  # standard normal 97.5% quantile
 
 TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz"] + [
-    f"{stem}.{ext}" for stem in ("trajectories_rectilinear", "trajectories_circular",
-                                 "rmse_per_step", "decision_time") for ext in ("png", "pdf")]
+    f"{stem}.{ext}"
+    for stem in (
+        "trajectories_rectilinear",
+        "trajectories_circular",
+        "rmse_per_step",
+        "decision_time",
+    )
+    for ext in ("png", "pdf")
+]
 
 
 def _paper_rows():
@@ -62,8 +69,9 @@ def table2_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def sweep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    result = sweep_study.sweep(out, horizons=SWEEP_HORIZONS, trials=TRIALS, steps=STEPS,
-                               seed=SEED, quiet=True)
+    result = sweep_study.sweep(
+        out, horizons=SWEEP_HORIZONS, trials=TRIALS, steps=STEPS, seed=SEED, quiet=True
+    )
     return out, result
 
 
@@ -115,20 +123,23 @@ def test_table2_paper_figures_match_packaged_rows(table2_run):
             # the comparison statistic: the paper's mean +- se of its rows
             cmp = c["paper_comparison"]
             rows = np.asarray(paper[g]["avg_tracking_error_m"][o], dtype=float)
-            np.testing.assert_allclose(cmp["paper"]["se"], rows.std(ddof=1) / np.sqrt(10),
-                                       rtol=1e-12)
-            np.testing.assert_allclose(cmp["ours"]["mean"], c["avg_tracking_error_m"]["mean"],
-                                       rtol=1e-12)
+            np.testing.assert_allclose(
+                cmp["paper"]["se"], rows.std(ddof=1) / np.sqrt(10), rtol=1e-12
+            )
+            np.testing.assert_allclose(
+                cmp["ours"]["mean"], c["avg_tracking_error_m"]["mean"], rtol=1e-12
+            )
             assert cmp["matched"] == (abs(cmp["difference"]) <= 2 * cmp["combined_se"])
         r = result["ratios"][g]
         assert result["paper_comparison"]["cells"] == 2 * len(result["cells"])
         np.testing.assert_allclose(
             r["paper"],
             np.mean(paper[g]["decision_time_s"]["ig"]) / np.mean(paper[g]["decision_time_s"]["kf"]),
-            rtol=1e-12)
+            rtol=1e-12,
+        )
         np.testing.assert_allclose(
-            r["amortised"], row["ig"]["decision_time_s"] / row["kf"]["decision_time_s"],
-            rtol=1e-12)
+            r["amortised"], row["ig"]["decision_time_s"] / row["kf"]["decision_time_s"], rtol=1e-12
+        )
 
 
 @pytest.mark.slow
@@ -143,10 +154,12 @@ def test_table2_metrics_recomputed_from_saved_errors(table2_run):
             assert err.shape == (TRIALS, STEPS) and err.dtype == np.float64
             m, lo, hi = _ci_oracle(err)
             e = c["avg_tracking_error_m"]
-            np.testing.assert_allclose([e["mean"], e["ci95_low"], e["ci95_high"]],
-                                       [m, lo, hi], rtol=1e-12)
-            np.testing.assert_allclose(c["rmse_per_step_m"],
-                                       np.sqrt((err**2).mean(axis=0)), rtol=1e-12)
+            np.testing.assert_allclose(
+                [e["mean"], e["ci95_low"], e["ci95_high"]], [m, lo, hi], rtol=1e-12
+            )
+            np.testing.assert_allclose(
+                c["rmse_per_step_m"], np.sqrt((err**2).mean(axis=0)), rtol=1e-12
+            )
 
 
 @pytest.mark.slow
@@ -159,8 +172,9 @@ def test_table2_markdown_and_figures(table2_run):
     assert "about 0.5" in md
     for g in ("I", "II", "III", "IV"):
         for o in ("IG", "KF"):
-            assert any(line.startswith(f"| {g} (") and f"| {o} |" in line
-                       for line in md.splitlines()), (g, o)
+            assert any(
+                line.startswith(f"| {g} (") and f"| {o} |" in line for line in md.splitlines()
+            ), (g, o)
     for name in TABLE2_FILES:
         if name.endswith(".png"):
             _check_png(out / name)
@@ -173,8 +187,9 @@ def test_table2_cli_same_results(table2_run, tmp_path):
     cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = table2_run
     cli_out = tmp_path / "cli"
-    rc = cli.main(["table2", "--trials", str(TRIALS), "--steps", str(STEPS),
-                   "--out", str(cli_out), "--quiet"])
+    rc = cli.main(
+        ["table2", "--trials", str(TRIALS), "--steps", str(STEPS), "--out", str(cli_out), "--quiet"]
+    )
     assert rc == 0
     for name in TABLE2_FILES:
         assert (cli_out / name).is_file(), name
@@ -191,8 +206,15 @@ def test_table2_cli_same_results(table2_run, tmp_path):
 @pytest.mark.slow
 def test_sweep_outputs(sweep_run):
     out, result = sweep_run
-    names = ["sweep.json", "sweep.md", "sweep_errors.npz", "sweep_I.png", "sweep_III.png",
-             "sweep_I.pdf", "sweep_III.pdf"]
+    names = [
+        "sweep.json",
+        "sweep.md",
+        "sweep_errors.npz",
+        "sweep_I.png",
+        "sweep_III.png",
+        "sweep_I.pdf",
+        "sweep_III.pdf",
+    ]
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
     on_disk = json.loads((out / "sweep.json").read_text())
     assert on_disk == json.loads(json.dumps(result))
@@ -226,25 +248,43 @@ def test_sweep_batched_equals_separate_runs(sweep_run):
     for g, err in batched.items():
         assert err.shape == (len(SWEEP_HORIZONS), TRIALS, STEPS)
         for i, h in enumerate(SWEEP_HORIZONS):
-            sep = engine.run(scenarios.group_scenario(g), scenarios.group_params(g),
-                             Config(objective="ig", max_horizon=h, trials=TRIALS, steps=STEPS),
-                             seed=SEED).trajectory.error
+            sep = engine.run(
+                scenarios.group_scenario(g),
+                scenarios.group_params(g),
+                Config(objective="ig", max_horizon=h, trials=TRIALS, steps=STEPS),
+                seed=SEED,
+            ).trajectory.error
             np.testing.assert_allclose(err[i], sep, rtol=0, atol=1e-9)
             m, lo, hi = _ci_oracle(err[i])
             e = result["groups"][g]["horizons"][i]["avg_tracking_error_m"]
-            np.testing.assert_allclose([e["mean"], e["ci95_low"], e["ci95_high"]],
-                                       [m, lo, hi], rtol=1e-12)
+            np.testing.assert_allclose(
+                [e["mean"], e["ci95_low"], e["ci95_high"]], [m, lo, hi], rtol=1e-12
+            )
 
 
 @pytest.mark.slow
 def test_sweep_cli(sweep_run, tmp_path):
     cli = pytest.importorskip("igtrack_jax.app.cli")
     out, _ = sweep_run
-    rc = cli.main(["sweep", "--horizons", ",".join(map(str, SWEEP_HORIZONS)),
-                   "--trials", str(TRIALS), "--steps", str(STEPS),
-                   "--out", str(tmp_path / "cli"), "--quiet"])
+    rc = cli.main(
+        [
+            "sweep",
+            "--horizons",
+            ",".join(map(str, SWEEP_HORIZONS)),
+            "--trials",
+            str(TRIALS),
+            "--steps",
+            str(STEPS),
+            "--out",
+            str(tmp_path / "cli"),
+            "--quiet",
+        ]
+    )
     assert rc == 0
-    with np.load(out / "sweep_errors.npz") as a, np.load(tmp_path / "cli" / "sweep_errors.npz") as b:
+    with (
+        np.load(out / "sweep_errors.npz") as a,
+        np.load(tmp_path / "cli" / "sweep_errors.npz") as b,
+    ):
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k])
 
@@ -252,19 +292,22 @@ def test_sweep_cli(sweep_run, tmp_path):
 # --------------------------------------------------------------------------- bad input
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(horizons=[]), "horizons"),
-    (dict(horizons=[0]), "horizons"),
-    (dict(horizons=[2, -1]), "horizons"),
-    (dict(horizons=[2, 2]), "horizons"),
-    (dict(horizons=[1.5]), "horizons"),
-    (dict(groups=["V"]), "groups"),
-    (dict(groups=[]), "groups"),
-    (dict(objective="nope"), "objective"),
-    (dict(trials=0), "trials"),
-    (dict(steps=0), "steps"),
-    (dict(timing_trials=0), "timing_trials"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(horizons=[]), "horizons"),
+        (dict(horizons=[0]), "horizons"),
+        (dict(horizons=[2, -1]), "horizons"),
+        (dict(horizons=[2, 2]), "horizons"),
+        (dict(horizons=[1.5]), "horizons"),
+        (dict(groups=["V"]), "groups"),
+        (dict(groups=[]), "groups"),
+        (dict(objective="nope"), "objective"),
+        (dict(trials=0), "trials"),
+        (dict(steps=0), "steps"),
+        (dict(timing_trials=0), "timing_trials"),
+    ],
+)
 def test_sweep_bad_input(tmp_path, kwargs, field):
     out = tmp_path / "never"
     args = dict(horizons=[1, 2], trials=TRIALS, steps=STEPS, quiet=True)
@@ -277,12 +320,15 @@ def test_sweep_bad_input(tmp_path, kwargs, field):
     assert not out.exists()  # validated before any work
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(horizon=0), "horizon"),
-    (dict(trials=0), "trials"),
-    (dict(steps=-3), "steps"),
-    (dict(trials=2.5), "trials"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(horizon=0), "horizon"),
+        (dict(trials=0), "trials"),
+        (dict(steps=-3), "steps"),
+        (dict(trials=2.5), "trials"),
+    ],
+)
 def test_table2_bad_input(tmp_path, kwargs, field):
     out = tmp_path / "never"
     with pytest.raises(ConfigError) as info:
@@ -303,11 +349,19 @@ def test_header_names_the_hessian_scheme_with_ordinals():
     text = study_common._hessian_text
     assert text({"hessian_every": 1, "hessian_update": "sr1"}) == "; exact Hessian every iteration"
     assert text({"hessian_every": 2, "hessian_update": "sr1"}) == (
-        "; exact Hessian every 2nd iteration, SR1 updates in between")
+        "; exact Hessian every 2nd iteration, SR1 updates in between"
+    )
     assert text({"hessian_every": 3, "hessian_update": "none"}) == (
-        "; exact Hessian every 3rd iteration, reused in between")
+        "; exact Hessian every 3rd iteration, reused in between"
+    )
     assert text({"hessian_every": 6, "hessian_update": "sr1"}) == (
-        "; exact Hessian every 6th iteration, SR1 updates in between")
+        "; exact Hessian every 6th iteration, SR1 updates in between"
+    )
     assert [study_common._ordinal(n) for n in (11, 12, 13, 21, 112)] == [
-        "11th", "12th", "13th", "21st", "112th"]
+        "11th",
+        "12th",
+        "13th",
+        "21st",
+        "112th",
+    ]
     assert text({}) == ""  # files of earlier versions

@@ -59,8 +59,9 @@ def test_timing_study_small(tmp_path):
     from igtrack_jax.app.common import PAPER_OBJECTIVES
 
     out = tmp_path / "timing"
-    assert cli.main(["timing", "--problems", "2", "--repeats", "2", "--quiet",
-                     "--out", str(out)]) == 0
+    assert (
+        cli.main(["timing", "--problems", "2", "--repeats", "2", "--quiet", "--out", str(out)]) == 0
+    )
     import json
 
     r = json.loads((out / "timing.json").read_text())
@@ -87,9 +88,16 @@ def test_sensitivity_grid_equals_separate_runs(tmp_path):
     from igtrack_jax.app import sensitivity
 
     out = tmp_path / "sens"
-    r = sensitivity.sensitivity(out, trials=3, steps=4, seed=0, horizon=2,
-                                settings=("q_filter", "p0_vel"), groups=("I", "III"),
-                                quiet=True)
+    r = sensitivity.sensitivity(
+        out,
+        trials=3,
+        steps=4,
+        seed=0,
+        horizon=2,
+        settings=("q_filter", "p0_vel"),
+        groups=("I", "III"),
+        quiet=True,
+    )
     assert json.loads((out / "sensitivity.json").read_text())["study"] == "sensitivity"
     assert (out / "sensitivity_I.png").is_file() and (out / "sensitivity_III.pdf").is_file()
     assert "Tornado" in (out / "sensitivity.md").read_text()
@@ -97,8 +105,12 @@ def test_sensitivity_grid_equals_separate_runs(tmp_path):
     cfg = ig.Config(trials=3, steps=4, max_horizon=2)
     q = r["curves"]["I"]["q_filter"]["kf"]
     j = q["values"].index(0.3)
-    sep = ig.run(ig.group_scenario("I"), ig.group_params("I", q_filter=0.3),
-                 cfg.replace(objective="kf"), seed=0)
+    sep = ig.run(
+        ig.group_scenario("I"),
+        ig.group_params("I", q_filter=0.3),
+        cfg.replace(objective="kf"),
+        seed=0,
+    )
     np.testing.assert_allclose(q["mean_error_m"][j], sep.trajectory.error.mean(), rtol=1e-9)
     v = r["curves"]["III"]["p0_vel"]["ig"]
     j = v["values"].index(25.0)
@@ -120,9 +132,27 @@ def test_objectives_study_small(tmp_path):
     from igtrack_jax.app import cli
 
     out = tmp_path / "obj"
-    assert cli.main(["objectives", "--objectives", "ig,kf,pcrlb", "--filters", "cmkf",
-                     "--trials", "2", "--steps", "3", "--horizon", "2", "--quiet",
-                     "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "objectives",
+                "--objectives",
+                "ig,kf,pcrlb",
+                "--filters",
+                "cmkf",
+                "--trials",
+                "2",
+                "--steps",
+                "3",
+                "--horizon",
+                "2",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads((out / "objectives.json").read_text())
     assert len(r["rows"]) == 3 * 4
     assert (out / "cmkf" / "table2.json").is_file()
@@ -130,6 +160,7 @@ def test_objectives_study_small(tmp_path):
     for g in ("I", "II", "III", "IV"):
         cell = {x["objective"]: x for x in r["rows"] if x["group"] == g}
         assert t["at_least_as_accurate"][g] == (
-            cell["pcrlb"]["mean_error_m"] <= min(cell["ig"]["mean_error_m"],
-                                                 cell["kf"]["mean_error_m"]))
+            cell["pcrlb"]["mean_error_m"]
+            <= min(cell["ig"]["mean_error_m"], cell["kf"]["mean_error_m"])
+        )
     assert "Targets" in (out / "objectives.md").read_text()

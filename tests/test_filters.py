@@ -81,7 +81,9 @@ def _random_case(rng, d_min=50.0, d_max=5000.0):
     uav = rng.uniform(-300, 300, 2)
     dist = math.exp(rng.uniform(math.log(d_min), math.log(d_max)))
     ang = rng.uniform(-math.pi, math.pi)
-    mu = np.concatenate([uav + dist * np.array([math.cos(ang), math.sin(ang)]), rng.normal(0, 10, 2)])
+    mu = np.concatenate(
+        [uav + dist * np.array([math.cos(ang), math.sin(ang)]), rng.normal(0, 10, 2)]
+    )
     Qm, _ = np.linalg.qr(rng.normal(size=(4, 4)))
     P = Qm @ np.diag(np.exp(rng.uniform(0, math.log(200), 4))) @ Qm.T
     P = 0.5 * (P + P.T)
@@ -126,8 +128,9 @@ def test_update_matches_numpy_information_form(group, name):
     for _ in range(20):
         mu, P, true_pos, uav = _random_case(rng)
         r, b = np.asarray(radar.measure_clean(jnp.asarray(true_pos), jnp.asarray(uav), params))
-        z = np.array([r + p["sigma_r"] * r**2 * rng.normal(),
-                      np_wrap(b + p["sigma_phi"] * rng.normal())])
+        z = np.array(
+            [r + p["sigma_r"] * r**2 * rng.normal(), np_wrap(b + p["sigma_phi"] * rng.normal())]
+        )
         m_got, P_got = (np.asarray(x) for x in fn(mu, P, z, uav, params))
         m_want, P_want = oracle(mu, P, z, uav, p)
         np.testing.assert_allclose(m_got, m_want, rtol=1e-10, atol=1e-10 * np.abs(m_want).max())
@@ -192,8 +195,10 @@ def test_ekf_nees_consistent_over_a_tracking_run():
 
     nees = np.asarray(jax.jit(jax.vmap(trial))(jax.random.split(jax.random.key(11), N)))
     lo, hi = stats.chi2.ppf([0.025, 0.975], 4 * N) / N
-    print(f"\n[ekf nees] run: final step {nees[:, -1].mean():.4f}, all steps "
-          f"{nees.mean():.4f}, band [{lo:.4f}, {hi:.4f}]")
+    print(
+        f"\n[ekf nees] run: final step {nees[:, -1].mean():.4f}, all steps "
+        f"{nees.mean():.4f}, band [{lo:.4f}, {hi:.4f}]"
+    )
     assert lo <= nees[:, -1].mean() <= hi
 
 
@@ -201,23 +206,55 @@ def test_ekf_nees_consistent_over_a_tracking_run():
 
 SETTINGS = settings(max_examples=50, deadline=None, derandomize=True)
 PARAMS = {g: group_params(g) for g in sorted(GROUPS)}
-_upd = {n: jax.jit(lambda m, P, z, u, p, f=get_filter(n).update: (
-    f(m, P, z, u, p),
-    jax.jacfwd(lambda mm: f(mm, P, z, u, p)[0])(m),
-    jax.grad(lambda pp: jnp.sum(f(m, P, z, u, pp)[0]) + jnp.sum(f(m, P, z, u, pp)[1]))(p)))
-    for n in ("ekf", "cmkf-pred")}
+_upd = {
+    n: jax.jit(
+        lambda m, P, z, u, p, f=get_filter(n).update: (
+            f(m, P, z, u, p),
+            jax.jacfwd(lambda mm: f(mm, P, z, u, p)[0])(m),
+            jax.grad(lambda pp: jnp.sum(f(m, P, z, u, pp)[0]) + jnp.sum(f(m, P, z, u, pp)[1]))(p),
+        )
+    )
+    for n in ("ekf", "cmkf-pred")
+}
 
 
 @SETTINGS
-@given(name=st.sampled_from(["ekf", "cmkf-pred"]), group=st.sampled_from(sorted(GROUPS)),
-       dist=st.floats(0.0, 2e4), ang=st.floats(-math.pi, math.pi),
-       pred_off=st.floats(0.0, 20.0), range_factor=st.floats(0.5, 1.5),
-       bearing_noise=st.floats(-0.1, 0.1))
-@example(name="ekf", group="I", dist=0.0, ang=0.0, pred_off=0.0, range_factor=1.0, bearing_noise=0.0)
-@example(name="ekf", group="II", dist=0.0, ang=0.0, pred_off=0.0, range_factor=0.5, bearing_noise=0.1)
-@example(name="cmkf-pred", group="IV", dist=0.0, ang=0.0, pred_off=0.0, range_factor=0.5, bearing_noise=0.0)
-@example(name="ekf", group="IV", dist=1e-7, ang=0.5, pred_off=0.0, range_factor=0.9, bearing_noise=0.05)
-@example(name="cmkf-pred", group="III", dist=2e4, ang=math.pi, pred_off=20.0, range_factor=1.5, bearing_noise=-0.1)
+@given(
+    name=st.sampled_from(["ekf", "cmkf-pred"]),
+    group=st.sampled_from(sorted(GROUPS)),
+    dist=st.floats(0.0, 2e4),
+    ang=st.floats(-math.pi, math.pi),
+    pred_off=st.floats(0.0, 20.0),
+    range_factor=st.floats(0.5, 1.5),
+    bearing_noise=st.floats(-0.1, 0.1),
+)
+@example(
+    name="ekf", group="I", dist=0.0, ang=0.0, pred_off=0.0, range_factor=1.0, bearing_noise=0.0
+)
+@example(
+    name="ekf", group="II", dist=0.0, ang=0.0, pred_off=0.0, range_factor=0.5, bearing_noise=0.1
+)
+@example(
+    name="cmkf-pred",
+    group="IV",
+    dist=0.0,
+    ang=0.0,
+    pred_off=0.0,
+    range_factor=0.5,
+    bearing_noise=0.0,
+)
+@example(
+    name="ekf", group="IV", dist=1e-7, ang=0.5, pred_off=0.0, range_factor=0.9, bearing_noise=0.05
+)
+@example(
+    name="cmkf-pred",
+    group="III",
+    dist=2e4,
+    ang=math.pi,
+    pred_off=20.0,
+    range_factor=1.5,
+    bearing_noise=-0.1,
+)
 def test_updates_finite(name, group, dist, ang, pred_off, range_factor, bearing_noise):
     """From overhead (0 m, also with the *prediction* exactly overhead) to 20 km, ranges
     scaled 0.5-1.5 (the r_m < h region included), bearings perturbed: the posterior
@@ -243,8 +280,12 @@ def test_closed_loop_runs_with_filter(name):
     from igtrack_jax.engine import run
 
     for group in ("II", "IV"):
-        out = run(group_scenario(group), group_params(group),
-                  Config(filter=name, trials=2, steps=5, max_horizon=3,
-                         planner=PlannerConfig(iterations=5)))
+        out = run(
+            group_scenario(group),
+            group_params(group),
+            Config(
+                filter=name, trials=2, steps=5, max_horizon=3, planner=PlannerConfig(iterations=5)
+            ),
+        )
         assert np.all(np.isfinite(out.trajectory.error))
         assert np.all(np.isfinite(out.trajectory.estimate_cov))

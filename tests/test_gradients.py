@@ -25,12 +25,34 @@ from igtrack_jax.planner import action_scale, plan, decide
 from igtrack_jax.scenarios import group_params, group_scenario
 from igtrack_jax.simulate import simulate_batch_jit, simulate_batch, trial_keys
 
-LEAVES = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_max", "accel_max",
-          "bank_max", "q_filter", "eps")
+LEAVES = (
+    "dt",
+    "altitude",
+    "g",
+    "sigma_r",
+    "sigma_phi",
+    "v_max",
+    "accel_max",
+    "bank_max",
+    "q_filter",
+    "eps",
+)
 GEOMETRIES = [  # (mean, cov diag, uav): near, crossing, 1.5 km
-    (jnp.array([100.0, 20.0, 15.0, 0.0]), jnp.array([9.0, 16.0, 1.0, 1.0]), jnp.array([0.0, 50.0, 30.0, 0.0])),
-    (jnp.array([-40.0, 60.0, -5.0, 10.0]), jnp.array([4.0, 4.0, 2.0, 2.0]), jnp.array([0.0, 0.0, 28.0, 2.0])),
-    (jnp.array([1500.0, -300.0, 10.0, 0.0]), jnp.array([30.0, 30.0, 4.0, 4.0]), jnp.array([0.0, 0.0, 30.0, -0.5])),
+    (
+        jnp.array([100.0, 20.0, 15.0, 0.0]),
+        jnp.array([9.0, 16.0, 1.0, 1.0]),
+        jnp.array([0.0, 50.0, 30.0, 0.0]),
+    ),
+    (
+        jnp.array([-40.0, 60.0, -5.0, 10.0]),
+        jnp.array([4.0, 4.0, 2.0, 2.0]),
+        jnp.array([0.0, 0.0, 28.0, 2.0]),
+    ),
+    (
+        jnp.array([1500.0, -300.0, 10.0, 0.0]),
+        jnp.array([30.0, 30.0, 4.0, 4.0]),
+        jnp.array([0.0, 0.0, 30.0, -0.5]),
+    ),
 ]
 
 
@@ -51,8 +73,11 @@ def _check_value_gradient(objective, group="II"):
     plain jitted plan exactly."""
     params = group_params(group)
     config = Config(objective=objective)
-    jac_plan = jax.jit(jax.jacrev(lambda p, m, c, u: decide(
-        m, c, u, jnp.zeros((6, 2)), jnp.asarray(6), p, config)[:2]))
+    jac_plan = jax.jit(
+        jax.jacrev(
+            lambda p, m, c, u: decide(m, c, u, jnp.zeros((6, 2)), jnp.asarray(6), p, config)[:2]
+        )
+    )
     fn = get_objective(objective).fn
     J_fixed = jax.jit(lambda p, x, m, c, u: fn(x * action_scale(p), m, c, u, jnp.asarray(6), p))
     worst = 0.0
@@ -68,8 +93,9 @@ def _check_value_gradient(objective, group="II"):
         for leaf in params._fields:
             # the same derivative from two compiled programs (and x* recovered as
             # actions / scale): rounding only, ~1e-15, ~4e-12 for ig-4x4
-            np.testing.assert_allclose(float(getattr(g2, leaf)), float(getattr(g, leaf)),
-                                       rtol=1e-10, atol=1e-300)
+            np.testing.assert_allclose(
+                float(getattr(g2, leaf)), float(getattr(g, leaf)), rtol=1e-10, atol=1e-300
+            )
         for leaf in LEAVES:
             v = float(getattr(params, leaf))
             ad = float(getattr(g, leaf))
@@ -127,7 +153,9 @@ def test_replay_reproduces_closed_loop_exactly(recorded):
             assert np.array_equal(getattr(rep, name), getattr(traj, name)), name
 
 
-@pytest.mark.parametrize("metric", ["mean_error", pytest.param("final_rmse", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "metric", ["mean_error", pytest.param("final_rmse", marks=pytest.mark.slow)]
+)
 def test_fixed_flight_gradient_matches_replay_differences(recorded, metric):
     """closed_loop_gradient (fixed flight, K = 10, 2 trials, groups I and II) equals
     central differences of the replayed metric along the same actions: step
@@ -152,10 +180,14 @@ def test_plain_closed_loop_gradient_is_the_fixed_flight_gradient(recorded):
     (rtol 1e-10)."""
     p, traj = recorded["I"]
     sc = group_scenario("I")
-    g_plain = jax.jit(jax.grad(lambda pp: jnp.mean(
-        simulate_batch(CL_KEYS, sc, pp, jnp.asarray(4), CL_CONFIG).error)))(p)
-    _, g_fixed = G.closed_loop_gradient("mean_error", CL_KEYS, sc, p, 4, CL_CONFIG,
-                                        actions=traj.actions)
+    g_plain = jax.jit(
+        jax.grad(
+            lambda pp: jnp.mean(simulate_batch(CL_KEYS, sc, pp, jnp.asarray(4), CL_CONFIG).error)
+        )
+    )(p)
+    _, g_fixed = G.closed_loop_gradient(
+        "mean_error", CL_KEYS, sc, p, 4, CL_CONFIG, actions=traj.actions
+    )
     for leaf in p._fields:
         a, b = float(getattr(g_plain, leaf)), float(getattr(g_fixed, leaf))
         assert np.isfinite(a)
@@ -175,9 +207,12 @@ def test_through_planner_gradient_matches_closed_loop_differences():
     config = Config(objective="kf", trials=2, steps=5, planner=PlannerConfig(dtype="float64"))
     keys = trial_keys(0, 2)
     sc, p = group_scenario("I"), group_params("I")
-    loop = jax.jit(jax.vmap(lambda k, pp: G.closed_loop(k, sc, pp, jnp.asarray(6), config,
-                                                        differentiable=True)[0],
-                            in_axes=(0, None)))
+    loop = jax.jit(
+        jax.vmap(
+            lambda k, pp: G.closed_loop(k, sc, pp, jnp.asarray(6), config, differentiable=True)[0],
+            in_axes=(0, None),
+        )
+    )
     ref = simulate_batch_jit(keys, sc, p, jnp.asarray(6), config)
     assert np.array_equal(loop(keys, p), ref.error)
     val, g = G.closed_loop_gradient("mean_error", keys, sc, p, 6, config, through_planner=True)

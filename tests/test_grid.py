@@ -29,8 +29,16 @@ from igtrack_jax.app import cli
 
 TRIALS, STEPS, H = 4, 5, 2
 FIELDS = {"sigma_r": [1e-4, 8e-4], "p0_scale": [1.0, 2.0]}
-ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error",
-          "plan_value")
+ARRAYS = (
+    "truth",
+    "estimate",
+    "estimate_cov",
+    "uav",
+    "actions",
+    "measurements",
+    "error",
+    "plan_value",
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +54,11 @@ def swept(grid):
 def test_grid_coordinates_product_order(grid):
     assert grid.names == ("group", "sigma_r", "p0_scale", "horizon")
     assert [(c["sigma_r"], c["p0_scale"]) for c in grid.coords] == [
-        (1e-4, 1.0), (1e-4, 2.0), (8e-4, 1.0), (8e-4, 2.0)]
+        (1e-4, 1.0),
+        (1e-4, 2.0),
+        (8e-4, 1.0),
+        (8e-4, 2.0),
+    ]
     assert all(c["group"] == "I" and c["horizon"] == H for c in grid.coords)
 
 
@@ -64,16 +76,21 @@ def test_grid_equals_separate_runs(grid, swept):
         sc = ig.apply_knobs(ig.group_scenario("I"), {"p0_scale": c["p0_scale"]})
         one = ig.run(sc, ig.group_params("I", sigma_r=c["sigma_r"]), cfg, seed=0)
         for name in ARRAYS:
-            np.testing.assert_allclose(getattr(swept.trajectory, name)[i],
-                                       getattr(one.trajectory, name), rtol=0, atol=1e-9,
-                                       err_msg=f"point {i} {name}")
+            np.testing.assert_allclose(
+                getattr(swept.trajectory, name)[i],
+                getattr(one.trajectory, name),
+                rtol=0,
+                atol=1e-9,
+                err_msg=f"point {i} {name}",
+            )
         per_trial = ig.per_trial_error(one.trajectory.error)
         mean, lo, hi = ig.mean_confidence_interval(per_trial)
         assert math.isclose(swept.mean_error_m[i], mean, abs_tol=1e-9)
         assert math.isclose(swept.ci95_low_m[i], lo, abs_tol=1e-9)
         assert math.isclose(swept.ci95_high_m[i], hi, abs_tol=1e-9)
-        assert math.isclose(swept.final_rmse_m[i], ig.rmse_per_step(one.trajectory.error)[-1],
-                            abs_tol=1e-9)
+        assert math.isclose(
+            swept.final_rmse_m[i], ig.rmse_per_step(one.trajectory.error)[-1], abs_tol=1e-9
+        )
         t = one.trajectory
         nees = ig.position_nees(t.estimate, t.estimate_cov, t.truth)
         e = t.estimate[..., :2] - t.truth[..., :2]
@@ -85,15 +102,26 @@ def test_grid_equals_separate_runs(grid, swept):
 
 @pytest.mark.slow
 def test_chunked_metrics_only_equals_unchunked(grid, swept):
-    chunked = ig.run_sweep(grid, objectives=["ig"], trials=TRIALS, steps=STEPS, seed=0,
-                           chunk_size=3, metrics_only=True)
+    chunked = ig.run_sweep(
+        grid, objectives=["ig"], trials=TRIALS, steps=STEPS, seed=0, chunk_size=3, metrics_only=True
+    )
     assert chunked.trajectory is None
     assert chunked.calls[0]["calls"] == 8 and chunked.calls[0]["trials_per_chunk"] == 2
-    for name in ("trial_mean_error_m", "trial_final_error_m", "trial_mean_nees",
-                 "rmse_per_step_m", "nees_per_step", "mean_error_m", "final_rmse_m",
-                 "mean_nees", "ci95_low_m", "ci95_high_m"):
-        np.testing.assert_allclose(getattr(chunked, name), getattr(swept, name), rtol=0,
-                                   atol=1e-9, err_msg=name)
+    for name in (
+        "trial_mean_error_m",
+        "trial_final_error_m",
+        "trial_mean_nees",
+        "rmse_per_step_m",
+        "nees_per_step",
+        "mean_error_m",
+        "final_rmse_m",
+        "mean_nees",
+        "ci95_low_m",
+        "ci95_high_m",
+    ):
+        np.testing.assert_allclose(
+            getattr(chunked, name), getattr(swept, name), rtol=0, atol=1e-9, err_msg=name
+        )
     t = swept.trajectory
     np.testing.assert_allclose(swept.trial_final_error_m, t.error[..., -1], atol=1e-12)
     np.testing.assert_allclose(swept.rmse_per_step_m, ig.rmse_per_step(t.error), atol=1e-12)
@@ -124,8 +152,10 @@ def test_scenario_knobs():
     cw = ig.apply_knobs(circ, {"circle_direction": -1.0})
     assert float(cw.omega) == -float(circ.omega)
     np.testing.assert_allclose(cw.target0[2:], -circ.target0[2:], atol=1e-12)
-    lin = ig.apply_knobs(ig.group_scenario("I"), {"target_speed": 20.0, "circle_direction": -1.0,
-                                                   "uav_heading": 0.5, "uav_speed": 28.0})
+    lin = ig.apply_knobs(
+        ig.group_scenario("I"),
+        {"target_speed": 20.0, "circle_direction": -1.0, "uav_heading": 0.5, "uav_speed": 28.0},
+    )
     np.testing.assert_allclose(lin.target0, [0.0, 0.0, 20.0, 0.0])
     np.testing.assert_allclose(lin.uav0[2:], [28.0, 0.5])
     P = ig.apply_knobs(ig.group_scenario("I"), {"p0_scale": 2.0, "p0_pos": 9.0, "p0_vel": 4.0}).P0
@@ -137,38 +167,44 @@ def test_scenario_knobs():
 # --------------------------------------------------------------------------- bad specs
 
 
-@pytest.mark.parametrize("fields, field", [
-    ({"nope": [1.0]}, "nope"),
-    ({"sigma_r": []}, "sigma_r"),
-    ({"sigma_r": [1e-4, -1e-4]}, "sigma_r"),
-    ({"bank_max": [2.0]}, "bank_max"),
-    ({"altitude": ["high"]}, "altitude"),
-    ({"p0_pos": [0.0]}, "p0_pos"),
-    ({"circle_direction": [0.5]}, "circle_direction"),
-    ([("sigma_r", [1e-4]), ("sigma_r", [2e-4])], "sigma_r"),
-])
+@pytest.mark.parametrize(
+    "fields, field",
+    [
+        ({"nope": [1.0]}, "nope"),
+        ({"sigma_r": []}, "sigma_r"),
+        ({"sigma_r": [1e-4, -1e-4]}, "sigma_r"),
+        ({"bank_max": [2.0]}, "bank_max"),
+        ({"altitude": ["high"]}, "altitude"),
+        ({"p0_pos": [0.0]}, "p0_pos"),
+        ({"circle_direction": [0.5]}, "circle_direction"),
+        ([("sigma_r", [1e-4]), ("sigma_r", [2e-4])], "sigma_r"),
+    ],
+)
 def test_bad_grid_spec_api(fields, field):
     with pytest.raises(ig.ValidationError) as e:
         ig.make_grid(fields)
     assert e.value.field == field
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["--grid", "nope=1,2"], "nope"),
-    (["--grid", "sigma_r="], "sigma_r"),
-    (["--grid", "sigma_r=1e-4,-1"], "sigma_r"),
-    (["--grid", "altitude=0"], "altitude"),
-    (["--grid", "sigma_r=1e-4", "--grid", "sigma_r=2e-4"], "sigma_r"),
-    (["--grid", "altitude=100,abc"], "altitude"),
-    (["--grid", "sigma_r=1e-4,1e-4"], "sigma_r"),
-    (["--grid", "v_min=30,40"], "v_min"),
-    (["--grid", "uav_speed=-3"], "uav_speed"),
-    (["--grid", "=1"], "grid"),
-    (["--grid", "altitude=100", "--objectives", "ig,mi"], "objectives"),
-    (["--grid", "altitude=100", "--horizons", "0"], "horizons"),
-    (["--grid", "altitude=100", "--chunk-size", "0"], "chunk_size"),
-    (["--grid", "altitude=100", "--devices", "9"], "devices"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--grid", "nope=1,2"], "nope"),
+        (["--grid", "sigma_r="], "sigma_r"),
+        (["--grid", "sigma_r=1e-4,-1"], "sigma_r"),
+        (["--grid", "altitude=0"], "altitude"),
+        (["--grid", "sigma_r=1e-4", "--grid", "sigma_r=2e-4"], "sigma_r"),
+        (["--grid", "altitude=100,abc"], "altitude"),
+        (["--grid", "sigma_r=1e-4,1e-4"], "sigma_r"),
+        (["--grid", "v_min=30,40"], "v_min"),
+        (["--grid", "uav_speed=-3"], "uav_speed"),
+        (["--grid", "=1"], "grid"),
+        (["--grid", "altitude=100", "--objectives", "ig,mi"], "objectives"),
+        (["--grid", "altitude=100", "--horizons", "0"], "horizons"),
+        (["--grid", "altitude=100", "--chunk-size", "0"], "chunk_size"),
+        (["--grid", "altitude=100", "--devices", "9"], "devices"),
+    ],
+)
 def test_bad_grid_spec_cli(tmp_path, capsys, argv, field):
     out_dir = tmp_path / "out"
     rc = cli.main(["sweep", *argv, "--trials", "2", "--steps", "2", "--out", str(out_dir)])
@@ -185,13 +221,35 @@ def test_bad_grid_spec_cli(tmp_path, capsys, argv, field):
 @pytest.mark.slow
 def test_cli_grid_sweep_files(tmp_path, capsys, swept):
     out_dir = tmp_path / "g"
-    rc = cli.main(["sweep", "--grid", "sigma_r=1e-4,8e-4", "--grid", "p0_scale=1,2",
-                   "--groups", "I", "--objectives", "ig", "--horizons", str(H),
-                   "--trials", str(TRIALS), "--steps", str(STEPS), "--out", str(out_dir)])
+    rc = cli.main(
+        [
+            "sweep",
+            "--grid",
+            "sigma_r=1e-4,8e-4",
+            "--grid",
+            "p0_scale=1,2",
+            "--groups",
+            "I",
+            "--objectives",
+            "ig",
+            "--horizons",
+            str(H),
+            "--trials",
+            str(TRIALS),
+            "--steps",
+            str(STEPS),
+            "--out",
+            str(out_dir),
+        ]
+    )
     capsys.readouterr()
     assert rc == 0
     assert sorted(p.name for p in out_dir.iterdir()) == [
-        "sweep.csv", "sweep.json", "sweep.npz", "sweep.png"]
+        "sweep.csv",
+        "sweep.json",
+        "sweep.npz",
+        "sweep.png",
+    ]
     doc = json.loads((out_dir / "sweep.json").read_text())
     assert doc["names"] == ["objective", "filter", "group", "sigma_r", "p0_scale", "horizon"]
     rows = doc["rows"]
@@ -204,7 +262,8 @@ def test_cli_grid_sweep_files(tmp_path, capsys, swept):
     with open(out_dir / "sweep.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert [float(t["mean_error_m"]) for t in table] == pytest.approx(
-        [r["mean_error_m"] for r in rows], abs=1e-12)
+        [r["mean_error_m"] for r in rows], abs=1e-12
+    )
     assert [t["group"] for t in table] == ["I"] * 4
     with np.load(out_dir / "sweep.npz") as z:
         np.testing.assert_allclose(z["coord_sigma_r"], [1e-4, 1e-4, 8e-4, 8e-4])

@@ -78,8 +78,9 @@ def test_conversion_jacobian_matches_autodiff_outside_floor():
     """
     params = group_params("I")
     rng = np.random.default_rng(30)
-    r = np.concatenate([np.exp(rng.uniform(math.log(R_FLOOR * 1.001), math.log(2e4), 298)),
-                        [R_FLOOR * 1.001, 2e4]])
+    r = np.concatenate(
+        [np.exp(rng.uniform(math.log(R_FLOOR * 1.001), math.log(2e4), 298)), [R_FLOOR * 1.001, 2e4]]
+    )
     b = rng.uniform(-math.pi, math.pi, 300)
     got = np.asarray(pkg_jacobian(r, b, params))
     ref = np.asarray(jax.vmap(jax.jacfwd(_z_conv))(jnp.stack([r, b], axis=1)))
@@ -132,7 +133,9 @@ def test_predicted_cov_is_R_at_noise_free_measurement(group):
     g = GROUPS[group]
     params = group_params(group)
     rng = np.random.default_rng(33)
-    dist = np.concatenate([[0.0, 1e-9, 2e-6, 0.999, 1.001], np.exp(rng.uniform(0, math.log(2e4), 95))])
+    dist = np.concatenate(
+        [[0.0, 1e-9, 2e-6, 0.999, 1.001], np.exp(rng.uniform(0, math.log(2e4), 95))]
+    )
     ang = rng.uniform(-math.pi, math.pi, 100)
     d = np.stack([dist * np.cos(ang), dist * np.sin(ang)], 1)
     d[0] = 0.0
@@ -151,7 +154,9 @@ def test_predict_matches_numpy():
     mu, P = rng.normal(size=4) * 100, _spd(rng, 4, 50.0)
     T, q = 0.5, 5.0
     A = np.block([[np.eye(2), T * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]])
-    Q = q * np.block([[T**3 / 3 * np.eye(2), T**2 / 2 * np.eye(2)], [T**2 / 2 * np.eye(2), T * np.eye(2)]])
+    Q = q * np.block(
+        [[T**3 / 3 * np.eye(2), T**2 / 2 * np.eye(2)], [T**2 / 2 * np.eye(2), T * np.eye(2)]]
+    )
     m2, P2 = kalman.predict(jnp.asarray(mu), jnp.asarray(P), params)
     np.testing.assert_allclose(np.asarray(m2), A @ mu, rtol=1e-13)
     np.testing.assert_allclose(np.asarray(P2), A @ P @ A.T + Q, rtol=1e-13)
@@ -194,8 +199,14 @@ def test_cmkf_update_equals_information_form_on_converted_measurement(group):
         r = rng.uniform(60.0, 100.004) if i < 15 else rng.uniform(100.01, 5000.0)
         b = rng.uniform(-math.pi, math.pi)
         uav = rng.uniform(-500, 500, 2)
-        mu = np.concatenate([uav + math.sqrt(max(r**2 - 1e4, 1.0)) * np.array([math.cos(b), math.sin(b)])
-                             + rng.normal(size=2) * 10, rng.normal(size=2) * 5])
+        mu = np.concatenate(
+            [
+                uav
+                + math.sqrt(max(r**2 - 1e4, 1.0)) * np.array([math.cos(b), math.sin(b)])
+                + rng.normal(size=2) * 10,
+                rng.normal(size=2) * 5,
+            ]
+        )
         P = P0 if i % 2 else np.asarray(kalman.predict(jnp.asarray(mu), jnp.asarray(P0), params)[1])
         _, R, rho = _np_R(r, b, g.sigma_r, g.sigma_phi)
         z = uav + rho * np.array([math.cos(b), math.sin(b)])
@@ -236,7 +247,13 @@ def test_filter_posteriors_symmetric_positive_definite(group):
     params = group_params(group)
     sc = group_scenario(group)
     keys = jax.random.split(jax.random.key(37), (100, 2))
-    init = (sc.target0, sc.uav0, sc.target0 + jnp.array([5.0, -5.0, 1.0, 1.0]), sc.P0, jnp.array(True))
+    init = (
+        sc.target0,
+        sc.uav0,
+        sc.target0 + jnp.array([5.0, -5.0, 1.0, 1.0]),
+        sc.P0,
+        jnp.array(True),
+    )
     Ps, mus, rms = _run_filter(init, keys, sc, params)
     Ps, mus = np.asarray(Ps), np.asarray(mus)
     norms = np.linalg.norm(Ps, 2, axis=(1, 2))

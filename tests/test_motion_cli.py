@@ -24,30 +24,47 @@ def call(argv, capsys):
 def test_run_motion_flag_and_config(tmp_path, capsys):
     """``--motion random-turn`` runs the manoeuvring truth (recorded in summary.json);
     the same from a config file gives the same arrays; the flag wins over the file."""
-    rc, out, err = call(["run", *TINY, "--motion", "random-turn", "--quiet",
-                         "--out", tmp_path / "a"], capsys)
+    rc, out, err = call(
+        ["run", *TINY, "--motion", "random-turn", "--quiet", "--out", tmp_path / "a"], capsys
+    )
     assert rc == 0 and out == "" and err == ""
     a = load_run(tmp_path / "a")
     assert a.summary["config"]["motion"] == "random-turn"
     (tmp_path / "m.toml").write_text('motion = "random-turn"\n')
-    rc, _, _ = call(["run", "--config", tmp_path / "m.toml", *TINY, "--quiet",
-                     "--out", tmp_path / "b"], capsys)
+    rc, _, _ = call(
+        ["run", "--config", tmp_path / "m.toml", *TINY, "--quiet", "--out", tmp_path / "b"], capsys
+    )
     assert rc == 0
     b = load_run(tmp_path / "b")
     for k in a.arrays:
         np.testing.assert_array_equal(a.arrays[k], b.arrays[k], err_msg=k)
-    rc, _, _ = call(["run", "--config", tmp_path / "m.toml", "--motion", "rectilinear", *TINY,
-                     "--quiet", "--out", tmp_path / "c"], capsys)
+    rc, _, _ = call(
+        [
+            "run",
+            "--config",
+            tmp_path / "m.toml",
+            "--motion",
+            "rectilinear",
+            *TINY,
+            "--quiet",
+            "--out",
+            tmp_path / "c",
+        ],
+        capsys,
+    )
     assert rc == 0
     assert load_run(tmp_path / "c").summary["config"]["motion"] == "rectilinear"
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["run", "--motion", "zigzag"], "motion"),
-    (["run", "--config", "{tmp}/bad.toml"], "motion"),
-    (["sweep", "--horizons", "1,2", "--motion", "rectilinear,circular"], "--motion"),
-    (["sweep", "--grid", "sigma_r=1e-4", "--motion", "rectilinear,nope"], "motion"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["run", "--motion", "zigzag"], "motion"),
+        (["run", "--config", "{tmp}/bad.toml"], "motion"),
+        (["sweep", "--horizons", "1,2", "--motion", "rectilinear,circular"], "--motion"),
+        (["sweep", "--grid", "sigma_r=1e-4", "--motion", "rectilinear,nope"], "motion"),
+    ],
+)
 def test_bad_motion_exits_2_writing_nothing(tmp_path, capsys, argv, field):
     (tmp_path / "bad.toml").write_text('motion = "nope"\n')
     out_dir = tmp_path / "out"
@@ -60,9 +77,25 @@ def test_bad_motion_exits_2_writing_nothing(tmp_path, capsys, argv, field):
 
 def test_grid_sweep_motion_axis(tmp_path, capsys):
     """``--motion rectilinear,random-turn`` adds a motion coordinate to every point."""
-    rc, out, err = call(["sweep", "--grid", "sigma_r=1e-4", "--motion",
-                         "rectilinear,random-turn", "--trials", "2", "--steps", "3",
-                         "--horizons", "2", "--quiet", "--out", tmp_path], capsys)
+    rc, out, err = call(
+        [
+            "sweep",
+            "--grid",
+            "sigma_r=1e-4",
+            "--motion",
+            "rectilinear,random-turn",
+            "--trials",
+            "2",
+            "--steps",
+            "3",
+            "--horizons",
+            "2",
+            "--quiet",
+            "--out",
+            tmp_path,
+        ],
+        capsys,
+    )
     assert rc == 0, err
     sweep = json.loads((tmp_path / "sweep.json").read_text())
     text = json.dumps(sweep)

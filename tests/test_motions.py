@@ -50,13 +50,17 @@ def test_coordinated_turn_straight_limit_and_gradient():
     """At rate 0 the step is the straight line, and d x'/d rate is finite there and
     agrees with central differences (and with the small-rate branch's limit)."""
     x = jnp.array([1.0, 2.0, 15.0, -5.0])
-    np.testing.assert_array_equal(np.asarray(motions.coordinated_turn(x, jnp.asarray(0.0), 0.5)),
-                                  np.asarray(dynamics.transition_matrix(0.5) @ x))
+    np.testing.assert_array_equal(
+        np.asarray(motions.coordinated_turn(x, jnp.asarray(0.0), 0.5)),
+        np.asarray(dynamics.transition_matrix(0.5) @ x),
+    )
     jac = np.asarray(jax.jacfwd(lambda w: motions.coordinated_turn(x, w, 0.5))(0.0))
     assert np.all(np.isfinite(jac))
     h = 1e-6
-    fd = (np.asarray(motions.coordinated_turn(x, jnp.asarray(h), 0.5))
-          - np.asarray(motions.coordinated_turn(x, jnp.asarray(-h), 0.5))) / (2 * h)
+    fd = (
+        np.asarray(motions.coordinated_turn(x, jnp.asarray(h), 0.5))
+        - np.asarray(motions.coordinated_turn(x, jnp.asarray(-h), 0.5))
+    ) / (2 * h)
     np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-9)
     # the analytic derivative at 0: dp/dw = T^2/2 J v, dv/dw = T J v
     J = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -112,7 +116,7 @@ def test_user_motion_runs_in_the_closed_loop():
     from igtrack_jax import engine
 
     def drift(key, x, scenario, params):
-        return x + params.dt * jnp.array([x[2], x[3], 0.0, 0.5])   # +0.5 m/s^2 along y
+        return x + params.dt * jnp.array([x[2], x[3], 0.0, 0.5])  # +0.5 m/s^2 along y
 
     name = "test-drift"
     try:
@@ -120,9 +124,11 @@ def test_user_motion_runs_in_the_closed_loop():
         sc = ig.group_scenario("I", motion=name)
         out = ig.run(sc, ig.group_params("I"), SMALL, seed=2)
         vy = out.trajectory.truth[:, :, 3]
-        np.testing.assert_allclose(vy, np.broadcast_to(0.25 * np.arange(SMALL.steps), vy.shape),
-                                   atol=1e-12)
-        assert exe_cache._runs_user_code(engine.simulate_batch_jit, SMALL)
+        np.testing.assert_allclose(
+            vy, np.broadcast_to(0.25 * np.arange(SMALL.steps), vy.shape), atol=1e-12
+        )
+        args = (trial_keys(0, 2), sc, ig.group_params("I"), jnp.asarray(3))
+        assert exe_cache.stable_key(engine.simulate_batch_jit, args, SMALL) is None  # never stored
         with pytest.raises(ig.ValidationError, match="already registered"):
             ig.register_motion(name, drift)
     finally:
@@ -137,8 +143,10 @@ def test_policy_argument_user_and_fixed():
     run = jax.jit(simulate_trial, static_argnames=("config", "policy"))
 
     def left(inp: PolicyInput) -> Decision:
-        return Decision(jnp.zeros_like(inp.warm).at[:, 1].set(inp.params.bank_max),
-                        jnp.zeros((), inp.mean.dtype))
+        return Decision(
+            jnp.zeros_like(inp.warm).at[:, 1].set(inp.params.bank_max),
+            jnp.zeros((), inp.mean.dtype),
+        )
 
     traj = run(key, sc, params, 3, config=SMALL, policy=left)
     np.testing.assert_array_equal(np.asarray(traj.actions[:, 1]), float(params.bank_max))
@@ -146,8 +154,11 @@ def test_policy_argument_user_and_fixed():
     replayed = simulate_trial(key, sc, params, 3, SMALL, policy=ig.fixed_actions(planned.actions))
     for name in Trajectory._fields:
         if name != "plan_value":
-            np.testing.assert_array_equal(np.asarray(getattr(replayed, name)),
-                                          np.asarray(getattr(planned, name)), err_msg=name)
+            np.testing.assert_array_equal(
+                np.asarray(getattr(replayed, name)),
+                np.asarray(getattr(planned, name)),
+                err_msg=name,
+            )
 
 
 def test_step_record_is_declared_once():
@@ -163,7 +174,9 @@ def test_step_record_is_declared_once():
 
 
 def test_grid_motion_axis():
-    grid = ig.make_grid({"sigma_r": [1e-4, 2e-4]}, groups=["I"], motions=["rectilinear", "random-turn"])
+    grid = ig.make_grid(
+        {"sigma_r": [1e-4, 2e-4]}, groups=["I"], motions=["rectilinear", "random-turn"]
+    )
     assert grid.names == ("group", "motion", "sigma_r", "horizon")
     assert [c["motion"] for c in grid.coords] == ["rectilinear"] * 2 + ["random-turn"] * 2
     np.testing.assert_array_equal(grid.scenarios.motion, [0, 0, 2, 2])

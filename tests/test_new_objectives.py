@@ -41,8 +41,9 @@ _problems = functools.partial(random_problems, h_max=H_MAX, symmetric=True)
 
 
 _JIT = {name: jax.jit(get_objective(name).fn) for name in NEW}
-_BATCH = {name: jax.jit(jax.vmap(get_objective(name).fn, in_axes=(0, 0, 0, 0, 0, None)))
-          for name in NEW}
+_BATCH = {
+    name: jax.jit(jax.vmap(get_objective(name).fn, in_axes=(0, 0, 0, 0, 0, None))) for name in NEW
+}
 
 
 def test_registered_with_sense():
@@ -89,10 +90,11 @@ def test_masked_horizon_equals_short(name):
             params = PARAMS[group]
             for a, m, c, u, _ in _problems(rng, 2, h):
                 J_long = float(long(a, m, c, u, jnp.asarray(h), params))
-                assert J_long == pytest.approx(float(short(a[:h], m, c, u, jnp.asarray(h), params)),
-                                               rel=1e-13, abs=0.0)
+                assert J_long == pytest.approx(
+                    float(short(a[:h], m, c, u, jnp.asarray(h), params)), rel=1e-13, abs=0.0
+                )
                 a2 = a.copy()
-                a2[h - 1:] = rng.uniform(-1, 1, a2[h - 1:].shape) * [5.0, math.pi / 4]
+                a2[h - 1 :] = rng.uniform(-1, 1, a2[h - 1 :].shape) * [5.0, math.pi / 4]
                 assert float(long(a2, m, c, u, jnp.asarray(h), params)) == J_long
 
 
@@ -114,11 +116,12 @@ def test_action_gradient_matches_central_differences_of_oracle(name):
                 ap, am = a[:h].copy(), a[:h].copy()
                 ap[i, j] += step
                 am[i, j] -= step
-                fd[i, j] = (ref.value(name, ap, m, c, u, params)
-                            - ref.value(name, am, m, c, u, params)) / (2 * step)
+                fd[i, j] = (
+                    ref.value(name, ap, m, c, u, params) - ref.value(name, am, m, c, u, params)
+                ) / (2 * step)
         tol = 1e-5 * np.abs(fd).max() + 1e-5 * np.abs(fd)
         assert np.all(np.abs(ga - fd) <= tol), (name, ga, fd)
-        assert np.all(ga[h - 1:] == 0.0)
+        assert np.all(ga[h - 1 :] == 0.0)
 
 
 @pytest.mark.parametrize("name", NEW)
@@ -134,8 +137,12 @@ def test_params_gradient_matches_central_differences(name):
         for leaf in ("altitude", "sigma_r", "sigma_phi", "q_filter"):
             v = float(getattr(params, leaf))
             st_ = 1e-6 * v
-            fp = float(fn(a, m, c, u, jnp.asarray(h), params._replace(**{leaf: jnp.asarray(v + st_)})))
-            fm = float(fn(a, m, c, u, jnp.asarray(h), params._replace(**{leaf: jnp.asarray(v - st_)})))
+            fp = float(
+                fn(a, m, c, u, jnp.asarray(h), params._replace(**{leaf: jnp.asarray(v + st_)}))
+            )
+            fm = float(
+                fn(a, m, c, u, jnp.asarray(h), params._replace(**{leaf: jnp.asarray(v - st_)}))
+            )
             fd = (fp - fm) / (2 * st_)
             ad = float(getattr(g, leaf))
             assert abs(ad - fd) <= 1e-6 * abs(fd) + 1e-12 * abs(fp), (name, leaf, ad, fd)
@@ -158,10 +165,17 @@ def test_ig_logdet_is_shifted_sum_of_logdets():
 
 FIN_H = 6
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True)
-_fin = {name: jax.jit(lambda a, m, c, u, h, p, f=get_objective(name).fn: (
-    f(a, m, c, u, h, p), jax.grad(f)(a, m, c, u, h, p), jax.grad(f, argnums=5)(a, m, c, u, h, p),
-    jax.grad(lambda *x: planning_loss(name)(*x)[0])(a, m, c, u, h, p)))
-    for name in NEW}
+_fin = {
+    name: jax.jit(
+        lambda a, m, c, u, h, p, f=get_objective(name).fn: (
+            f(a, m, c, u, h, p),
+            jax.grad(f)(a, m, c, u, h, p),
+            jax.grad(f, argnums=5)(a, m, c, u, h, p),
+            jax.grad(lambda *x: planning_loss(name)(*x)[0])(a, m, c, u, h, p),
+        )
+    )
+    for name in NEW
+}
 
 groups = st.sampled_from(sorted(GROUPS))
 distances = st.floats(min_value=0.0, max_value=2e4, allow_nan=False)
@@ -175,8 +189,14 @@ CORNER = [(5.0, math.pi / 4), (-5.0, -math.pi / 4)] * (FIN_H // 2)
 
 
 @SETTINGS
-@given(name=st.sampled_from(NEW), group=groups, dist=distances, ang=angles,
-       actions=action_seqs, horizon=horizons)
+@given(
+    name=st.sampled_from(NEW),
+    group=groups,
+    dist=distances,
+    ang=angles,
+    actions=action_seqs,
+    horizon=horizons,
+)
 @example(name="ig-logdet", group="I", dist=0.0, ang=0.0, actions=ZERO, horizon=FIN_H)
 @example(name="pcrlb", group="II", dist=0.0, ang=1.0, actions=ZERO, horizon=3)
 @example(name="ig-4x4", group="III", dist=0.0, ang=0.0, actions=ZERO, horizon=FIN_H)
@@ -194,14 +214,20 @@ def test_values_and_gradients_finite(name, group, dist, ang, actions, horizon):
     uav = np.array([0.0, 0.0, 30.0, 0.0])
     # the target moves with the UAV: with zero actions every offset equals d (0 overhead)
     mean = np.array([dist * math.cos(ang), dist * math.sin(ang), 30.0, 0.0])
-    J, ga, gp, gl = _fin[name](np.asarray(actions, float), mean, default_P0(), uav,
-                               jnp.asarray(horizon), params)
+    J, ga, gp, gl = _fin[name](
+        np.asarray(actions, float), mean, default_P0(), uav, jnp.asarray(horizon), params
+    )
     assert finite((J, ga, gp, gl)), (J, ga, gp, gl)
     if name == "ig-4x4":
         p = ref.numpy_params(params)
         F = ref.fisher(ref.offsets(np.asarray(actions, float)[:horizon], mean, uav, p), p)
         t = np.arange(1, horizon + 1) * p["dt"]
-        diag = [F[:, 0, 0].sum(), F[:, 1, 1].sum(), (t**2 * F[:, 0, 0]).sum(), (t**2 * F[:, 1, 1]).sum()]
+        diag = [
+            F[:, 0, 0].sum(),
+            F[:, 1, 1].sum(),
+            (t**2 * F[:, 0, 0]).sum(),
+            (t**2 * F[:, 1, 1]).sum(),
+        ]
         assert float(J) >= -1e-12 * horizon * float(np.prod(diag))
     elif name == "pcrlb":
         assert float(J) > 0.0
@@ -229,8 +255,12 @@ def test_planner_within_one_percent_of_slsqp(name):
     for h in (3, 6):
         probs = ref.sample_problems(2000 + 10 * h, QUALITY_N, horizon=h)
         params = stack([group_params(p["group"]) for p in probs])
-        mean, cov, uav = (jnp.asarray(np.stack([p[k] for p in probs])) for k in ("mean", "cov", "uav"))
-        res = solver(mean, cov, uav, jnp.zeros((QUALITY_N, 6, 2)), jnp.full((QUALITY_N,), h), params)
+        mean, cov, uav = (
+            jnp.asarray(np.stack([p[k] for p in probs])) for k in ("mean", "cov", "uav")
+        )
+        res = solver(
+            mean, cov, uav, jnp.zeros((QUALITY_N, 6, 2)), jnp.full((QUALITY_N,), h), params
+        )
         reference = ref.solve_many(probs, name).values
         value = np.asarray(res.value)
         ok.append(within(name, value, reference))

@@ -31,12 +31,14 @@ def np_uav_step(s, u, T=0.5, g=9.81, v_min=25.0, v_max=35.0):
     """docs/theory.md (eq. 1): position and turn use the pre-update speed/heading."""
     x, y, v, th = s
     a, phi = u
-    return np.array([
-        x + v * T * math.cos(th),
-        y + v * T * math.sin(th),
-        min(max(v + a * T, v_min), v_max),
-        th + g * T * math.tan(phi) / v,
-    ])
+    return np.array(
+        [
+            x + v * T * math.cos(th),
+            y + v * T * math.sin(th),
+            min(max(v + a * T, v_min), v_max),
+            th + g * T * math.tan(phi) / v,
+        ]
+    )
 
 
 def np_A(T=0.5):
@@ -183,7 +185,7 @@ def test_ig_is_independent_of_covariance():
     """The IG value depends on geometry only (eq. 26): cov changes nothing (exact)."""
     params = group_params("III")
     rng = np.random.default_rng(52)
-    (a, m, c, u, h), = _problems(rng, 1, 6)
+    ((a, m, c, u, h),) = _problems(rng, 1, 6)
     fn = jax.jit(objectives.ig_objective)
     assert float(fn(a, m, c, u, 6, params)) == float(fn(a, m, 7.0 * c, u, 6, params))
 
@@ -215,7 +217,7 @@ def test_gradient_matches_finite_differences_of_oracle(name):
                 fd[i, j] = (oracle(ap, m, c, u, h) - oracle(am, m, c, u, h)) / (2 * step)
         tol = 1e-5 * np.abs(fd).max() + 1e-6 * np.abs(fd)
         assert np.all(np.abs(ga - fd) <= tol), (ga, fd)
-        assert np.all(ga[h - 1:] == 0.0)  # u_{H-1} and masked actions: zero gradient
+        assert np.all(ga[h - 1 :] == 0.0)  # u_{H-1} and masked actions: zero gradient
 
 
 def test_registry():
@@ -241,7 +243,7 @@ def test_registry():
     assert "_test_const" not in OBJECTIVES
 
     params = group_params("I")
-    (a, m, c, u, h), = _problems(np.random.default_rng(54), 1, 6)
+    ((a, m, c, u, h),) = _problems(np.random.default_rng(54), 1, 6)
     for name, sign in (("ig", -1.0), ("kf", 1.0)):
         loss, J = planning_loss(name)(a, m, c, u, jnp.asarray(6), params)
         J_ref = float(get_objective(name).fn(a, m, c, u, jnp.asarray(6), params))
@@ -257,8 +259,10 @@ def test_scalar_forms_equal_matrix_forms(group):
     params = group_params(group)
     problems = _problems(np.random.default_rng(77), 12, 4, d_min=0.5)
     args = [jnp.asarray(a) for a in _stack(problems)]
-    for fast, slow in ((objectives.ig_objective, objectives.ig_objective_matrix),
-                       (objectives.kf_objective, objectives.kf_objective_matrix)):
+    for fast, slow in (
+        (objectives.ig_objective, objectives.ig_objective_matrix),
+        (objectives.kf_objective, objectives.kf_objective_matrix),
+    ):
         got = np.asarray(_batched(fast)(*args, params))
         want = np.asarray(_batched(slow)(*args, params))
         np.testing.assert_allclose(got, want, rtol=1e-12)

@@ -64,17 +64,16 @@ def quality(request, references):
     """All planner solutions of one preset, beside the reference's."""
     out = {}
     for obj in OBJECTIVES:
-        config = Config(objective=obj, max_horizon=H_MAX,
-                        planner=PlannerConfig.preset(request.param))
-        solver = jax.jit(jax.vmap(
-            lambda m, c, u, w, h, p: decide(m, c, u, w, h, p, config)))
+        config = Config(
+            objective=obj, max_horizon=H_MAX, planner=PlannerConfig.preset(request.param)
+        )
+        solver = jax.jit(jax.vmap(lambda m, c, u, w, h, p: decide(m, c, u, w, h, p, config)))
         for h in HORIZONS:
             probs, many = references[obj, h]
             mean, cov, uav, params = _batch(probs)
             warm = jnp.zeros((N_PER, H_MAX, 2))
             t0 = time.perf_counter()
-            res = jax.block_until_ready(
-                solver(mean, cov, uav, warm, jnp.full((N_PER,), h), params))
+            res = jax.block_until_ready(solver(mean, cov, uav, warm, jnp.full((N_PER,), h), params))
             t_jax = time.perf_counter() - t0
             out[obj, h] = dict(
                 probs=probs,
@@ -104,15 +103,20 @@ def test_quality_against_slsqp(quality, obj):
             failures.append(
                 f"  {obj} H={h} group {p['group']} {p['geometry']}: planner {q['value'][i]:.6g}"
                 f" ref {q['ref'][i]:.6g} ratio {r[i]:.6f}; mean {p['mean'].tolist()}"
-                f" uav {p['uav'].tolist()}")
-        print(f"\n[planner quality] {obj} H={h}: within 1% {w.mean():.3f}, median ratio "
-              f"{np.median(r):.9f}, min {r.min():.6f}, max {r.max():.6f}; jax batch "
-              f"{q['t_jax'] * 1e3:.1f} ms (incl. compile on first H), "
-              f"scipy {q['t_ref'] / N_PER * 1e3:.1f} ms/problem")
+                f" uav {p['uav'].tolist()}"
+            )
+        print(
+            f"\n[planner quality] {obj} H={h}: within 1% {w.mean():.3f}, median ratio "
+            f"{np.median(r):.9f}, min {r.min():.6f}, max {r.max():.6f}; jax batch "
+            f"{q['t_jax'] * 1e3:.1f} ms (incl. compile on first H), "
+            f"scipy {q['t_ref'] / N_PER * 1e3:.1f} ms/problem"
+        )
     ok, ratios = np.concatenate(ok), np.concatenate(ratios)
     share = ok.mean()
-    print(f"[planner quality] {obj} ALL ({ok.size} problems): within 1% {share:.3f}, "
-          f"median ratio value/ref {np.median(ratios):.9f}")
+    print(
+        f"[planner quality] {obj} ALL ({ok.size} problems): within 1% {share:.3f}, "
+        f"median ratio value/ref {np.median(ratios):.9f}"
+    )
     if failures:
         print("\n".join(failures))
     assert share >= BAR, "planner outside 1% of SLSQP on:\n" + "\n".join(failures)
@@ -159,9 +163,13 @@ def test_horizon_one_is_constant(quality):
 
 # ---------------------------------------------------------------- contracts
 
-SMALL = {(obj, preset): Config(objective=obj, max_horizon=3,
-                               planner=PlannerConfig.preset(preset).replace(iterations=10))
-         for obj in OBJECTIVES for preset in PRESETS}
+SMALL = {
+    (obj, preset): Config(
+        objective=obj, max_horizon=3, planner=PlannerConfig.preset(preset).replace(iterations=10)
+    )
+    for obj in OBJECTIVES
+    for preset in PRESETS
+}
 #: batched vs one-at-a-time: (atol on actions [m/s^2, rad], rtol on values). The v0.1
 #: preset searches in float64 (rounding only); the default searches in float32, whose
 #: vectorised and scalar code paths round differently (about 1e-7 relative), and the
@@ -191,16 +199,18 @@ def test_vmap_equals_loop(obj, preset):
     mean, cov, uav, _ = _batch(probs)
     hs = jnp.asarray([p["horizon"] for p in probs])
 
-    batched = jax.vmap(lambda m, c, u, w, h: plan(m, c, u, params, config=config,
-                                                  warm=w, horizon=h))(mean, cov, uav, warm, hs)
+    batched = jax.vmap(
+        lambda m, c, u, w, h: plan(m, c, u, params, config=config, warm=w, horizon=h)
+    )(mean, cov, uav, warm, hs)
     for i in range(len(probs)):
         one = plan(mean[i], cov[i], uav[i], params, config=config, warm=warm[i], horizon=hs[i])
         np.testing.assert_allclose(batched.actions[i], one.actions, rtol=0, atol=atol)
         np.testing.assert_allclose(batched.value[i], one.value, rtol=rtol)
         np.testing.assert_allclose(batched.start_values[i], one.start_values, rtol=1e-12)
         if int(hs[i]) == 1:
-            clipped = np.clip(np.asarray(warm[i]), -np.array([5.0, np.pi / 4]),
-                              np.array([5.0, np.pi / 4]))
+            clipped = np.clip(
+                np.asarray(warm[i]), -np.array([5.0, np.pi / 4]), np.array([5.0, np.pi / 4])
+            )
             np.testing.assert_allclose(one.actions, clipped, rtol=0, atol=1e-12)
 
 
@@ -211,10 +221,12 @@ def test_no_retrace_on_second_call():
     params = group_params("I")
     probs, warm = _small_problems(31, 2)
     mean, cov, uav, _ = _batch(probs)
-    jax.block_until_ready(plan(mean[0], cov[0], uav[0], params, config=config,
-                               warm=warm[0], horizon=3))
+    jax.block_until_ready(
+        plan(mean[0], cov[0], uav[0], params, config=config, warm=warm[0], horizon=3)
+    )
     size = planner.decide_jit._cache_size()
-    jax.block_until_ready(plan(mean[1], cov[1], uav[1], group_params("IV"), config=config,
-                               warm=warm[1], horizon=2))
+    jax.block_until_ready(
+        plan(mean[1], cov[1], uav[1], group_params("IV"), config=config, warm=warm[1], horizon=2)
+    )
     jax.block_until_ready(plan(mean[1], cov[1], uav[1], params, config=config))
     assert planner.decide_jit._cache_size() == size

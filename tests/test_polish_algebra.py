@@ -98,18 +98,24 @@ def test_batch_minor_vmap_is_bit_identical(dtype, n, shape):
     plain = (planner._trial_point, planner._sr1_update)
 
     def run(point, update):
-        return (jax.jit(jax.vmap(jax.vmap(point)))(x, lam, B, g),
-                jax.jit(jax.vmap(jax.vmap(update)))(B, s, y),
-                jax.jit(jax.vmap(point, in_axes=(0, None, None, 0)))(x[0], lam[0, 0], B[0, 0], g[0]),
-                jax.jit(jax.vmap(update, in_axes=(0, None, 0)))(B[0], s[0, 0], y[0]))
+        return (
+            jax.jit(jax.vmap(jax.vmap(point)))(x, lam, B, g),
+            jax.jit(jax.vmap(jax.vmap(update)))(B, s, y),
+            jax.jit(jax.vmap(point, in_axes=(0, None, None, 0)))(x[0], lam[0, 0], B[0, 0], g[0]),
+            jax.jit(jax.vmap(update, in_axes=(0, None, 0)))(B[0], s[0, 0], y[0]),
+        )
 
     got, want = run(*fast), run(*plain)
     for f, p in zip(got, want):
         assert f.dtype == p.dtype == dtype
         np.testing.assert_array_equal(np.asarray(f), np.asarray(p))
     single = jax.jit(planner._trial_point)  # compiled: eager code rounds differently
-    one = np.stack([[np.asarray(single(x[i, j], lam[i, j], B[i, j], g[i, j]))
-                     for j in range(shape[1])] for i in range(shape[0])])
+    one = np.stack(
+        [
+            [np.asarray(single(x[i, j], lam[i, j], B[i, j], g[i, j])) for j in range(shape[1])]
+            for i in range(shape[0])
+        ]
+    )
     np.testing.assert_array_equal(np.asarray(got[0]), one)
 
 
@@ -118,8 +124,9 @@ def test_inert_padding_is_bit_identical(n, pad):
     """Trailing inert variables (zero rows and columns of ``B``, zero point, gradient
     and secant pair), as in a masked horizon, leave the others bit-identical in the
     solve, the trial point and the SR1 update, batched as the planner batches them."""
-    x, lam, B, g, s, y = (np.asarray(v) for v in _step_inputs(np.random.default_rng(3), n, (5,),
-                                                               np.float64))
+    x, lam, B, g, s, y = (
+        np.asarray(v) for v in _step_inputs(np.random.default_rng(3), n, (5,), np.float64)
+    )
     m = n + pad
     Bp = np.zeros((5, m, m))
     Bp[:, :n, :n] = B
@@ -130,7 +137,9 @@ def test_inert_padding_is_bit_identical(n, pad):
     point = jax.jit(jax.vmap(planner._trial_point_batch_minor))
     update = jax.jit(jax.vmap(planner._sr1_update_batch_minor))
     np.testing.assert_array_equal(np.asarray(solve(Ap, gp))[:, :n], np.asarray(solve(B, g)))
-    np.testing.assert_array_equal(np.asarray(point(xp, lam, Bp, gp))[:, :n],
-                                  np.asarray(point(x, lam, B, g)))
-    np.testing.assert_array_equal(np.asarray(update(Bp, sp, yp))[:, :n, :n],
-                                  np.asarray(update(B, s, y)))
+    np.testing.assert_array_equal(
+        np.asarray(point(xp, lam, Bp, gp))[:, :n], np.asarray(point(x, lam, B, g))
+    )
+    np.testing.assert_array_equal(
+        np.asarray(update(Bp, sp, yp))[:, :n, :n], np.asarray(update(B, s, y))
+    )

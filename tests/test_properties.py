@@ -90,10 +90,16 @@ def geometries(draw, params):
     v = {"min": v_min, "max": v_max, "between": 0.5 * (v_min + v_max)}[where]
     heading = draw(st.floats(-math.pi, math.pi))
     uav = np.array([draw(st.floats(-1e3, 1e3)), draw(st.floats(-1e3, 1e3)), v, heading])
-    speed = draw(st.floats(0.0, 3.0 * v_max))           # up to 3x faster than the UAV
+    speed = draw(st.floats(0.0, 3.0 * v_max))  # up to 3x faster than the UAV
     course = draw(st.floats(-math.pi, math.pi))
-    target = np.array([uav[0] + dist * math.cos(ang), uav[1] + dist * math.sin(ang),
-                       speed * math.cos(course), speed * math.sin(course)])
+    target = np.array(
+        [
+            uav[0] + dist * math.cos(ang),
+            uav[1] + dist * math.sin(ang),
+            speed * math.cos(course),
+            speed * math.sin(course),
+        ]
+    )
     scale = draw(log_uniform(1e-4, 1e6))
     cov = scale * np.diag([1.0, 1.0, 0.25, 0.25])
     return jnp.asarray(uav), jnp.asarray(target), jnp.asarray(cov)
@@ -108,19 +114,32 @@ def problems(draw):
 def _in_box(actions, params) -> bool:
     a = np.asarray(actions)
     am, bm = float(params.accel_max), float(params.bank_max)
-    return bool(np.all(np.abs(a[..., 0]) <= am * (1 + 1e-12))
-                and np.all(np.abs(a[..., 1]) <= bm * (1 + 1e-12)))
+    return bool(
+        np.all(np.abs(a[..., 0]) <= am * (1 + 1e-12))
+        and np.all(np.abs(a[..., 1]) <= bm * (1 + 1e-12))
+    )
 
 
 _P = Params(*(jnp.asarray(float(x)) for x in Params()))
 #: hand-picked corners: directly overhead at the lower speed bound; 20 km away, a target
 #: three times faster than the UAV at its upper bound; the tightest and loosest sigmas.
 CORNERS = [
-    ("ig", _P._replace(sigma_r=jnp.asarray(1e-8), altitude=jnp.asarray(1.0)),
-     jnp.array([0.0, 0.0, 25.0, 0.0]), jnp.array([0.0, 0.0, 0.0, 0.0]), 1e-4 * jnp.eye(4)),
-    ("kf", _P._replace(sigma_r=jnp.asarray(1e-2), sigma_phi=jnp.asarray(0.5),
-                       altitude=jnp.asarray(5000.0)),
-     jnp.array([0.0, 0.0, 35.0, 1.0]), jnp.array([2e4, 0.0, -105.0, 0.0]), 1e6 * jnp.eye(4)),
+    (
+        "ig",
+        _P._replace(sigma_r=jnp.asarray(1e-8), altitude=jnp.asarray(1.0)),
+        jnp.array([0.0, 0.0, 25.0, 0.0]),
+        jnp.array([0.0, 0.0, 0.0, 0.0]),
+        1e-4 * jnp.eye(4),
+    ),
+    (
+        "kf",
+        _P._replace(
+            sigma_r=jnp.asarray(1e-2), sigma_phi=jnp.asarray(0.5), altitude=jnp.asarray(5000.0)
+        ),
+        jnp.array([0.0, 0.0, 35.0, 1.0]),
+        jnp.array([2e4, 0.0, -105.0, 0.0]),
+        1e6 * jnp.eye(4),
+    ),
     ("ig", _P, jnp.array([0.0, 0.0, 35.0, 0.0]), jnp.array([2e4, 0.0, 105.0, 0.0]), jnp.eye(4)),
 ]
 
@@ -141,7 +160,7 @@ def test_planner_finite_and_inside_the_box(problem, horizon):
     assert float(res.value) >= 0.0
     grad, _ = LOSS_GRADS[objective](res.actions, mean, cov, uav, h, params)
     assert finite(grad), grad
-    grad0, _ = LOSS_GRADS[objective](warm, mean, cov, uav, h, params)   # at the box centre
+    grad0, _ = LOSS_GRADS[objective](warm, mean, cov, uav, h, params)  # at the box centre
     assert finite(grad0), grad0
 
 
@@ -153,7 +172,9 @@ def loops(draw):
     radius = draw(log_uniform(10.0, 2e4))
     speed = float(np.hypot(target[2], target[3]))
     scenario = Scenario(
-        uav0=uav, target0=target, motion=jnp.asarray(motion, jnp.int32),
+        uav0=uav,
+        target0=target,
+        motion=jnp.asarray(motion, jnp.int32),
         center=target[:2] + jnp.array([radius, 0.0]),
         omega=jnp.asarray(speed / radius * draw(st.sampled_from([1.0, -1.0]))),
         P0=cov,
@@ -164,46 +185,99 @@ def loops(draw):
 
 @SETTINGS
 @given(loop=loops())
-@example(loop=(CORNERS[0][0], CORNERS[0][1],
-               Scenario(CORNERS[0][2], CORNERS[0][3], jnp.asarray(0.0), jnp.zeros(2),
-                        jnp.asarray(0.0), CORNERS[0][4]), 0))
-@example(loop=(CORNERS[1][0], CORNERS[1][1],
-               Scenario(CORNERS[1][2], CORNERS[1][3], jnp.asarray(1.0),
-                        jnp.array([2e4, 100.0]), jnp.asarray(1.05), CORNERS[1][4]), 1))
+@example(
+    loop=(
+        CORNERS[0][0],
+        CORNERS[0][1],
+        Scenario(
+            CORNERS[0][2],
+            CORNERS[0][3],
+            jnp.asarray(0.0),
+            jnp.zeros(2),
+            jnp.asarray(0.0),
+            CORNERS[0][4],
+        ),
+        0,
+    )
+)
+@example(
+    loop=(
+        CORNERS[1][0],
+        CORNERS[1][1],
+        Scenario(
+            CORNERS[1][2],
+            CORNERS[1][3],
+            jnp.asarray(1.0),
+            jnp.array([2e4, 100.0]),
+            jnp.asarray(1.05),
+            CORNERS[1][4],
+        ),
+        1,
+    )
+)
 def test_closed_loop_finite_and_consistent(loop):
     objective, params, scenario, seed = loop
     config = LOOP_CONFIGS[objective]
-    traj = simulate_batch_jit(trial_keys(seed, config.trials), scenario, params,
-                              jnp.asarray(H), config=config)
+    traj = simulate_batch_jit(
+        trial_keys(seed, config.trials), scenario, params, jnp.asarray(H), config=config
+    )
     traj = jax.tree.map(np.asarray, traj)
     assert first_nonfinite(traj) is None, first_nonfinite(traj)
     assert _in_box(traj.actions, params)
     v = traj.uav[..., 2]
-    assert np.all(v >= float(params.v_min) * (1 - 1e-9)) and np.all(v <= float(params.v_max) * (1 + 1e-9))
+    assert np.all(v >= float(params.v_min) * (1 - 1e-9)) and np.all(
+        v <= float(params.v_max) * (1 + 1e-9)
+    )
     P = traj.estimate_cov
     scale = np.max(np.abs(P), axis=(-1, -2), keepdims=True)
     assert np.all(np.abs(P - np.swapaxes(P, -1, -2)) <= 1e-12 * scale)
     np.linalg.cholesky(P)  # raises LinAlgError unless every covariance is positive definite
 
 
-@pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError, reason=(
-    "known bug found by the property test: with a range noise std as large as the "
-    "altitude (sigma_r h = 1) and the target below the UAV, measured slant ranges fall "
-    "below h, the ground range is floored to eps and R = J C J^T, built entry by entry, "
-    "has a cross-range variance (~1e-6 m^2) below the rounding of its range term "
-    "(~7e12 m^2): R's smallest eigenvalue is 0 and the Joseph-form posterior turns "
-    "indefinite (smallest eigenvalue -1.5e-5 at seed 1; whether a given seed shows it "
-    "depends on rounding: with the fixed-order filter products seed 0 stays positive "
-    "definite, before them it did not)"))
+@pytest.mark.xfail(
+    strict=True,
+    raises=np.linalg.LinAlgError,
+    reason=(
+        "known bug found by the property test: with a range noise std as large as the "
+        "altitude (sigma_r h = 1) and the target below the UAV, measured slant ranges fall "
+        "below h, the ground range is floored to eps and R = J C J^T, built entry by entry, "
+        "has a cross-range variance (~1e-6 m^2) below the rounding of its range term "
+        "(~7e12 m^2): R's smallest eigenvalue is 0 and the Joseph-form posterior turns "
+        "indefinite (smallest eigenvalue -1.5e-5 at seed 1; whether a given seed shows it "
+        "depends on rounding: with the fixed-order filter products seed 0 stays positive "
+        "definite, before them it did not)"
+    ),
+)
 def test_known_bug_posterior_indefinite_when_range_noise_equals_altitude():
-    params = Params(*(jnp.asarray(float(x)) for x in Params(
-        dt=1.0, altitude=3000.0, sigma_r=3.4e-4, sigma_phi=9e-4, v_min=5.0, v_max=6.0,
-        accel_max=1.0, bank_max=1.0, q_filter=0.0, q_truth=0.0, eps=1.0)))
-    scenario = Scenario(jnp.array([0.0, 0.0, 5.0, 0.0]), jnp.zeros(4), jnp.asarray(0.0),
-                        jnp.array([20.0, 0.0]), jnp.asarray(0.0),
-                        jnp.diag(jnp.array([1.0, 1.0, 0.25, 0.25])))
+    params = Params(
+        *(
+            jnp.asarray(float(x))
+            for x in Params(
+                dt=1.0,
+                altitude=3000.0,
+                sigma_r=3.4e-4,
+                sigma_phi=9e-4,
+                v_min=5.0,
+                v_max=6.0,
+                accel_max=1.0,
+                bank_max=1.0,
+                q_filter=0.0,
+                q_truth=0.0,
+                eps=1.0,
+            )
+        )
+    )
+    scenario = Scenario(
+        jnp.array([0.0, 0.0, 5.0, 0.0]),
+        jnp.zeros(4),
+        jnp.asarray(0.0),
+        jnp.array([20.0, 0.0]),
+        jnp.asarray(0.0),
+        jnp.diag(jnp.array([1.0, 1.0, 0.25, 0.25])),
+    )
     config = LOOP_CONFIGS["ig"]
-    traj = simulate_batch_jit(trial_keys(1, config.trials), scenario, params,
-                              jnp.asarray(H), config=config)
-    assert first_nonfinite(jax.tree.map(np.asarray, traj)) is None   # finite, but:
+    traj = simulate_batch_jit(
+        trial_keys(1, config.trials), scenario, params, jnp.asarray(H), config=config
+    )
+    assert first_nonfinite(jax.tree.map(np.asarray, traj)) is None  # finite, but:
     np.linalg.cholesky(np.asarray(traj.estimate_cov))

@@ -30,7 +30,9 @@ def test_measure_clean_closed_form(group):
     uav = rng.uniform(-5000, 5000, (200, 2))
     got = np.asarray(jax.vmap(measure_clean, in_axes=(0, 0, None))(tgt, uav, params))
     d = tgt - uav
-    np.testing.assert_allclose(got[:, 0], np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 100.0**2), rtol=1e-14)
+    np.testing.assert_allclose(
+        got[:, 0], np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + 100.0**2), rtol=1e-14
+    )
     np.testing.assert_allclose(got[:, 1], np.arctan2(d[:, 1], d[:, 0]), rtol=0, atol=1e-14)
 
 

@@ -51,16 +51,20 @@ def _problems_with_actions(seed: int, n: int):
 def _jax_values(objective, probs, actions, horizons):
     params = stack([group_params(p["group"]) for p in probs])
     args = [jnp.asarray(np.stack([p[k] for p in probs])) for k in ("mean", "cov", "uav")]
-    return np.asarray(JAX_FNS[objective](jnp.asarray(actions), *args,
-                                         jnp.asarray(horizons), params))
+    return np.asarray(
+        JAX_FNS[objective](jnp.asarray(actions), *args, jnp.asarray(horizons), params)
+    )
 
 
 def _ref_values(objective, probs, actions, horizons):
-    return np.array([
-        float(ref.value(objective, a[:h], p["mean"], p["cov"], p["uav"],
-                        group_params(p["group"])))
-        for p, a, h in zip(probs, actions, horizons)
-    ])
+    return np.array(
+        [
+            float(
+                ref.value(objective, a[:h], p["mean"], p["cov"], p["uav"], group_params(p["group"]))
+            )
+            for p, a, h in zip(probs, actions, horizons)
+        ]
+    )
 
 
 @pytest.mark.parametrize("objective", ["ig", "kf"])
@@ -104,8 +108,9 @@ def test_last_action_and_timing(objective):
         b = a[:3].copy()
         b[-1] = -b[-1] + 0.1
         assert ref.value(objective, b, p["mean"], p["cov"], p["uav"], pp) == v
-        assert (ref.value(objective, a[:1], p["mean"], p["cov"], p["uav"], pp)
-                == ref.value(objective, b[1:2], p["mean"], p["cov"], p["uav"], pp))
+        assert ref.value(objective, a[:1], p["mean"], p["cov"], p["uav"], pp) == ref.value(
+            objective, b[1:2], p["mean"], p["cov"], p["uav"], pp
+        )
 
 
 def test_fisher_det_closed_form():
@@ -148,8 +153,9 @@ def test_measurement_cov_matches_numerical_jacobian():
             return np.sqrt(rr**2 - h**2) * np.array([np.cos(bb), np.sin(bb)])
 
         e = 1e-4
-        Jn = np.stack([(z(r + e, b) - z(r - e, b)) / (2 * e),
-                       (z(r, b + e) - z(r, b - e)) / (2 * e)], axis=1)
+        Jn = np.stack(
+            [(z(r + e, b) - z(r - e, b)) / (2 * e), (z(r, b + e) - z(r, b - e)) / (2 * e)], axis=1
+        )
         C = np.diag([r**4 * p["sigma_r"] ** 2, p["sigma_phi"] ** 2])
         want = Jn @ C @ Jn.T
         got = ref.measurement_cov(d, p)
@@ -170,8 +176,9 @@ def test_solve_beats_random_search(objective):
         assert res.actions.shape == (3, 2)
         assert np.all(np.abs(res.actions[:, 0]) <= 5.0)
         assert np.all(np.abs(res.actions[:, 1]) <= np.pi / 4)
-        assert res.value == float(ref.value(objective, res.actions, pr["mean"], pr["cov"],
-                                            pr["uav"], p))
+        assert res.value == float(
+            ref.value(objective, res.actions, pr["mean"], pr["cov"], pr["uav"], p)
+        )
         # never worse than its own starts (exact: a start is kept if SLSQP lost ground)
         assert sign * res.value <= np.min(sign * res.start_values)
         samples = rng.uniform(-1, 1, (4000, 3, 2)) * np.array([5.0, np.pi / 4])
@@ -205,7 +212,8 @@ def test_sample_problems_contract():
     assert not np.array_equal(a[0]["mean"], c[0]["mean"])
     assert {p["group"] for p in a} == {"I", "II", "III", "IV"}
     assert {(p["group"], p["geometry"]) for p in a} == {
-        (g, geo) for g in ("I", "II", "III", "IV") for geo in ref.GEOMETRIES}
+        (g, geo) for g in ("I", "II", "III", "IV") for geo in ref.GEOMETRIES
+    }
     for p in a:
         lo, hi = ref.GEOMETRIES[p["geometry"]]
         dist = np.linalg.norm(p["mean"][:2] - p["uav"][:2])
@@ -239,7 +247,6 @@ def test_imports_without_scipy():
         "except ImportError:\n"
         "    print('OK')\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "OK"

@@ -47,8 +47,15 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 TINY = ["--trials", "2", "--steps", "3"]
 TABLE2_FILES = ["table2.json", "table2.md", "table2_errors.npz"] + [
-    f"{stem}.{ext}" for stem in ("trajectories_rectilinear", "trajectories_circular",
-                                 "rmse_per_step", "decision_time") for ext in ("png", "pdf")]
+    f"{stem}.{ext}"
+    for stem in (
+        "trajectories_rectilinear",
+        "trajectories_circular",
+        "rmse_per_step",
+        "decision_time",
+    )
+    for ext in ("png", "pdf")
+]
 
 
 def one_error_line(err: str, field: str) -> str:
@@ -62,9 +69,15 @@ def tree(path: Path) -> list[str]:
 
 
 def igtrack(*args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "igtrack_jax", *map(str, args)], cwd=ROOT,
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "igtrack_jax", *map(str, args)],
+        cwd=ROOT,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
 
 
 # --------------------------------------------------------------------------- bad input
@@ -110,8 +123,12 @@ def test_bad_toml_files(tmp_path, capsys):
     latin.write_bytes('group = "I"  # caf\xe9\n'.encode("latin-1"))
     big = tmp_path / "big.toml"
     big.write_bytes(b"# " + b"x" * (inputs.MAX_INPUT_BYTES + 1) + b"\n")
-    cases = [(tmp_path / "missing.toml", "no such file"), (tmp_path, "is a directory"),
-             (latin, "not UTF-8"), (big, "larger than the input limit")]
+    cases = [
+        (tmp_path / "missing.toml", "no such file"),
+        (tmp_path, "is a directory"),
+        (latin, "not UTF-8"),
+        (big, "larger than the input limit"),
+    ]
     for path, text in cases:
         out_dir = tmp_path / "out"
         rc, out, err = call(["run", "--config", path, "--out", out_dir], capsys)
@@ -162,17 +179,21 @@ def test_bad_flags(tmp_path, capsys, argv, field):
     assert not out_dir.exists()
 
 
-@pytest.mark.parametrize("command", [["run"], ["table2"], ["sweep", "--horizons", "1,2"],
-                                     ["bench", "--quick"]])
+@pytest.mark.parametrize(
+    "command", [["run"], ["table2"], ["sweep", "--horizons", "1,2"], ["bench", "--quick"]]
+)
 def test_bad_output_paths(tmp_path, capsys, command):
     a_file = tmp_path / "file"
     a_file.write_text("x")
-    for out_dir, text in [(a_file, "exists and is not a directory"),
-                          (a_file / "sub", "cannot create directory"),
-                          ("", "an output directory is required"),
-                          ("   ", "an output directory is required")]:
-        rc, out, err = call([*command, *(TINY[:2] if command[0] != "bench" else []),
-                             "--out", out_dir], capsys)
+    for out_dir, text in [
+        (a_file, "exists and is not a directory"),
+        (a_file / "sub", "cannot create directory"),
+        ("", "an output directory is required"),
+        ("   ", "an output directory is required"),
+    ]:
+        rc, out, err = call(
+            [*command, *(TINY[:2] if command[0] != "bench" else []), "--out", out_dir], capsys
+        )
         assert rc == 2 and out == ""
         assert text in one_error_line(err, "out")
     assert a_file.read_text() == "x"
@@ -189,8 +210,10 @@ def test_read_only_output_directory(tmp_path, capsys):
         except OSError:
             pass
         else:
-            pytest.skip("this user (root) can write into a mode-0500 directory; "
-                        "the write probe is covered by the path-under-a-file case")
+            pytest.skip(
+                "this user (root) can write into a mode-0500 directory; "
+                "the write probe is covered by the path-under-a-file case"
+            )
         rc, out, err = call(["run", *TINY, "--out", ro], capsys)
         assert rc == 2 and out == ""
         assert "cannot write in" in one_error_line(err, "out")
@@ -202,19 +225,43 @@ def test_read_only_output_directory(tmp_path, capsys):
         ro.chmod(0o700)
 
 
-@pytest.mark.parametrize("argv, field, dims", [
-    (["run", "--trials", "1000000000", "--steps", "1000000"], "trials", "N*K"),
-    (["table2", "--trials", "100000000", "--steps", "100000"], "trials", "N*K"),
-    (["sweep", "--horizons", "1,2,3", "--trials", "100000000", "--steps", "100000"],
-     "trials", "G*N*K"),
-    (["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "100000000", "--steps", "100000"],
-     "trials", "G*N*K"),
-    (["sweep", "--grid", "sigma_r=1e-4,8e-4", "--metrics-only", "--trials",
-      str(10**15), "--steps", "100"], "trials", "G*N"),
-    (["run", "--chunk-size", "1000", "--trials", "1000000000", "--steps", "1000000"],
-     "trials", "N*K"),
-    (["run", "--metrics-only", "--trials", str(10**15)], "trials", "N"),
-])
+@pytest.mark.parametrize(
+    "argv, field, dims",
+    [
+        (["run", "--trials", "1000000000", "--steps", "1000000"], "trials", "N*K"),
+        (["table2", "--trials", "100000000", "--steps", "100000"], "trials", "N*K"),
+        (
+            ["sweep", "--horizons", "1,2,3", "--trials", "100000000", "--steps", "100000"],
+            "trials",
+            "G*N*K",
+        ),
+        (
+            ["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "100000000", "--steps", "100000"],
+            "trials",
+            "G*N*K",
+        ),
+        (
+            [
+                "sweep",
+                "--grid",
+                "sigma_r=1e-4,8e-4",
+                "--metrics-only",
+                "--trials",
+                str(10**15),
+                "--steps",
+                "100",
+            ],
+            "trials",
+            "G*N",
+        ),
+        (
+            ["run", "--chunk-size", "1000", "--trials", "1000000000", "--steps", "1000000"],
+            "trials",
+            "N*K",
+        ),
+        (["run", "--metrics-only", "--trials", str(10**15)], "trials", "N"),
+    ],
+)
 def test_sizes_that_cannot_fit_in_memory(tmp_path, capsys, argv, field, dims):
     out_dir = tmp_path / "out"
     rc, out, err = call([*argv, "--out", out_dir], capsys)
@@ -266,14 +313,21 @@ def test_bad_plan_input_stdin_and_file(tmp_path, capsys, monkeypatch, name, data
 
 
 def test_bad_plan_values_name_the_field(tmp_path, capsys):
-    base = dict(objective="ig", horizon=2, uav_state=[0.0, 50.0, 30.0, 0.0],
-                target_mean=[0.0, 0.0, 15.0, 0.0], target_cov=np.eye(4).tolist())
-    cases = [({"params": {"sigma_r": 10**400}}, "params.sigma_r"),
-             ({"horizon": 10**300}, "horizon"),
-             ({"uav_state": [0.0, 0.0, 30.0]}, "uav_state"),
-             ({"target_mean": [[[[[[0.0]]]]]] * 4}, "target_mean[0]"),
-             ({"warm_start": [[0.0, 0.0]]}, "warm_start"),
-             ({"params": {"v_min": 40.0}}, "params.v_min")]
+    base = dict(
+        objective="ig",
+        horizon=2,
+        uav_state=[0.0, 50.0, 30.0, 0.0],
+        target_mean=[0.0, 0.0, 15.0, 0.0],
+        target_cov=np.eye(4).tolist(),
+    )
+    cases = [
+        ({"params": {"sigma_r": 10**400}}, "params.sigma_r"),
+        ({"horizon": 10**300}, "horizon"),
+        ({"uav_state": [0.0, 0.0, 30.0]}, "uav_state"),
+        ({"target_mean": [[[[[[0.0]]]]]] * 4}, "target_mean[0]"),
+        ({"warm_start": [[0.0, 0.0]]}, "warm_start"),
+        ({"params": {"v_min": 40.0}}, "params.v_min"),
+    ]
     for changes, field in cases:
         f = tmp_path / "p.json"
         f.write_text(json.dumps({**base, **changes}))
@@ -293,7 +347,7 @@ def test_unit_round_trip_and_corruption(tmp_path):
     key = save_unit(units, settings, "1.0", arrays, meta)
     assert key == unit_key(settings, "1.0") and len(key) == 32
     assert unit_key({**settings, "trials": 3}, "1.0") != key
-    assert unit_key(settings, "1.1") != key                        # the version is keyed
+    assert unit_key(settings, "1.1") != key  # the version is keyed
     unit = load_unit(units, settings, "1.0")
     assert unit.meta == meta
     for k, v in arrays.items():
@@ -303,18 +357,20 @@ def test_unit_round_trip_and_corruption(tmp_path):
     npz, rec = units / f"{key}.npz", units / f"{key}.json"
     good = npz.read_bytes()
     # truncated, bit-flipped, missing arrays; a broken or edited record: never trusted
-    for damage in (lambda: npz.write_bytes(good[: len(good) // 2]),
-                   lambda: npz.write_bytes(good[:-1] + bytes([good[-1] ^ 1])),
-                   lambda: npz.unlink(),
-                   lambda: rec.write_text(rec.read_text()[:-10]),
-                   lambda: rec.write_text(rec.read_text().replace('"trials": 2', '"trials": 9'))):
+    for damage in (
+        lambda: npz.write_bytes(good[: len(good) // 2]),
+        lambda: npz.write_bytes(good[:-1] + bytes([good[-1] ^ 1])),
+        lambda: npz.unlink(),
+        lambda: rec.write_text(rec.read_text()[:-10]),
+        lambda: rec.write_text(rec.read_text().replace('"trials": 2', '"trials": 9')),
+    ):
         save_unit(units, settings, "1.0", arrays, meta)
         damage()
         assert load_unit(units, settings, "1.0") is None
         assert unit_state(units, key)[0] == "corrupt"
     rec.unlink()
     assert unit_state(units, key)[0] == "missing"
-    with pytest.raises(ValueError):                # non-finite meta is never saved
+    with pytest.raises(ValueError):  # non-finite meta is never saved
         save_unit(units, {"x": 1}, "1.0", arrays, {"v": float("nan")})
 
 
@@ -328,8 +384,9 @@ def test_unit_store_guards_the_directory(tmp_path):
     with pytest.raises(ValidationError, match="^steps: .* has 3, requested 4"):
         UnitStore(tmp_path, "table2", {**settings, "steps": 4}, "1.0", resume=True)
     with pytest.raises(ValidationError, match="^planner.iterations: .* has 20, requested 5"):
-        UnitStore(tmp_path, "table2", {**settings, "planner": {"iterations": 5}}, "1.0",
-                  resume=True)
+        UnitStore(
+            tmp_path, "table2", {**settings, "planner": {"iterations": 5}}, "1.0", resume=True
+        )
     with pytest.raises(ValidationError, match="^version: "):
         UnitStore(tmp_path, "table2", settings, "2.0", resume=True)
     with pytest.raises(ValidationError, match="^study: "):
@@ -348,22 +405,28 @@ def test_unit_store_guards_the_directory(tmp_path):
 
 
 def test_first_nonfinite_finds_the_earliest_step():
-    traj = {"truth": np.zeros((3, 5, 4)), "estimate_cov": np.zeros((3, 5, 4, 4)),
-            "error": np.zeros((3, 5)), "plan_value": np.zeros((3, 5))}
+    traj = {
+        "truth": np.zeros((3, 5, 4)),
+        "estimate_cov": np.zeros((3, 5, 4, 4)),
+        "error": np.zeros((3, 5)),
+        "plan_value": np.zeros((3, 5)),
+    }
     assert first_nonfinite(traj) is None
-    traj["error"][0, 4] = np.nan               # late step, first trial
+    traj["error"][0, 4] = np.nan  # late step, first trial
     traj["estimate_cov"][2, 1, 3, 2] = np.inf  # earlier step, last trial
-    traj["plan_value"][1, 1] = -np.inf         # same step, lower trial, later field
+    traj["plan_value"][1, 1] = -np.inf  # same step, lower trial, later field
     where = first_nonfinite(traj)
     assert (where.step, where.trial, where.field, where.grid) == (1, 1, "plan_value", None)
     assert where.value == -np.inf
-    traj["truth"][1, 1, 0] = np.nan            # same step and trial, earlier field
+    traj["truth"][1, 1, 0] = np.nan  # same step and trial, earlier field
     assert first_nonfinite(traj).field == "truth"
-    grid = {k: np.stack([np.zeros_like(v), v]) for k, v in traj.items()}   # (G, N, K, ...)
+    grid = {k: np.stack([np.zeros_like(v), v]) for k, v in traj.items()}  # (G, N, K, ...)
     where = first_nonfinite(grid)
     assert (where.grid, where.trial, where.step, where.field) == (1, 1, 1, "truth")
-    with pytest.raises(NonFiniteError, match="^cell X: non-finite value at grid point 1, "
-                                             "trial 1, step 1, field truth"):
+    with pytest.raises(
+        NonFiniteError,
+        match="^cell X: non-finite value at grid point 1, trial 1, step 1, field truth",
+    ):
         check_finite(grid, "cell X")
 
 
@@ -384,14 +447,31 @@ sys.exit(main(sys.argv[1:]))
 
 def test_nonfinite_run_exits_3_naming_trial_and_step(tmp_path):
     out_dir = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-c", NAN_OBJECTIVE, "run", "--objective",
-                           "nan_after_start", *TINY, "--horizon", "2", "--out", out_dir],
-                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            NAN_OBJECTIVE,
+            "run",
+            "--objective",
+            "nan_after_start",
+            *TINY,
+            "--horizon",
+            "2",
+            "--out",
+            out_dir,
+        ],
+        cwd=ROOT,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 3, proc.stderr
     assert proc.stdout == ""
     line = one_error_line(proc.stderr, "run (group I, objective nan_after_start, H = 2, seed 0)")
     assert "non-finite value at trial 0, step 1, field" in line
-    assert tree(out_dir) == []                  # nothing written, not even a temporary file
+    assert tree(out_dir) == []  # nothing written, not even a temporary file
 
 
 # --------------------------------------------------------------------------- interrupts
@@ -411,7 +491,7 @@ def _wait_for(predicate, proc, timeout=400.0):
 def test_sigterm_during_run_exits_143_and_writes_nothing(tmp_path):
     out_dir = tmp_path / "out"
     proc = igtrack("run", *TINY, "--horizon", "2", "--out", out_dir)
-    _wait_for(out_dir.exists, proc)     # validated, directory made, now compiling/running
+    _wait_for(out_dir.exists, proc)  # validated, directory made, now compiling/running
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 143, err
@@ -422,8 +502,7 @@ def test_sigterm_during_run_exits_143_and_writes_nothing(tmp_path):
 
 
 #: table2.json fields that are timings (they differ from run to run).
-TIMING_CELL_KEYS = ("decision_time_s", "single_decision_latency_s", "compile_time_s",
-                    "run_time_s")
+TIMING_CELL_KEYS = ("decision_time_s", "single_decision_latency_s", "compile_time_s", "run_time_s")
 TIMING_RATIO_KEYS = ("amortised", "single_decision")
 
 
@@ -486,12 +565,13 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
 
     computed = []
     real_cell = table2_study._table2_cell
-    monkeypatch.setattr(table2_study, "_table2_cell",
-                        lambda *a, **k: computed.append(a[:2]) or real_cell(*a, **k))
+    monkeypatch.setattr(
+        table2_study, "_table2_cell", lambda *a, **k: computed.append(a[:2]) or real_cell(*a, **k)
+    )
     rc, _, err = call([*argv, "--resume"], capsys)
     assert rc == 0, err
     assert len(computed) == 8 - saved + 1
-    assert sorted(tree(out_dir)) == sorted(TABLE2_FILES)        # .units/ removed
+    assert sorted(tree(out_dir)) == sorted(TABLE2_FILES)  # .units/ removed
 
     # an uninterrupted run gives the same outputs (timings aside)
     ref_dir = tmp_path / "ref"
@@ -504,8 +584,11 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
     resumed = json.loads((out_dir / "table2.json").read_text())
     reference = json.loads((ref_dir / "table2.json").read_text())
     assert without_timings(resumed) == without_timings(reference)
-    for name in ("trajectories_rectilinear.png", "trajectories_circular.png",
-                 "rmse_per_step.png"):                          # no timing drawn in these
+    for name in (
+        "trajectories_rectilinear.png",
+        "trajectories_circular.png",
+        "rmse_per_step.png",
+    ):  # no timing drawn in these
         assert (out_dir / name).read_bytes() == (ref_dir / name).read_bytes(), name
 
 
@@ -515,8 +598,24 @@ def test_interrupted_table2_resumes_to_the_same_outputs(tmp_path, capsys, monkey
 @pytest.mark.slow
 def test_same_inputs_same_arrays_across_processes(tmp_path):
     dirs = [tmp_path / "a", tmp_path / "b"]
-    procs = [igtrack("run", "--group", "III", "--objective", "kf", *TINY, "--horizon", "2",
-                     "--seed", "7", "--quiet", "--out", d) for d in dirs]
+    procs = [
+        igtrack(
+            "run",
+            "--group",
+            "III",
+            "--objective",
+            "kf",
+            *TINY,
+            "--horizon",
+            "2",
+            "--seed",
+            "7",
+            "--quiet",
+            "--out",
+            d,
+        )
+        for d in dirs
+    ]
     for p in procs:
         out, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
@@ -548,16 +647,31 @@ from igtrack_jax.app.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
-GRID = ["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "4", "--steps", "3",
-        "--horizons", "2", "--chunk-size", "2", "--quiet"]
+GRID = [
+    "sweep",
+    "--grid",
+    "sigma_r=1e-4,8e-4",
+    "--trials",
+    "4",
+    "--steps",
+    "3",
+    "--horizons",
+    "2",
+    "--chunk-size",
+    "2",
+    "--quiet",
+]
 GRID_FILES = ["sweep.csv", "sweep.json", "sweep.npz", "sweep.png"]
 
 
 def _count_saves(monkeypatch):
     saves = []
     real = checkpoint.ChunkUnits.save
-    monkeypatch.setattr(checkpoint.ChunkUnits, "save",
-                        lambda self, tag, arrays: saves.append(dict(tag)) or real(self, tag, arrays))
+    monkeypatch.setattr(
+        checkpoint.ChunkUnits,
+        "save",
+        lambda self, tag, arrays: saves.append(dict(tag)) or real(self, tag, arrays),
+    )
     return saves
 
 
@@ -577,11 +691,17 @@ def _sweep_without_timings(path: Path) -> dict:
 def test_interrupted_grid_sweep_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
     out_dir = tmp_path / "grid"
     argv = [*GRID, "--out", out_dir]
-    proc = subprocess.Popen([sys.executable, "-c", SLOW_SAVES, *map(str, argv)], cwd=ROOT,
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SLOW_SAVES, *map(str, argv)],
+        cwd=ROOT,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     units = out_dir / ".units"
     saved = _interrupt_after_two_units(proc, out_dir)
-    assert 2 <= saved < 4                               # 2 points x 2 chunks of trials
+    assert 2 <= saved < 4  # 2 points x 2 chunks of trials
 
     # refused without --resume and with other settings; nothing touched
     before = tree(out_dir)
@@ -598,21 +718,33 @@ def test_interrupted_grid_sweep_resumes_to_the_same_outputs(tmp_path, capsys, mo
     rc, _, err = call([*argv, "--resume"], capsys)
     assert rc == 0, err
     assert len(saves) == 4 - saved + 1
-    assert tree(out_dir) == GRID_FILES                  # .units/ removed
+    assert tree(out_dir) == GRID_FILES  # .units/ removed
 
     ref_dir = tmp_path / "ref"
     rc, _, err = call([*GRID, "--out", ref_dir], capsys)
     assert rc == 0, err
     with np.load(out_dir / "sweep.npz") as a, np.load(ref_dir / "sweep.npz") as b:
         assert sorted(a.files) == sorted(b.files) and "estimate_cov" in a.files
-        for k in set(a.files) - {"decision_time_s"}:                # a timing
+        for k in set(a.files) - {"decision_time_s"}:  # a timing
             assert a[k].tobytes() == b[k].tobytes(), k
-    assert (_sweep_without_timings(out_dir / "sweep.json")
-            == _sweep_without_timings(ref_dir / "sweep.json"))
+    assert _sweep_without_timings(out_dir / "sweep.json") == _sweep_without_timings(
+        ref_dir / "sweep.json"
+    )
 
 
-CHUNKED_RUN = ["run", "--trials", "5", "--steps", "3", "--horizon", "2", "--chunk-size", "2",
-               "--metrics-only", "--quiet"]
+CHUNKED_RUN = [
+    "run",
+    "--trials",
+    "5",
+    "--steps",
+    "3",
+    "--horizon",
+    "2",
+    "--chunk-size",
+    "2",
+    "--metrics-only",
+    "--quiet",
+]
 
 
 def test_interrupted_chunked_run_resumes_to_the_same_outputs(tmp_path, capsys, monkeypatch):
@@ -632,8 +764,9 @@ def test_interrupted_chunked_run_resumes_to_the_same_outputs(tmp_path, capsys, m
     rc, out, err = call(argv, capsys)
     assert rc == 130 and out == ""
     line = err.strip()
-    assert line.startswith("igtrack: interrupted by SIGINT: no partial file was left; "
-                           "2 finished units saved in"), err
+    assert line.startswith(
+        "igtrack: interrupted by SIGINT: no partial file was left; 2 finished units saved in"
+    ), err
     assert line.endswith("--resume") and "\n" not in line
     assert all(p.startswith(".units") for p in tree(out_dir))
     monkeypatch.setattr(checkpoint.ChunkUnits, "save", real)
@@ -641,7 +774,7 @@ def test_interrupted_chunked_run_resumes_to_the_same_outputs(tmp_path, capsys, m
     saves = _count_saves(monkeypatch)
     rc, _, err = call([*argv, "--resume"], capsys)
     assert rc == 0, err
-    assert [s["trials"] for s in saves] == [[4, 5]]     # only the missing chunk
+    assert [s["trials"] for s in saves] == [[4, 5]]  # only the missing chunk
     assert tree(out_dir) == ["summaries.npz", "summary.json"]
 
     ref_dir = tmp_path / "ref"
@@ -664,8 +797,7 @@ def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys,
     resumed run computes group III only and writes the uninterrupted run's arrays."""
     from igtrack_jax.app import sweep as sweep_study
 
-    argv = ["sweep", "--horizons", "1,2", *TINY, "--groups", "I,III",
-            "--quiet"]
+    argv = ["sweep", "--horizons", "1,2", *TINY, "--groups", "I,III", "--quiet"]
     out_dir = tmp_path / "sw"
     real = UnitStore.save
 
@@ -680,8 +812,9 @@ def test_interrupted_horizon_sweep_resumes_to_the_same_outputs(tmp_path, capsys,
     monkeypatch.setattr(UnitStore, "save", real)
     groups = []
     real_group = sweep_study._sweep_group
-    monkeypatch.setattr(sweep_study, "_sweep_group",
-                        lambda g, *a, **k: groups.append(g) or real_group(g, *a, **k))
+    monkeypatch.setattr(
+        sweep_study, "_sweep_group", lambda g, *a, **k: groups.append(g) or real_group(g, *a, **k)
+    )
     rc, _, err = call([*argv, "--out", out_dir, "--resume"], capsys)
     assert rc == 0, err
     assert groups == ["III"]
@@ -702,12 +835,35 @@ NAN_GRID = NAN_OBJECTIVE
 @pytest.mark.parametrize("mode", [[], ["--metrics-only"]], ids=["full", "metrics_only"])
 def test_nonfinite_grid_sweep_exits_3_naming_point_trial_and_step(tmp_path, mode):
     out_dir = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-c", NAN_GRID, "sweep", "--grid",
-                           "sigma_r=1e-4,8e-4", "--objectives", "kf,nan_after_start", *TINY,
-                           "--horizons", "2", "--chunk-size", "1", *mode, "--out", out_dir],
-                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            NAN_GRID,
+            "sweep",
+            "--grid",
+            "sigma_r=1e-4,8e-4",
+            "--objectives",
+            "kf,nan_after_start",
+            *TINY,
+            "--horizons",
+            "2",
+            "--chunk-size",
+            "1",
+            *mode,
+            "--out",
+            out_dir,
+        ],
+        cwd=ROOT,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 3, proc.stderr
-    line = one_error_line(proc.stderr, "grid sweep (objective nan_after_start, filter cmkf; "
-                                       "group=I, sigma_r=0.0001, horizon=2)")
+    line = one_error_line(
+        proc.stderr,
+        "grid sweep (objective nan_after_start, filter cmkf; group=I, sigma_r=0.0001, horizon=2)",
+    )
     assert "non-finite value at grid point 0, trial 0, step 1, field plan_value" in line
-    assert tree(out_dir) == []              # the kf chunks saved before are removed too
+    assert tree(out_dir) == []  # the kf chunks saved before are removed too

@@ -32,8 +32,20 @@ def run_dir(tmp_path_factory):
     out = ig.run(scenario, params, CONFIG, seed=0)
     assert out.compiled_now is False  # compile_run filled the engine's cache
     d = tmp_path_factory.mktemp("run") / "out"
-    rc = cli.main(["run", "--trials", str(TRIALS), "--steps", str(STEPS),
-                   "--horizon", str(HORIZON), "--quiet", "--out", str(d)])
+    rc = cli.main(
+        [
+            "run",
+            "--trials",
+            str(TRIALS),
+            "--steps",
+            str(STEPS),
+            "--horizon",
+            str(HORIZON),
+            "--quiet",
+            "--out",
+            str(d),
+        ]
+    )
     assert rc == 0
     return d, out
 
@@ -71,7 +83,7 @@ def test_load_run_round_trip_with_labels(run_dir):
     assert run.schema["uav"]["components"]["uav_state"] == ["x", "y", "v", "theta"]
     assert run.schema["uav"]["units"] == ["m", "m", "m/s", "rad"]
     assert run.schema["actions"]["units"] == ["m/s^2", "rad"]
-    assert run.schema["plan_value"]["units"] == "1/m^4"           # the ig objective
+    assert run.schema["plan_value"]["units"] == "1/m^4"  # the ig objective
     assert run.schema["estimate_cov"]["units"][0][2] == "m^2/s"
     assert run.schema == run.summary["arrays"] == formats.result_schema("ig")
     assert run.dims("estimate_cov") == ("trial", "step", "state_row", "state_col")
@@ -116,10 +128,13 @@ def test_to_xarray(run_dir):
     d, out = run_dir
     ds = load_run(d).to_xarray()
     assert ds["uav"].dims == ("trial", "step", "uav_state")
-    np.testing.assert_array_equal(ds["uav"].sel(uav_state="theta").values,
-                                  out.trajectory.uav[..., 3])
-    np.testing.assert_array_equal(ds["estimate_cov"].sel(state_row="x", state_col="vy").values,
-                                  out.trajectory.estimate_cov[..., 0, 3])
+    np.testing.assert_array_equal(
+        ds["uav"].sel(uav_state="theta").values, out.trajectory.uav[..., 3]
+    )
+    np.testing.assert_array_equal(
+        ds["estimate_cov"].sel(state_row="x", state_col="vy").values,
+        out.trajectory.estimate_cov[..., 0, 3],
+    )
     np.testing.assert_allclose(ds["time"].values, 0.5 * np.arange(STEPS))
     assert ds["error"].attrs["units"] == "m"
     assert json.loads(ds["actions"].attrs["component_units"]) == ["m/s^2", "rad"]
@@ -129,8 +144,10 @@ def test_to_xarray(run_dir):
 def test_load_run_of_an_older_run_without_schema(run_dir, tmp_path):
     d, _ = run_dir
     with np.load(d / "results.npz") as z:
-        formats.write_npz(tmp_path / "results.npz",
-                          **{k: z[k] for k in formats.RESULT_ARRAYS if k != "plan_value"})
+        formats.write_npz(
+            tmp_path / "results.npz",
+            **{k: z[k] for k in formats.RESULT_ARRAYS if k != "plan_value"},
+        )
     run = load_run(tmp_path)
     assert set(run.arrays) == set(run.schema) == set(formats.RESULT_ARRAYS) - {"plan_value"}
 
@@ -172,7 +189,18 @@ def test_status_phase_reports_a_failure():
 
 
 def test_run_prints_nothing_on_stderr_when_not_a_terminal(run_dir, tmp_path, capsys):
-    rc = cli.main(["run", "--trials", str(TRIALS), "--steps", str(STEPS),
-                   "--horizon", str(HORIZON), "--out", str(tmp_path / "r")])
+    rc = cli.main(
+        [
+            "run",
+            "--trials",
+            str(TRIALS),
+            "--steps",
+            str(STEPS),
+            "--horizon",
+            str(HORIZON),
+            "--out",
+            str(tmp_path / "r"),
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 0 and err == "" and "trials.csv" in out

@@ -10,7 +10,6 @@ import pytest
 from igtrack_jax.params import PlannerConfig
 
 
-
 def test_count_operations_closed_forms():
     """The roofline's counter on programs whose counts are known by hand: elementwise
     ops count their output elements, a scan body its trip count times, a matrix
@@ -22,13 +21,17 @@ def test_count_operations_closed_forms():
     assert c == {"flops": 6, "transcendentals": 3, "selects": 0}
 
     def looped(a):
-        return jax.lax.scan(lambda s, _: (jnp.where(s > 0, s + 1.0, s), None), a, None,
-                            length=5)[0]
+        return jax.lax.scan(lambda s, _: (jnp.where(s > 0, s + 1.0, s), None), a, None, length=5)[0]
 
-    assert count_operations(looped, jnp.ones(2)) == {"flops": 10, "transcendentals": 0,
-                                                      "selects": 20}
-    assert count_operations(lambda a, b: a @ b, jnp.ones((2, 3)),
-                            jnp.ones((3, 4)))["flops"] == 2 * 2 * 4 * 3
+    assert count_operations(looped, jnp.ones(2)) == {
+        "flops": 10,
+        "transcendentals": 0,
+        "selects": 20,
+    }
+    assert (
+        count_operations(lambda a, b: a @ b, jnp.ones((2, 3)), jnp.ones((3, 4)))["flops"]
+        == 2 * 2 * 4 * 3
+    )
 
     @jax.custom_batching.custom_vmap
     def product(a, b):
@@ -37,8 +40,9 @@ def test_count_operations_closed_forms():
     product.def_vmap(lambda size, batched, a, b: (a * b, True))
     assert count_operations(product, x, x)["flops"] == 3  # the body of a custom_vmap
     with pytest.raises(ValueError, match="while"):
-        count_operations(lambda a: jax.lax.while_loop(lambda s: s < 3, lambda s: s + 1, a),
-                         jnp.zeros(()))
+        count_operations(
+            lambda a: jax.lax.while_loop(lambda s: s < 3, lambda s: s + 1, a), jnp.zeros(())
+        )
 
 
 def test_default_decision_costs_fewer_operations_than_v01():

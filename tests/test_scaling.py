@@ -30,8 +30,20 @@ from igtrack_jax.app import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIALS, STEPS, H = 3, 5, 2
-RUN = ["run", "--group", "I", "--objective", "ig", "--trials", str(TRIALS),
-       "--steps", str(STEPS), "--horizon", str(H), "--quiet"]
+RUN = [
+    "run",
+    "--group",
+    "I",
+    "--objective",
+    "ig",
+    "--trials",
+    str(TRIALS),
+    "--steps",
+    str(STEPS),
+    "--horizon",
+    str(H),
+    "--quiet",
+]
 ARRAYS = ("truth", "estimate", "estimate_cov", "uav", "actions", "measurements", "error")
 
 
@@ -58,8 +70,12 @@ def test_two_forced_devices_equal_one(tmp_path, reference):
     out = tmp_path / "d2"
     proc = subprocess.run(
         _cmd(*RUN, "--devices", 2, "--metrics-only", "--chunk-size", 2, "--out", out),
-        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"), cwd=ROOT,
-        capture_output=True, text=True, timeout=600)
+        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["chunk"]["devices"] == 2 and summary["chunk"]["calls"] == 2
@@ -80,11 +96,27 @@ def test_two_forced_devices_equal_one(tmp_path, reference):
 def test_two_processes_equal_one(tmp_path, reference):
     port = _free_port()
     outs = [tmp_path / f"p{i}" for i in range(2)]
-    procs = [subprocess.Popen(
-        _cmd(*RUN, "--coordinator", f"127.0.0.1:{port}", "--num-processes", 2,
-             "--process-id", i, "--out", outs[i]),
-        env=_env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            _cmd(
+                *RUN,
+                "--coordinator",
+                f"127.0.0.1:{port}",
+                "--num-processes",
+                2,
+                "--process-id",
+                i,
+                "--out",
+                outs[i],
+            ),
+            env=_env(),
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     try:
         results = [p.communicate(timeout=600) for p in procs]
     finally:
@@ -95,12 +127,12 @@ def test_two_processes_equal_one(tmp_path, reference):
         assert p.returncode == 0, err[-3000:]
     assert not outs[1].exists(), "only process 0 writes"
     summary = json.loads((outs[0] / "summary.json").read_text())
-    assert summary["avg_tracking_error_m"] == pytest.approx(float(reference.error.mean()),
-                                                            abs=1e-9)
+    assert summary["avg_tracking_error_m"] == pytest.approx(float(reference.error.mean()), abs=1e-9)
     with np.load(outs[0] / "results.npz") as z:
         for name in ARRAYS:
-            np.testing.assert_allclose(z[name], getattr(reference, name), rtol=0, atol=1e-9,
-                                       err_msg=name)
+            np.testing.assert_allclose(
+                z[name], getattr(reference, name), rtol=0, atol=1e-9, err_msg=name
+            )
 
 
 def test_chunk_padding_to_devices():
@@ -111,17 +143,24 @@ def test_chunk_padding_to_devices():
     assert nt == 3 and -(-nt // 2) * 2 == 4
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["--devices", "0"], "devices"),
-    (["--devices", "64"], "devices"),
-    (["--chunk-size", "-1"], "chunk_size"),
-    (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "coordinator"),
-    (["--num-processes", "2"], "--coordinator"),
-    (["--coordinator", "127.0.0.1:1", "--num-processes", "2", "--process-id", "2"],
-     "process_id"),
-    (["--coordinator", "127.0.0.1:1", "--num-processes", "0", "--process-id", "0"],
-     "num_processes"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--devices", "0"], "devices"),
+        (["--devices", "64"], "devices"),
+        (["--chunk-size", "-1"], "chunk_size"),
+        (["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"], "coordinator"),
+        (["--num-processes", "2"], "--coordinator"),
+        (
+            ["--coordinator", "127.0.0.1:1", "--num-processes", "2", "--process-id", "2"],
+            "process_id",
+        ),
+        (
+            ["--coordinator", "127.0.0.1:1", "--num-processes", "0", "--process-id", "0"],
+            "num_processes",
+        ),
+    ],
+)
 def test_bad_scaling_flags(tmp_path, capsys, argv, field):
     out_dir = tmp_path / "out"
     rc = cli.main([*RUN, *argv, "--out", str(out_dir)])

@@ -18,7 +18,13 @@ import pytest
 
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.scenarios import group_params, group_scenario, stack
-from igtrack_jax.simulate import Trajectory, simulate_batch_jit, simulate_grid_jit, simulate_trial, trial_keys
+from igtrack_jax.simulate import (
+    Trajectory,
+    simulate_batch_jit,
+    simulate_grid_jit,
+    simulate_trial,
+    trial_keys,
+)
 
 TOL = 1e-9  # see the module docstring
 TINY = Config(objective="ig", max_horizon=3, trials=3, steps=5, planner=PlannerConfig(iterations=8))
@@ -49,8 +55,10 @@ def test_batch_equals_loop(tiny_run):
     assert traj.truth.shape == (TINY.trials, TINY.steps, 4)
     assert traj.estimate_cov.shape == (TINY.trials, TINY.steps, 4, 4)
     assert traj.error.shape == (TINY.trials, TINY.steps)
-    loop = [trial_jit(keys[n], scenario, params, jnp.asarray(3), config=TINY)
-            for n in range(TINY.trials)]
+    loop = [
+        trial_jit(keys[n], scenario, params, jnp.asarray(3), config=TINY)
+        for n in range(TINY.trials)
+    ]
     assert_traj_close(traj, stack(loop))
 
 
@@ -59,12 +67,17 @@ def test_seed_determinism_and_no_retrace(tiny_run):
     estimates and errors; neither call retraces simulate_batch_jit (cache size unchanged)."""
     scenario, params, keys, traj = tiny_run
     size = simulate_batch_jit._cache_size()
-    again = simulate_batch_jit(trial_keys(0, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
-    other = simulate_batch_jit(trial_keys(1, TINY.trials), scenario, params, jnp.asarray(3), config=TINY)
+    again = simulate_batch_jit(
+        trial_keys(0, TINY.trials), scenario, params, jnp.asarray(3), config=TINY
+    )
+    other = simulate_batch_jit(
+        trial_keys(1, TINY.trials), scenario, params, jnp.asarray(3), config=TINY
+    )
     assert simulate_batch_jit._cache_size() == size
     for name in Trajectory._fields:
-        np.testing.assert_array_equal(np.asarray(getattr(again, name)),
-                                      np.asarray(getattr(traj, name)), err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(again, name)), np.asarray(getattr(traj, name)), err_msg=name
+        )
     for name in ("truth", "measurements", "estimate", "error"):
         a, b = np.asarray(getattr(other, name)), np.asarray(getattr(traj, name))
         assert not np.allclose(a, b), name
@@ -80,12 +93,14 @@ def test_grid_over_horizons_equals_separate_runs():
     scenario, params = group_scenario("III"), group_params("III")
     keys = trial_keys(3, config.trials)
     hs = [1, 2, 3]
-    grid = simulate_grid_jit(keys, stack([scenario] * 3), stack([params] * 3), jnp.asarray(hs),
-                    config=config)
+    grid = simulate_grid_jit(
+        keys, stack([scenario] * 3), stack([params] * 3), jnp.asarray(hs), config=config
+    )
     assert grid.actions.shape == (3, config.trials, config.steps, 2)
     for g, h in enumerate(hs):
-        sep = simulate_batch_jit(keys, scenario, params, jnp.asarray(h),
-                        config=config.replace(max_horizon=h))
+        sep = simulate_batch_jit(
+            keys, scenario, params, jnp.asarray(h), config=config.replace(max_horizon=h)
+        )
         assert_traj_close(jax.tree.map(lambda x: x[g], grid), sep)
     # the horizons do differ (H = 1 returns the warm start: a straight, unaccelerated path)
     assert np.all(np.asarray(grid.actions[0]) == 0.0)
@@ -101,8 +116,13 @@ ACCEPT = Config(trials=16, steps=60)  # default planner settings, max_horizon 6
 def group_one(request):
     config = ACCEPT.replace(objective=request.param)
     params = group_params("I")
-    traj = simulate_batch_jit(trial_keys(0, config.trials), group_scenario("I"), params,
-                     jnp.asarray(config.max_horizon), config=config)
+    traj = simulate_batch_jit(
+        trial_keys(0, config.trials),
+        group_scenario("I"),
+        params,
+        jnp.asarray(config.max_horizon),
+        config=config,
+    )
     return request.param, params, jax.tree.map(np.asarray, traj)
 
 
@@ -111,8 +131,10 @@ def test_group_one_tracks_within_10m(group_one):
     action inside the box (slack 1e-12 relative), speeds inside [v_min, v_max]."""
     obj, params, traj = group_one
     err = float(np.mean(traj.error))
-    print(f"\n[closed loop] group I {obj}: mean tracking error {err:.3f} m, "
-          f"final-step RMSE {np.sqrt(np.mean(traj.error[:, -1] ** 2)):.3f} m")
+    print(
+        f"\n[closed loop] group I {obj}: mean tracking error {err:.3f} m, "
+        f"final-step RMSE {np.sqrt(np.mean(traj.error[:, -1] ** 2)):.3f} m"
+    )
     assert np.all(np.isfinite(traj.error))
     assert err < 10.0
     a, phi = traj.actions[..., 0], traj.actions[..., 1]
@@ -133,11 +155,21 @@ def test_masked_horizon_is_bit_identical_over_a_long_run(group_one):
     # bit-identity holds for a float64 search; the default float32 search rounds
     # differently at another static size (docs/architecture.md)
     config = ACCEPT.replace(objective=obj, planner=PlannerConfig(dtype="float64"))
-    traj = jax.tree.map(np.asarray, simulate_batch_jit(
-        trial_keys(0, config.trials), group_scenario("I"), params, jnp.asarray(6), config=config))
+    traj = jax.tree.map(
+        np.asarray,
+        simulate_batch_jit(
+            trial_keys(0, config.trials), group_scenario("I"), params, jnp.asarray(6), config=config
+        ),
+    )
     config = config.replace(max_horizon=9)
-    grid = simulate_grid_jit(trial_keys(0, config.trials), stack([group_scenario("I")]),
-                    stack([params]), jnp.asarray([6]), config=config)
+    grid = simulate_grid_jit(
+        trial_keys(0, config.trials),
+        stack([group_scenario("I")]),
+        stack([params]),
+        jnp.asarray([6]),
+        config=config,
+    )
     for name in ("truth", "estimate", "uav", "actions", "error", "plan_value"):
-        np.testing.assert_array_equal(np.asarray(getattr(grid, name))[0], getattr(traj, name),
-                                      err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(grid, name))[0], getattr(traj, name), err_msg=name
+        )

@@ -24,13 +24,15 @@ def _grid(lo, hi, n):
     # add the quadrant boundaries k pi/4 and their float32 neighbours
     k = np.arange(int(lo / (np.pi / 4)), int(hi / (np.pi / 4)) + 1)
     b = (k * np.pi / 4).astype(np.float32)
-    return np.concatenate([x, b, np.nextafter(b, np.float32(np.inf)),
-                           np.nextafter(b, np.float32(-np.inf))])
+    return np.concatenate(
+        [x, b, np.nextafter(b, np.float32(np.inf)), np.nextafter(b, np.float32(-np.inf))]
+    )
 
 
-@pytest.mark.parametrize("lo, hi, n", [(-10.0, 10.0, 400_001),
-                                       (-trig.FLOAT32_ACCURATE_RANGE,
-                                        trig.FLOAT32_ACCURATE_RANGE, 400_001)])
+@pytest.mark.parametrize(
+    "lo, hi, n",
+    [(-10.0, 10.0, 400_001), (-trig.FLOAT32_ACCURATE_RANGE, trig.FLOAT32_ACCURATE_RANGE, 400_001)],
+)
 def test_sincos_float32_against_numpy(lo, hi, n):
     x = _grid(lo, hi, n)
     s, c = jax.jit(trig.sincos)(jnp.asarray(x))
@@ -65,8 +67,9 @@ def test_float64_is_jnp_bit_for_bit():
     np.testing.assert_array_equal(np.asarray(s), np.asarray(jax.jit(jnp.sin)(x)))
     np.testing.assert_array_equal(np.asarray(c), np.asarray(jax.jit(jnp.cos)(x)))
     xt = x / 40.0
-    np.testing.assert_array_equal(np.asarray(jax.jit(trig.tan)(xt)),
-                                  np.asarray(jax.jit(jnp.tan)(xt)))
+    np.testing.assert_array_equal(
+        np.asarray(jax.jit(trig.tan)(xt)), np.asarray(jax.jit(jnp.tan)(xt))
+    )
 
 
 def test_derivatives_float32_are_the_exact_rules():
@@ -79,11 +82,11 @@ def test_derivatives_float32_are_the_exact_rules():
     np.testing.assert_allclose(np.asarray(d_sin, float), np.cos(xd), atol=ABS_TOL_F32)
     np.testing.assert_allclose(np.asarray(d_cos, float), -np.sin(xd), atol=ABS_TOL_F32)
     np.testing.assert_allclose(np.asarray(dd_sin, float), -np.sin(xd), atol=ABS_TOL_F32)
-    np.testing.assert_allclose(np.asarray(d_tan, float), 1.0 / np.cos(xd) ** 2,
-                               rtol=2 * REL_TOL_TAN_F32)
+    np.testing.assert_allclose(
+        np.asarray(d_tan, float), 1.0 / np.cos(xd) ** 2, rtol=2 * REL_TOL_TAN_F32
+    )
     # forward mode (the planner's Hessian is forward over reverse) agrees with reverse
-    np.testing.assert_array_equal(np.asarray(jax.vmap(jax.jacfwd(trig.sin))(x)),
-                                  np.asarray(d_sin))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(jax.jacfwd(trig.sin))(x)), np.asarray(d_sin))
 
 
 def test_uav_step_float32_matches_float64_model():
@@ -91,10 +94,20 @@ def test_uav_step_float32_matches_float64_model():
     p64 = group_params("I")
     p32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), p64)
     rng = np.random.default_rng(3)
-    s = np.column_stack([rng.uniform(-5e3, 5e3, 500), rng.uniform(-5e3, 5e3, 500),
-                         rng.uniform(25, 35, 500), rng.uniform(-300, 300, 500)])
-    u = np.column_stack([rng.uniform(-1, 1, 500) * float(p64.accel_max),
-                         rng.uniform(-1, 1, 500) * float(p64.bank_max)])
+    s = np.column_stack(
+        [
+            rng.uniform(-5e3, 5e3, 500),
+            rng.uniform(-5e3, 5e3, 500),
+            rng.uniform(25, 35, 500),
+            rng.uniform(-300, 300, 500),
+        ]
+    )
+    u = np.column_stack(
+        [
+            rng.uniform(-1, 1, 500) * float(p64.accel_max),
+            rng.uniform(-1, 1, 500) * float(p64.bank_max),
+        ]
+    )
     step = jax.jit(jax.vmap(dynamics.uav_step, in_axes=(0, 0, None)))
     got = np.asarray(step(jnp.asarray(s, jnp.float32), jnp.asarray(u, jnp.float32), p32), float)
     s32 = s.astype(np.float32).astype(float)  # the same (rounded) inputs in float64

@@ -34,7 +34,7 @@ def blocks(markdown: str):
         if m.group(1) != "python":
             continue
         nxt = found[i + 1] if i + 1 < len(found) else None
-        between = markdown[m.end():nxt.start()] if nxt else ""
+        between = markdown[m.end() : nxt.start()] if nxt else ""
         if nxt is not None and nxt.group(1) == "text" and between.strip() == "":
             out.append((m.group(2), nxt.group(2), nxt.span(2)))
         else:
@@ -86,7 +86,8 @@ def test_tutorial_blocks_run_and_show_their_outputs(tmp_path):
         else:
             assert same_output(actual, shown), (
                 f"block {i}: shown output is stale (python tests/test_tutorial.py --update)"
-                f"\n--- shown\n{shown}--- actual\n{actual}")
+                f"\n--- shown\n{shown}--- actual\n{actual}"
+            )
 
 
 def _update() -> None:
@@ -102,7 +103,7 @@ def _update() -> None:
     pieces, last = [], 0
     for (code, shown, span), actual in zip(blocks(markdown), printed):
         if span is not None:
-            pieces += [markdown[last:span[0]], actual]
+            pieces += [markdown[last : span[0]], actual]
             last = span[1]
         elif actual:
             print(f"a block prints but has no ```text block after it:\n{code}", file=sys.stderr)

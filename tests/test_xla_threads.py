@@ -29,8 +29,10 @@ from igtrack_jax.app import cli, xla_threads
 ENV = xla_threads.ENV
 
 
-@pytest.mark.parametrize("value, want", [(None, None), ("", None), (" ", None), ("all", 0),
-                                         ("ALL", 0), ("1", 1), ("3", 3)])
+@pytest.mark.parametrize(
+    "value, want",
+    [(None, None), ("", None), (" ", None), ("all", 0), ("ALL", 0), ("1", 1), ("3", 3)],
+)
 def test_requested_threads(value, want):
     env = {} if value is None else {ENV: value}
     assert xla_threads.requested_threads(env) == want
@@ -89,8 +91,14 @@ print(json.dumps({"installed": installed, "late": late, "applied": xla_threads.a
 
 def _child(threads):
     env = {k: v for k, v in os.environ.items() if k not in (ENV, "XLA_FLAGS")}
-    out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(threads)], env=env,
-                         capture_output=True, text=True, timeout=300, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, json.dumps(threads)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -130,10 +138,28 @@ def test_distributed_command_creates_the_backend_after_joining(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if k != ENV}
-    out = subprocess.run([sys.executable, "-m", "igtrack_jax", "run", "--coordinator",
-                          f"127.0.0.1:{port}", "--num-processes", "1", "--process-id", "0",
-                          "--devices", "99", "--out", str(tmp_path / "run")],
-                         env=env, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "igtrack_jax",
+            "run",
+            "--coordinator",
+            f"127.0.0.1:{port}",
+            "--num-processes",
+            "1",
+            "--process-id",
+            "0",
+            "--devices",
+            "99",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2, out.stderr
     assert len(lines) == 1 and lines[0].startswith("igtrack: error: devices:"), out.stderr
@@ -167,5 +193,6 @@ def test_closed_loop_is_batch_size_invariant():
 
     big, small = run(200), run(104)
     for name in big._fields:
-        np.testing.assert_array_equal(np.asarray(getattr(big, name))[:104],
-                                      np.asarray(getattr(small, name)), err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(big, name))[:104], np.asarray(getattr(small, name)), err_msg=name
+        )

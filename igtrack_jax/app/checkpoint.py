@@ -64,8 +64,18 @@ import numpy as np
 from igtrack_jax.app.formats import json_dumps, npz_bytes, write_bytes, write_text
 from igtrack_jax.params import ValidationError
 
-__all__ = ["UNITS_DIR", "MANIFEST", "Unit", "unit_key", "save_unit", "load_unit",
-           "unit_state", "saved_units", "UnitStore", "ChunkUnits"]
+__all__ = [
+    "UNITS_DIR",
+    "MANIFEST",
+    "Unit",
+    "unit_key",
+    "save_unit",
+    "load_unit",
+    "unit_state",
+    "saved_units",
+    "UnitStore",
+    "ChunkUnits",
+]
 
 #: Sub-directory of the output directory that holds the saved units.
 UNITS_DIR = ".units"
@@ -96,8 +106,13 @@ def _paths(units_dir: Path, key: str) -> tuple[Path, Path]:
     return units_dir / f"{key}.npz", units_dir / f"{key}.json"
 
 
-def save_unit(units_dir, settings: Mapping[str, Any], version: str,
-              arrays: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
+def save_unit(
+    units_dir,
+    settings: Mapping[str, Any],
+    version: str,
+    arrays: Mapping[str, Any],
+    meta: Mapping[str, Any],
+) -> str:
     """Save one finished unit atomically (``.npz``, then its ``.json`` record).
 
     Args:
@@ -113,9 +128,15 @@ def save_unit(units_dir, settings: Mapping[str, Any], version: str,
     units_dir.mkdir(parents=True, exist_ok=True)
     key = unit_key(settings, version)
     data = npz_bytes(**arrays)
-    record = dict(format=FORMAT, key=key, settings=dict(settings), version=version,
-                  npz_sha256=hashlib.sha256(data).hexdigest(), npz_bytes=len(data),
-                  meta=dict(meta))
+    record = dict(
+        format=FORMAT,
+        key=key,
+        settings=dict(settings),
+        version=version,
+        npz_sha256=hashlib.sha256(data).hexdigest(),
+        npz_bytes=len(data),
+        meta=dict(meta),
+    )
     text = json_dumps(record)  # serialised before anything is written
     npz_path, json_path = _paths(units_dir, key)
     write_bytes(npz_path, data)
@@ -134,9 +155,12 @@ def _read(units_dir: Path, key: str) -> tuple[Unit | None, str, str]:
         return None, "missing", "no record"
     try:
         record = json.loads(json_path.read_text(encoding="utf-8"))
-        ok = (isinstance(record, dict) and record.get("format") == FORMAT
-              and record.get("key") == key
-              and unit_key(record["settings"], record["version"]) == key)
+        ok = (
+            isinstance(record, dict)
+            and record.get("format") == FORMAT
+            and record.get("key") == key
+            and unit_key(record["settings"], record["version"]) == key
+        )
     except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return None, "corrupt", "unreadable record"
     if not ok:
@@ -145,8 +169,9 @@ def _read(units_dir: Path, key: str) -> tuple[Unit | None, str, str]:
         data = npz_path.read_bytes()
     except OSError:
         return None, "corrupt", "arrays missing"
-    if len(data) != record.get("npz_bytes") or \
-            hashlib.sha256(data).hexdigest() != record.get("npz_sha256"):
+    if len(data) != record.get("npz_bytes") or hashlib.sha256(data).hexdigest() != record.get(
+        "npz_sha256"
+    ):
         return None, "corrupt", "arrays fail their checksum"
     try:
         import io
@@ -201,8 +226,16 @@ class UnitStore:
         ``resume`` when both are, or the first differing setting on resume.
     """
 
-    def __init__(self, out_dir, study: str, settings: Mapping[str, Any], version: str, *,
-                 resume: bool = False, overwrite: bool = False):
+    def __init__(
+        self,
+        out_dir,
+        study: str,
+        settings: Mapping[str, Any],
+        version: str,
+        *,
+        resume: bool = False,
+        overwrite: bool = False,
+    ):
         if resume and overwrite:
             raise ValidationError("resume", "--resume and --overwrite exclude each other")
         self.out_dir = Path(out_dir)
@@ -211,16 +244,23 @@ class UnitStore:
         self.version = version
         self.loaded = 0
         self.computed = 0
-        manifest = {"study": study, "version": version, "settings": json.loads(json_dumps(settings))}
+        manifest = {
+            "study": study,
+            "version": version,
+            "settings": json.loads(json_dumps(settings)),
+        }
         #: Whether this store started an empty ``.units/`` (see :meth:`abandon`).
         self.created = not self.dir.exists() or overwrite
         if self.dir.exists():
             if overwrite:
                 shutil.rmtree(self.dir)
             elif not resume:
-                raise ValidationError("out", f"{str(self.out_dir)!r} holds the saved units of an "
-                                             f"unfinished run ({UNITS_DIR}/); add --resume to "
-                                             "continue it or --overwrite to discard it")
+                raise ValidationError(
+                    "out",
+                    f"{str(self.out_dir)!r} holds the saved units of an "
+                    f"unfinished run ({UNITS_DIR}/); add --resume to "
+                    "continue it or --overwrite to discard it",
+                )
             else:
                 self._check_manifest(manifest)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -237,9 +277,12 @@ class UnitStore:
         if diff is not None:
             field, old, new = diff
             field = field.removeprefix("settings.")
-            raise ValidationError(field, f"the saved run in {str(self.dir)!r} has "
-                                         f"{json.dumps(old)}, requested {json.dumps(new)}; "
-                                         "resume with the saved settings or use --overwrite")
+            raise ValidationError(
+                field,
+                f"the saved run in {str(self.dir)!r} has "
+                f"{json.dumps(old)}, requested {json.dumps(new)}; "
+                "resume with the saved settings or use --overwrite",
+            )
 
     def load(self, settings: Mapping[str, Any]) -> Unit | None:
         """The saved unit of ``settings`` (valid) or ``None``."""
@@ -247,8 +290,9 @@ class UnitStore:
         self.loaded += unit is not None
         return unit
 
-    def save(self, settings: Mapping[str, Any], arrays: Mapping[str, Any],
-             meta: Mapping[str, Any]) -> str:
+    def save(
+        self, settings: Mapping[str, Any], arrays: Mapping[str, Any], meta: Mapping[str, Any]
+    ) -> str:
         """Save a finished unit; returns its key."""
         self.computed += 1
         return save_unit(self.dir, settings, self.version, arrays, meta)

@@ -43,14 +43,24 @@ from igtrack_jax.app import signals
 from igtrack_jax.app import xla_threads
 from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.params import (MAX_HORIZON, MAX_SEED, PAPER_HORIZON, PAPER_SEED, PAPER_STEPS,
-                                PAPER_TRIALS, PLANNER_PRESETS, PlannerConfig)
+from igtrack_jax.params import (
+    MAX_HORIZON,
+    MAX_SEED,
+    PAPER_HORIZON,
+    PAPER_SEED,
+    PAPER_STEPS,
+    PAPER_TRIALS,
+    PLANNER_PRESETS,
+    PlannerConfig,
+)
 from igtrack_jax.engine import solve_problems
 
 PROG = "igtrack"
 
 #: Defaults of the study subcommands: the paper's sizes.
-STUDY_DEFAULTS = dict(trials=PAPER_TRIALS, steps=PAPER_STEPS, seed=PAPER_SEED, horizon=PAPER_HORIZON)
+STUDY_DEFAULTS = dict(
+    trials=PAPER_TRIALS, steps=PAPER_STEPS, seed=PAPER_SEED, horizon=PAPER_HORIZON
+)
 SWEEP_DEFAULT_GROUPS = "I,III"  # the paper's horizon study: linear and circular target
 
 
@@ -114,14 +124,21 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
         super().__init__(prog, max_help_position=32, width=100)
 
 
-def _sub(sub, name: str, help: str, description: str, examples: list[str],
-         files: list[str] | None = None) -> argparse.ArgumentParser:
+def _sub(
+    sub, name: str, help: str, description: str, examples: list[str], files: list[str] | None = None
+) -> argparse.ArgumentParser:
     """A subcommand parser with its examples and the files it writes in the epilog."""
     epilog = "examples:\n" + "\n".join(f"  {e}" for e in examples)
     if files:
         epilog += "\n\nwrites:\n" + "\n".join(f"  {x}" for x in files)
-    return sub.add_parser(name, help=help, description=textwrap.fill(description, 96),
-                          epilog=epilog, formatter_class=_Formatter, allow_abbrev=False)
+    return sub.add_parser(
+        name,
+        help=help,
+        description=textwrap.fill(description, 96),
+        epilog=epilog,
+        formatter_class=_Formatter,
+        allow_abbrev=False,
+    )
 
 
 def _h(text: str, default=None, unit: str | None = None) -> str:
@@ -136,26 +153,44 @@ def build_parser() -> argparse.ArgumentParser:
     options are refused (``allow_abbrev=False``)."""
     from igtrack_jax import __version__
 
-    parser = _Parser(prog=PROG, allow_abbrev=False, formatter_class=_Formatter,
-                     description="Information-geometry UAV target tracking (JAX Monte Carlo "
-                     "engine): plan, run, reproduce the paper's Table 2 and horizon study, "
-                     "sweep parameter grids, benchmark.",
-                     epilog="run 'igtrack COMMAND --help' for a command's options, examples "
-                     "and the files it writes; docs/formats.md describes every file.\n\n"
-                     f"Compiled programs are cached in {compile_cache_dir()} "
-                     f"($XDG_CACHE_HOME/{PROG}, else ~/.cache/{PROG}); --no-compile-cache "
-                     f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.\n\n"
-                     f"XLA:CPU's runtime runs one thread per CPU device (faster for this "
-                     f"engine's small kernels; the same results); {xla_threads.ENV}=all "
-                     f"keeps XLA's own pool, {xla_threads.ENV}=N asks for N threads.")
+    parser = _Parser(
+        prog=PROG,
+        allow_abbrev=False,
+        formatter_class=_Formatter,
+        description="Information-geometry UAV target tracking (JAX Monte Carlo "
+        "engine): plan, run, reproduce the paper's Table 2 and horizon study, "
+        "sweep parameter grids, benchmark.",
+        epilog="run 'igtrack COMMAND --help' for a command's options, examples "
+        "and the files it writes; docs/formats.md describes every file.\n\n"
+        f"Compiled programs are cached in {compile_cache_dir()} "
+        f"($XDG_CACHE_HOME/{PROG}, else ~/.cache/{PROG}); --no-compile-cache "
+        f"or {NO_COMPILE_CACHE_ENV}=1 turns the cache off.\n\n"
+        f"XLA:CPU's runtime runs one thread per CPU device (faster for this "
+        f"engine's small kernels; the same results); {xla_threads.ENV}=all "
+        f"keeps XLA's own pool, {xla_threads.ENV}=N asks for N threads.",
+    )
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
-    parser.add_argument("--no-compile-cache", action="store_true",
-                        help=f"do not use the persistent compilation cache ({compile_cache_dir()})")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                parser_class=_Parser)
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help=f"do not use the persistent compilation cache ({compile_cache_dir()})",
+    )
+    sub = parser.add_subparsers(
+        dest="command", metavar="COMMAND", required=True, parser_class=_Parser
+    )
 
-    for add in (_add_plan, _add_run, _add_plot, _add_configs, _add_table2, _add_sweep,
-                _add_sensitivity, _add_objectives, _add_timing, _add_bench):
+    for add in (
+        _add_plan,
+        _add_run,
+        _add_plot,
+        _add_configs,
+        _add_table2,
+        _add_sweep,
+        _add_sensitivity,
+        _add_objectives,
+        _add_timing,
+        _add_bench,
+    ):
         add(sub)
     return parser
 
@@ -184,77 +219,123 @@ def _filter_names() -> str:
 
 
 def _add_plan(sub) -> None:
-    p = _sub(sub, "plan", "solve planning problems (JSON in, JSON out)",
-             "Solve one planning problem or {\"problems\": [...]} (JSON), all problems of "
-             "one objective and horizon in one batched compiled call; the plans go to "
-             "standard output as JSON.",
-             ["igtrack plan examples/problems.json",
-              "cat problem.json | igtrack plan -",
-              "igtrack plan --planner v0.1 examples/problems.json"],
-             ["standard output: {\"results\": [{objective, horizon, actions, value}], "
-              "\"time_s\", \"compile_time_s\"}"])
+    p = _sub(
+        sub,
+        "plan",
+        "solve planning problems (JSON in, JSON out)",
+        'Solve one planning problem or {"problems": [...]} (JSON), all problems of '
+        "one objective and horizon in one batched compiled call; the plans go to "
+        "standard output as JSON.",
+        [
+            "igtrack plan examples/problems.json",
+            "cat problem.json | igtrack plan -",
+            "igtrack plan --planner v0.1 examples/problems.json",
+        ],
+        [
+            'standard output: {"results": [{objective, horizon, actions, value}], '
+            '"time_s", "compile_time_s"}'
+        ],
+    )
     p.add_argument("file", metavar="FILE|-", help="JSON problem(s); '-' reads standard input")
     _planner_flag(p)
     p.set_defaults(handler=cmd_plan)
 
 
 def _planner_flag(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planner", metavar="PRESET",
-                   help=_h(f"planner settings by name ({', '.join(PLANNER_PRESETS)}; v0.1: the "
-                           "slower, earlier planner)", "default"))
+    p.add_argument(
+        "--planner",
+        metavar="PRESET",
+        help=_h(
+            f"planner settings by name ({', '.join(PLANNER_PRESETS)}; v0.1: the "
+            "slower, earlier planner)",
+            "default",
+        ),
+    )
 
 
 def _add_run(sub) -> None:
-    p = _sub(sub, "run", "one Monte Carlo batch of the closed loop",
-             "Run all trials of one configuration of the closed loop (measure, update, "
-             "plan, move) in one compiled batched call. Precedence: defaults < --config "
-             "file < flags.",
-             ["igtrack run --group II --objective kf --out out/run",
-              "igtrack run --config group_III --horizon 4 --out out/run3",
-              "igtrack run --trials 20000 --metrics-only --chunk-size 2000 --out out/big"],
-             ["DIR/summary.json  the resolved configuration, metrics, timings, machine",
-              "DIR/results.npz   every per-step array with its labels (not with "
-              "--metrics-only: summaries.npz)",
-              "DIR/trials.csv    per trial: mean error, final error, mean position NEES"])
-    p.add_argument("--config", metavar="FILE.toml|NAME",
-                   help=_h("run config: a TOML file, or a packaged one by name "
-                           "(group_I .. group_IV; see 'igtrack configs')", "none"))
-    p.add_argument("--group", metavar=_GROUPS, help=_h("paper group (sensor noise, target "
-                                                       "motion)", "I"))
-    p.add_argument("--motion", metavar="NAME",
-                   help=_h(f"target motion replacing the group's ({_motion_names()})",
-                           "the group's"))
-    p.add_argument("--objective", metavar="NAME",
-                   help=_h(f"planning objective ({_objective_names()})", "ig"))
-    p.add_argument("--filter", metavar="NAME",
-                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
+    p = _sub(
+        sub,
+        "run",
+        "one Monte Carlo batch of the closed loop",
+        "Run all trials of one configuration of the closed loop (measure, update, "
+        "plan, move) in one compiled batched call. Precedence: defaults < --config "
+        "file < flags.",
+        [
+            "igtrack run --group II --objective kf --out out/run",
+            "igtrack run --config group_III --horizon 4 --out out/run3",
+            "igtrack run --trials 20000 --metrics-only --chunk-size 2000 --out out/big",
+        ],
+        [
+            "DIR/summary.json  the resolved configuration, metrics, timings, machine",
+            "DIR/results.npz   every per-step array with its labels (not with "
+            "--metrics-only: summaries.npz)",
+            "DIR/trials.csv    per trial: mean error, final error, mean position NEES",
+        ],
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml|NAME",
+        help=_h(
+            "run config: a TOML file, or a packaged one by name "
+            "(group_I .. group_IV; see 'igtrack configs')",
+            "none",
+        ),
+    )
+    p.add_argument(
+        "--group", metavar=_GROUPS, help=_h("paper group (sensor noise, target motion)", "I")
+    )
+    p.add_argument(
+        "--motion",
+        metavar="NAME",
+        help=_h(f"target motion replacing the group's ({_motion_names()})", "the group's"),
+    )
+    p.add_argument(
+        "--objective", metavar="NAME", help=_h(f"planning objective ({_objective_names()})", "ig")
+    )
+    p.add_argument(
+        "--filter", metavar="NAME", help=_h(f"tracking filter ({_filter_names()})", "cmkf")
+    )
     p.add_argument("--horizon", metavar="H", help=_h("planning horizon", 6, "steps"))
     p.add_argument("--trials", metavar="N", help=_h("Monte Carlo trials", 200))
-    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100,
-                                                   "steps of T = 0.5 s"))
+    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100, "steps of T = 0.5 s"))
     p.add_argument("--seed", metavar="S", help=_h("integer seed of the trial keys", 0))
     _planner_flag(p)
-    p.add_argument("--quiet", action="store_true",
-                   help="print nothing on success (no status lines either)")
+    p.add_argument(
+        "--quiet", action="store_true", help="print nothing on success (no status lines either)"
+    )
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
     _scaling_flags(p)
-    p.add_argument("--resume", action="store_true",
-                   help="run in chunks, reusing the chunks saved in DIR by an interrupted "
-                        "chunked run")
-    p.add_argument("--overwrite", action="store_true",
-                   help="discard the chunks saved in DIR by an unfinished chunked run")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="run in chunks, reusing the chunks saved in DIR by an interrupted chunked run",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="discard the chunks saved in DIR by an unfinished chunked run",
+    )
     p.set_defaults(handler=cmd_run)
 
 
 def _add_plot(sub) -> None:
-    p = _sub(sub, "plot", "draw a run's figures (PNG and PDF)",
-             "Draw the figures of a run written by 'igtrack run': RMSE per step with its "
-             "95% band, one trial's trajectory with covariance ellipses, the actions over "
-             "time, and the position NEES with its chi-square 95% band; each as PNG and PDF.",
-             ["igtrack run --trials 50 --out out/run && igtrack plot out/run",
-              "igtrack plot out/run --trial 3 --out figures/"],
-             ["OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, OUT/actions.{png,pdf}, "
-              "OUT/nees.{png,pdf}"])
+    p = _sub(
+        sub,
+        "plot",
+        "draw a run's figures (PNG and PDF)",
+        "Draw the figures of a run written by 'igtrack run': RMSE per step with its "
+        "95% band, one trial's trajectory with covariance ellipses, the actions over "
+        "time, and the position NEES with its chi-square 95% band; each as PNG and PDF.",
+        [
+            "igtrack run --trials 50 --out out/run && igtrack plot out/run",
+            "igtrack plot out/run --trial 3 --out figures/",
+        ],
+        [
+            "OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, OUT/actions.{png,pdf}, "
+            "OUT/nees.{png,pdf}"
+        ],
+    )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
     p.add_argument("--out", metavar="DIR", help=_h("where to write the figures", "RUN_DIR"))
     p.add_argument("--trial", metavar="N", help=_h("the trial drawn", 0))
@@ -263,93 +344,157 @@ def _add_plot(sub) -> None:
 
 
 def _add_configs(sub) -> None:
-    p = _sub(sub, "configs", "list the packaged run configs",
-             "List the run configs shipped with the package (the paper's four groups); "
-             "'igtrack run --config NAME' runs one, flags override its values.",
-             ["igtrack configs", "igtrack run --config group_II --out out/II"],
-             ["standard output: one line per config (name, path, first comment line)"])
+    p = _sub(
+        sub,
+        "configs",
+        "list the packaged run configs",
+        "List the run configs shipped with the package (the paper's four groups); "
+        "'igtrack run --config NAME' runs one, flags override its values.",
+        ["igtrack configs", "igtrack run --config group_II --out out/II"],
+        ["standard output: one line per config (name, path, first comment line)"],
+    )
     p.set_defaults(handler=cmd_configs)
 
 
 def _add_table2(sub) -> None:
-    p = _sub(sub, "table2", "the paper's Table 2: four groups, both objectives",
-             "Reproduce the paper's Table 2 and Figs. 1-6: the four groups x the objectives "
-             "(default ig and kf), each a batched run, beside the paper's figures (mean +- "
-             "standard error of its ten rows, matched cells counted).",
-             ["igtrack table2 --out out/table2",
-              "igtrack table2 --trials 50 --objectives ig,kf,pcrlb --out out/t2",
-              "igtrack table2 --out out/table2 --resume   # after an interruption"],
-             ["DIR/table2.md, DIR/table2.json, DIR/table2_errors.npz",
-              "DIR/trajectories_rectilinear, trajectories_circular, rmse_per_step, "
-              "decision_time (.png and .pdf)"])
+    p = _sub(
+        sub,
+        "table2",
+        "the paper's Table 2: four groups, both objectives",
+        "Reproduce the paper's Table 2 and Figs. 1-6: the four groups x the objectives "
+        "(default ig and kf), each a batched run, beside the paper's figures (mean +- "
+        "standard error of its ten rows, matched cells counted).",
+        [
+            "igtrack table2 --out out/table2",
+            "igtrack table2 --trials 50 --objectives ig,kf,pcrlb --out out/t2",
+            "igtrack table2 --out out/table2 --resume   # after an interruption",
+        ],
+        [
+            "DIR/table2.md, DIR/table2.json, DIR/table2_errors.npz",
+            "DIR/trajectories_rectilinear, trajectories_circular, rmse_per_step, "
+            "decision_time (.png and .pdf)",
+        ],
+    )
     _study_flags(p, horizon=True)
-    p.add_argument("--objectives", metavar="NAME,...",
-                   help=_h(f"objectives to compare ({_objective_names()})", "ig,kf"))
-    p.add_argument("--filter", metavar="NAME",
-                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=_h(f"objectives to compare ({_objective_names()})", "ig,kf"),
+    )
+    p.add_argument(
+        "--filter", metavar="NAME", help=_h(f"tracking filter ({_filter_names()})", "cmkf")
+    )
     _planner_flag(p)
     p.set_defaults(handler=cmd_table2)
 
 
 def _add_sweep(sub) -> None:
-    p = _sub(sub, "sweep", "the horizon study (paper Figs. 7-8), or a grid sweep with --grid",
-             "Without --grid: the horizon study (accuracy of every horizon in one batched "
-             "call per group, decision time from separate runs). With --grid: the Cartesian "
-             "product of any numeric Params fields and scenario knobs x groups x objectives "
-             "x horizons, chunked, sharded over devices and processes.",
-             ["igtrack sweep --horizons 1,2,3,4,5,6,7,8,9,10 --out out/sweep",
-              "igtrack sweep --grid sigma_r=1e-4,8e-4 --grid altitude=100,150,200 "
-              "--objectives ig,kf --out out/grid",
-              "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
-              "--devices 2 --out out/q"],
-             ["horizon study: DIR/sweep.md, sweep.json, sweep_errors.npz, "
-              "sweep_<group>.{png,pdf}",
-              "grid sweep: DIR/sweep.json, sweep.csv, sweep.npz, sweep.png"])
-    p.add_argument("--horizons", metavar="1,2,...",
-                   help=_h("planning horizons (required without --grid)",
-                           "6 with --grid", "steps"))
+    p = _sub(
+        sub,
+        "sweep",
+        "the horizon study (paper Figs. 7-8), or a grid sweep with --grid",
+        "Without --grid: the horizon study (accuracy of every horizon in one batched "
+        "call per group, decision time from separate runs). With --grid: the Cartesian "
+        "product of any numeric Params fields and scenario knobs x groups x objectives "
+        "x horizons, chunked, sharded over devices and processes.",
+        [
+            "igtrack sweep --horizons 1,2,3,4,5,6,7,8,9,10 --out out/sweep",
+            "igtrack sweep --grid sigma_r=1e-4,8e-4 --grid altitude=100,150,200 "
+            "--objectives ig,kf --out out/grid",
+            "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
+            "--devices 2 --out out/q",
+        ],
+        [
+            "horizon study: DIR/sweep.md, sweep.json, sweep_errors.npz, sweep_<group>.{png,pdf}",
+            "grid sweep: DIR/sweep.json, sweep.csv, sweep.npz, sweep.png",
+        ],
+    )
+    p.add_argument(
+        "--horizons",
+        metavar="1,2,...",
+        help=_h("planning horizons (required without --grid)", "6 with --grid", "steps"),
+    )
     _study_flags(p, horizon=False)
     p.add_argument("--groups", metavar="I,III", help=_h("groups", "I,III; I with --grid"))
-    p.add_argument("--motion", metavar="NAME[,...]",
-                   help=_h(f"target motion replacing each group's ({_motion_names()}); "
-                           "with --grid a list is a grid axis", "the group's"))
-    p.add_argument("--objective", metavar="NAME",
-                   help=_h(f"horizon study: objective ({_objective_names()})", "ig"))
-    p.add_argument("--grid", metavar="NAME=V1,V2,...", action="append",
-                   help=_h("a swept Params field or scenario knob (repeat the flag for a "
-                           "product; see docs/scaling.md)", "none: the horizon study"))
+    p.add_argument(
+        "--motion",
+        metavar="NAME[,...]",
+        help=_h(
+            f"target motion replacing each group's ({_motion_names()}); "
+            "with --grid a list is a grid axis",
+            "the group's",
+        ),
+    )
+    p.add_argument(
+        "--objective",
+        metavar="NAME",
+        help=_h(f"horizon study: objective ({_objective_names()})", "ig"),
+    )
+    p.add_argument(
+        "--grid",
+        metavar="NAME=V1,V2,...",
+        action="append",
+        help=_h(
+            "a swept Params field or scenario knob (repeat the flag for a "
+            "product; see docs/scaling.md)",
+            "none: the horizon study",
+        ),
+    )
     p.add_argument("--objectives", metavar="NAME,...", help=_h("grid sweep: objectives", "ig"))
-    p.add_argument("--filter", metavar="NAME",
-                   help=_h(f"tracking filter ({_filter_names()})", "cmkf"))
+    p.add_argument(
+        "--filter", metavar="NAME", help=_h(f"tracking filter ({_filter_names()})", "cmkf")
+    )
     _scaling_flags(p)
     p.set_defaults(handler=cmd_sweep)
 
 
 def _scaling_flags(p: argparse.ArgumentParser) -> None:
     """Bounded memory, several devices, several processes (``run`` and ``sweep --grid``)."""
-    p.add_argument("--chunk-size", metavar="C",
-                   help=_h("(point, trial) pairs per compiled call",
-                           "per-step arrays of a chunk under 256 MB"))
-    p.add_argument("--metrics-only", action="store_true",
-                   help="keep per-trial and per-step summaries only, no per-step arrays")
+    p.add_argument(
+        "--chunk-size",
+        metavar="C",
+        help=_h(
+            "(point, trial) pairs per compiled call", "per-step arrays of a chunk under 256 MB"
+        ),
+    )
+    p.add_argument(
+        "--metrics-only",
+        action="store_true",
+        help="keep per-trial and per-step summaries only, no per-step arrays",
+    )
     p.add_argument("--devices", metavar="N", help=_h("local devices per process", "all"))
-    p.add_argument("--coordinator", metavar="HOST:PORT",
-                   help=_h("jax.distributed coordinator address (with --num-processes and "
-                           "--process-id)", "none: one process"))
+    p.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help=_h(
+            "jax.distributed coordinator address (with --num-processes and --process-id)",
+            "none: one process",
+        ),
+    )
     p.add_argument("--num-processes", metavar="N", help=_h("jax.distributed: processes", 1))
-    p.add_argument("--process-id", metavar="I",
-                   help=_h("jax.distributed: this process's index, 0 writes the files", 0))
-    p.add_argument("--distributed", action="store_true",
-                   help="join jax.distributed with settings detected from the cluster")
+    p.add_argument(
+        "--process-id",
+        metavar="I",
+        help=_h("jax.distributed: this process's index, 0 writes the files", 0),
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join jax.distributed with settings detected from the cluster",
+    )
 
 
 def _add_bench(sub) -> None:
-    p = _sub(sub, "bench", "the performance comparison",
-             "Benchmark the engine: batched decisions/s, single-decision latency, JAX vs "
-             "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio. "
-             "Every program is compiled afresh (the compile cache is not used).",
-             ["igtrack bench --out out/bench", "igtrack bench --quick --out out/bench-quick"],
-             ["DIR/bench.md, DIR/bench.json, DIR/bench_scaling.{png,pdf}"])
+    p = _sub(
+        sub,
+        "bench",
+        "the performance comparison",
+        "Benchmark the engine: batched decisions/s, single-decision latency, JAX vs "
+        "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio. "
+        "Every program is compiled afresh (the compile cache is not used).",
+        ["igtrack bench --out out/bench", "igtrack bench --quick --out out/bench-quick"],
+        ["DIR/bench.md, DIR/bench.json, DIR/bench_scaling.{png,pdf}"],
+    )
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, ~1 min)")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
@@ -357,13 +502,16 @@ def _add_bench(sub) -> None:
 
 
 def _add_timing(sub) -> None:
-    p = _sub(sub, "timing", "the paper's IG/KF timing claim, measured sequentially",
-             "Measure the IG/KF decision-time ratio with a sequential single-start SciPy "
-             "SLSQP planner (objective values one at a time, like the paper's fmincon) "
-             "beside the JAX planner, on the same closed-loop problems, with repeats.",
-             ["igtrack timing --out out/timing",
-              "igtrack timing --problems 10 --repeats 3 --out out/t"],
-             ["DIR/timing.md, DIR/timing.json"])
+    p = _sub(
+        sub,
+        "timing",
+        "the paper's IG/KF timing claim, measured sequentially",
+        "Measure the IG/KF decision-time ratio with a sequential single-start SciPy "
+        "SLSQP planner (objective values one at a time, like the paper's fmincon) "
+        "beside the JAX planner, on the same closed-loop problems, with repeats.",
+        ["igtrack timing --out out/timing", "igtrack timing --problems 10 --repeats 3 --out out/t"],
+        ["DIR/timing.md, DIR/timing.json"],
+    )
     p.add_argument("--problems", metavar="N", help=_h("decision problems", 30))
     p.add_argument("--repeats", metavar="R", help=_h("repeats of every measurement", 5))
     p.add_argument("--seed", metavar="S", help=_h("integer seed", 0))
@@ -373,54 +521,77 @@ def _add_timing(sub) -> None:
 
 
 def _add_objectives(sub) -> None:
-    p = _sub(sub, "objectives", "every objective x the four groups, with each filter",
-             "Run every registered objective (or --objectives) on the four groups with the "
-             "paper's filter and the radar-aware EKF (or --filters): accuracy with 95% CIs, "
-             "position NEES with its chi-square band, decision time, and the targets.",
-             ["igtrack objectives --out out/objectives",
-              "igtrack objectives --objectives ig,kf,pcrlb --filters cmkf --trials 50 "
-              "--out out/o"],
-             ["DIR/objectives.md, DIR/objectives.json, DIR/<filter>/ (a Table 2 run each)"])
+    p = _sub(
+        sub,
+        "objectives",
+        "every objective x the four groups, with each filter",
+        "Run every registered objective (or --objectives) on the four groups with the "
+        "paper's filter and the radar-aware EKF (or --filters): accuracy with 95% CIs, "
+        "position NEES with its chi-square band, decision time, and the targets.",
+        [
+            "igtrack objectives --out out/objectives",
+            "igtrack objectives --objectives ig,kf,pcrlb --filters cmkf --trials 50 --out out/o",
+        ],
+        ["DIR/objectives.md, DIR/objectives.json, DIR/<filter>/ (a Table 2 run each)"],
+    )
     _study_flags(p, horizon=True)
-    p.add_argument("--objectives", metavar="NAME,...",
-                   help=_h(f"objectives ({_objective_names()}; must include ig and kf)",
-                           "all registered"))
-    p.add_argument("--filters", metavar="NAME,...",
-                   help=_h(f"filters ({_filter_names()})", "cmkf,ekf"))
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=_h(f"objectives ({_objective_names()}; must include ig and kf)", "all registered"),
+    )
+    p.add_argument(
+        "--filters", metavar="NAME,...", help=_h(f"filters ({_filter_names()})", "cmkf,ekf")
+    )
     p.set_defaults(handler=cmd_objectives)
 
 
 def _add_sensitivity(sub) -> None:
-    p = _sub(sub, "sensitivity", "the settings the paper leaves open, one at a time",
-             "Vary each setting the paper leaves open around the defaults (q_filter, the "
-             "P0 blocks, the action box, q_truth, the UAV's heading, the circle's "
-             "direction), for every group and both objectives; tornado ranking and curves.",
-             ["igtrack sensitivity --out out/sensitivity",
-              "igtrack sensitivity --settings q_filter,p0_vel --groups III --trials 50 "
-              "--out out/s"],
-             ["DIR/sensitivity.md, DIR/sensitivity.json, DIR/sensitivity_<group>.{png,pdf}"])
+    p = _sub(
+        sub,
+        "sensitivity",
+        "the settings the paper leaves open, one at a time",
+        "Vary each setting the paper leaves open around the defaults (q_filter, the "
+        "P0 blocks, the action box, q_truth, the UAV's heading, the circle's "
+        "direction), for every group and both objectives; tornado ranking and curves.",
+        [
+            "igtrack sensitivity --out out/sensitivity",
+            "igtrack sensitivity --settings q_filter,p0_vel --groups III --trials 50 --out out/s",
+        ],
+        ["DIR/sensitivity.md, DIR/sensitivity.json, DIR/sensitivity_<group>.{png,pdf}"],
+    )
     _study_flags(p, horizon=True)
-    p.add_argument("--settings", metavar="NAME,...",
-                   help=_h("settings to vary", "all: q_filter, p0_pos, p0_vel, bank_max, "
-                           "accel_max, q_truth, uav_heading, circle_direction"))
+    p.add_argument(
+        "--settings",
+        metavar="NAME,...",
+        help=_h(
+            "settings to vary",
+            "all: q_filter, p0_pos, p0_vel, bank_max, "
+            "accel_max, q_truth, uav_heading, circle_direction",
+        ),
+    )
     p.add_argument("--groups", metavar="I,II,III,IV", help=_h("groups", "I,II,III,IV"))
     p.set_defaults(handler=cmd_sensitivity)
 
 
 def _study_flags(p: argparse.ArgumentParser, *, horizon: bool) -> None:
     p.add_argument("--trials", metavar="N", help=_h("Monte Carlo trials per configuration", 200))
-    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100,
-                                                   "steps of T = 0.5 s"))
+    p.add_argument("--steps", metavar="K", help=_h("closed-loop steps", 100, "steps of T = 0.5 s"))
     p.add_argument("--seed", metavar="S", help=_h("integer seed of the trial keys", 0))
     if horizon:
         p.add_argument("--horizon", metavar="H", help=_h("planning horizon", 6, "steps"))
-    p.add_argument("--quiet", action="store_true",
-                   help="print nothing on success, no progress bar")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success, no progress bar")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
-    p.add_argument("--resume", action="store_true",
-                   help="reuse the finished units saved in DIR by an interrupted run")
-    p.add_argument("--overwrite", action="store_true",
-                   help="discard the units saved in DIR by an unfinished run")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the finished units saved in DIR by an interrupted run",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="discard the units saved in DIR by an unfinished run",
+    )
 
 
 def _given(value, default):
@@ -444,8 +615,9 @@ def _count_flags(args, defaults=None) -> dict[str, int | None]:
         seed=_int_flag(args.seed, "seed", d.get("seed"), minimum=0, maximum=MAX_SEED),
     )
     if hasattr(args, "horizon"):
-        out["horizon"] = _int_flag(args.horizon, "horizon", d.get("horizon"),
-                                   minimum=1, maximum=MAX_HORIZON)
+        out["horizon"] = _int_flag(
+            args.horizon, "horizon", d.get("horizon"), minimum=1, maximum=MAX_HORIZON
+        )
     return out
 
 
@@ -456,6 +628,7 @@ def prepare_out_dir(path: str, field: str = "out") -> Path:
 
 # --------------------------------------------------------------------------- plan
 
+
 def cmd_plan(args, t_start: float) -> int:
     """``igtrack plan FILE|-``: JSON problems in, JSON results on stdout."""
     name = "<stdin>" if args.file == "-" else args.file
@@ -465,8 +638,11 @@ def cmd_plan(args, t_start: float) -> int:
     try:
         text = formats.json_dumps(output, indent=None)
     except ValueError:
-        bad = [i for i, r in enumerate(output["results"]) if not np.isfinite(r["value"])
-               or not np.all(np.isfinite(r["actions"]))]
+        bad = [
+            i
+            for i, r in enumerate(output["results"])
+            if not np.isfinite(r["value"]) or not np.all(np.isfinite(r["actions"]))
+        ]
         _fail(f"plan: non-finite result for problem(s) {bad}")
         return 3
     sys.stdout.write(text)
@@ -479,7 +655,6 @@ def cmd_plan(args, t_start: float) -> int:
 
 def _plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
-
 
 
 def cmd_run(args, t_start: float) -> int:
@@ -500,16 +675,23 @@ def cmd_run(args, t_start: float) -> int:
     status = Status.for_terminal(args.quiet, prefix="igtrack run")
     with status.phase("resolving the configuration"):
         file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-        flags = dict(group=args.group, motion=args.motion, objective=args.objective,
-                     filter=args.filter, planner=args.planner, **_count_flags(args))
+        flags = dict(
+            group=args.group,
+            motion=args.motion,
+            objective=args.objective,
+            filter=args.filter,
+            planner=args.planner,
+            **_count_flags(args),
+        )
         settings = inputs.resolve_run(file_values, flags)
         inputs.check_memory(settings.trials, settings.steps)
         out_dir = prepare_out_dir(args.out)
-        scenario, params, config = (settings.scenario(), settings.model_params(),
-                                    settings.config())
-    size = (f"{_plural(settings.trials, 'trial')} x {_plural(settings.steps, 'step')} "
-            f"(group {settings.group}, {settings.motion_name}, {settings.objective}, "
-            f"H = {settings.horizon})")
+        scenario, params, config = (settings.scenario(), settings.model_params(), settings.config())
+    size = (
+        f"{_plural(settings.trials, 'trial')} x {_plural(settings.steps, 'step')} "
+        f"(group {settings.group}, {settings.motion_name}, {settings.objective}, "
+        f"H = {settings.horizon})"
+    )
     try:
         if status.enabled:  # compile apart, so that the two phases show separately
             with status.phase(f"compiling {size}"):
@@ -517,27 +699,39 @@ def cmd_run(args, t_start: float) -> int:
         with status.phase(f"running {size}"):
             result = engine.run(scenario, params, config, seed=settings.seed)
     except NonFiniteError as e:
-        raise NonFiniteError(e.where, f"run (group {settings.group}, objective "
-                                      f"{settings.objective}, H = {settings.horizon}, "
-                                      f"seed {settings.seed})") from None
+        raise NonFiniteError(
+            e.where,
+            f"run (group {settings.group}, objective "
+            f"{settings.objective}, H = {settings.horizon}, "
+            f"seed {settings.seed})",
+        ) from None
     with status.phase(f"writing {out_dir}"):
         # Serialise everything in memory before the first byte hits the disk.
-        files = formats.run_files(out_dir, result, settings.to_dict(), __version__,
-                                  wall_time_s=time.perf_counter() - t_start)
+        files = formats.run_files(
+            out_dir,
+            result,
+            settings.to_dict(),
+            __version__,
+            wall_time_s=time.perf_counter() - t_start,
+        )
         formats.write_files(files)
     summary_path, npz_path = out_dir / formats.SUMMARY_FILE, out_dir / formats.RESULTS_FILE
     avg = float(metrics.avg_tracking_error(result.trajectory.error))
     if not args.quiet:
         dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
-        print(f"igtrack run: group {settings.group} ({settings.motion_name}), "
-              f"objective {settings.objective}, "
-              f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
-              f"{_plural(settings.steps, 'step')}, "
-              f"seed {settings.seed}")
+        print(
+            f"igtrack run: group {settings.group} ({settings.motion_name}), "
+            f"objective {settings.objective}, "
+            f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
+            f"{_plural(settings.steps, 'step')}, "
+            f"seed {settings.seed}"
+        )
         print(f"  wrote {summary_path}, {npz_path} and {out_dir / formats.TRIALS_FILE}")
-        print(f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
-              f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
-              f"wall {time.perf_counter() - t_start:.1f} s")
+        print(
+            f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
+            f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
+            f"wall {time.perf_counter() - t_start:.1f} s"
+        )
     return 0
 
 
@@ -556,16 +750,23 @@ def cmd_plot(args, t_start: float) -> int:
 
     cfg = run.summary.get("config", {})
     params = cfg.get("params", {})
-    figures = plots.run_figures(run.arrays, dt=run.dt, trial=trial,
-                                objective=str(cfg.get("objective", "")),
-                                group=str(cfg.get("group", "")),
-                                accel_max=params.get("accel_max"), bank_max=params.get("bank_max"))
+    figures = plots.run_figures(
+        run.arrays,
+        dt=run.dt,
+        trial=trial,
+        objective=str(cfg.get("objective", "")),
+        group=str(cfg.get("group", "")),
+        accel_max=params.get("accel_max"),
+        bank_max=params.get("bank_max"),
+    )
     written = []
     for stem, fig in figures.items():
         written += plots.save_figure(fig, out_dir / stem)
     if not args.quiet:
-        print(f"igtrack plot: wrote {', '.join(p.name for p in written)} to {out_dir} "
-              f"in {time.perf_counter() - t_start:.1f} s")
+        print(
+            f"igtrack plot: wrote {', '.join(p.name for p in written)} to {out_dir} "
+            f"in {time.perf_counter() - t_start:.1f} s"
+        )
     return 0
 
 
@@ -590,8 +791,10 @@ def _lazy(module: str, command: str):
 def cmd_configs(args, t_start: float) -> int:
     """``igtrack configs``: the packaged run configs, one line each."""
     for name, path in inputs.packaged_configs().items():
-        first = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
-                      if ln.startswith("#")), "")
+        first = next(
+            (ln.lstrip("# ").strip() for ln in path.read_text().splitlines() if ln.startswith("#")),
+            "",
+        )
         print(f"{name}  {path}  {first}")
     return 0
 
@@ -599,8 +802,9 @@ def cmd_configs(args, t_start: float) -> int:
 def cmd_table2(args, t_start: float) -> int:
     """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
     counts = _count_flags(args, STUDY_DEFAULTS)
-    objectives = inputs.parse_name_list(_given(args.objectives, "ig,kf"), "objectives",
-                                        inputs.check_objective)
+    objectives = inputs.parse_name_list(
+        _given(args.objectives, "ig,kf"), "objectives", inputs.check_objective
+    )
     filt = inputs.check_filter(_given(args.filter, "cmkf"), "filter")
     preset = inputs.check_planner_preset(_given(args.planner, "default"))
     _resume_flags(args)
@@ -609,10 +813,19 @@ def cmd_table2(args, t_start: float) -> int:
     if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    study.table2(out_dir, trials=counts["trials"], steps=counts["steps"],
-                 seed=counts["seed"], horizon=counts["horizon"], quiet=args.quiet,
-                 resume=args.resume, overwrite=args.overwrite, objectives=objectives,
-                 filter=filt, planner=preset)
+    study.table2(
+        out_dir,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        objectives=objectives,
+        filter=filt,
+        planner=preset,
+    )
     _report(out_dir, "table2.md", args.quiet, t_start)
     return 0
 
@@ -623,16 +836,27 @@ def cmd_sweep(args, t_start: float) -> int:
     if args.grid:
         return _cmd_grid_sweep(args, t_start)
     if args.horizons is None:
-        raise ConfigError("--horizons", "is required (the horizon study), or give "
-                                        "--grid NAME=V1,V2,... (a grid sweep)")
-    for flag in ("objectives", "chunk_size", "devices", "coordinator", "num_processes",
-                 "process_id"):
+        raise ConfigError(
+            "--horizons",
+            "is required (the horizon study), or give --grid NAME=V1,V2,... (a grid sweep)",
+        )
+    for flag in (
+        "objectives",
+        "chunk_size",
+        "devices",
+        "coordinator",
+        "num_processes",
+        "process_id",
+    ):
         if getattr(args, flag) is not None:
-            raise ConfigError("--" + flag.replace("_", "-"), "needs --grid (the horizon "
-                                                           "study does not take it)")
+            raise ConfigError(
+                "--" + flag.replace("_", "-"), "needs --grid (the horizon study does not take it)"
+            )
     if args.metrics_only or args.distributed:
-        raise ConfigError("--metrics-only" if args.metrics_only else "--distributed",
-                          "needs --grid (the horizon study does not take it)")
+        raise ConfigError(
+            "--metrics-only" if args.metrics_only else "--distributed",
+            "needs --grid (the horizon study does not take it)",
+        )
     horizons = inputs.parse_horizon_list(args.horizons, "horizons")
     counts = _count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(_given(args.groups, SWEEP_DEFAULT_GROUPS), "groups")
@@ -640,8 +864,10 @@ def cmd_sweep(args, t_start: float) -> int:
     if args.motion is not None:
         names = inputs.parse_name_list(args.motion, "motion", inputs.check_motion)
         if len(names) != 1:
-            raise ConfigError("--motion", "the horizon study takes one motion; give several "
-                                          "with --grid (a motion axis)")
+            raise ConfigError(
+                "--motion",
+                "the horizon study takes one motion; give several with --grid (a motion axis)",
+            )
         motion = names[0]
     objective = inputs.check_objective(_given(args.objective, "ig"), "objective")
     _resume_flags(args)
@@ -650,11 +876,20 @@ def cmd_sweep(args, t_start: float) -> int:
     if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    study.sweep(out_dir, horizons=horizons, trials=counts["trials"],
-                      steps=counts["steps"], seed=counts["seed"], groups=groups,
-                      objective=objective, quiet=args.quiet,
-                      filter=inputs.check_filter(_given(args.filter, "cmkf"), "filter"),
-                      resume=args.resume, overwrite=args.overwrite, motion=motion)
+    study.sweep(
+        out_dir,
+        horizons=horizons,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        groups=groups,
+        objective=objective,
+        quiet=args.quiet,
+        filter=inputs.check_filter(_given(args.filter, "cmkf"), "filter"),
+        resume=args.resume,
+        overwrite=args.overwrite,
+        motion=motion,
+    )
     _report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
 
@@ -668,20 +903,33 @@ def _scaling_args(args) -> dict | None:
     no chunking or metrics-only flag)."""
     from igtrack_jax import parallel
 
-    dist = inputs.resolve_distributed(args.coordinator, args.num_processes, args.process_id,
-                                      args.distributed)
+    dist = inputs.resolve_distributed(
+        args.coordinator, args.num_processes, args.process_id, args.distributed
+    )
     chunk = _int_flag(args.chunk_size, "chunk_size", minimum=1)
     devices = _int_flag(args.devices, "devices", minimum=1)
     if dist is not None:
         parallel.initialize(dist["coordinator"], dist["num_processes"], dist["process_id"])
     if devices is not None and devices > jax.local_device_count():
-        raise ConfigError("devices", f"must be <= {jax.local_device_count()} (the local "
-                                     f"devices of this process), got {devices}")
-    if (dist is None and chunk is None and devices is None and not args.metrics_only
-            and jax.local_device_count() == 1):
+        raise ConfigError(
+            "devices",
+            f"must be <= {jax.local_device_count()} (the local "
+            f"devices of this process), got {devices}",
+        )
+    if (
+        dist is None
+        and chunk is None
+        and devices is None
+        and not args.metrics_only
+        and jax.local_device_count() == 1
+    ):
         return None
-    return dict(chunk_size=chunk, devices=devices, metrics_only=bool(args.metrics_only),
-                distributed=dist is not None)
+    return dict(
+        chunk_size=chunk,
+        devices=devices,
+        metrics_only=bool(args.metrics_only),
+        distributed=dist is not None,
+    )
 
 
 def _out_for_writer(path: str):
@@ -700,35 +948,56 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     from igtrack_jax.app import grid_sweep
 
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-    flags = dict(group=args.group, motion=args.motion, objective=args.objective,
-                 filter=args.filter, planner=args.planner, **_count_flags(args))
+    flags = dict(
+        group=args.group,
+        motion=args.motion,
+        objective=args.objective,
+        filter=args.filter,
+        planner=args.planner,
+        **_count_flags(args),
+    )
     settings = inputs.resolve_run(file_values, flags)
     inputs.check_memory(settings.trials, settings.steps, metrics_only=scaling["metrics_only"])
     out_dir = _out_for_writer(args.out)
     try:
         res, files = grid_sweep.chunked_run(
-            out_dir, settings.scenario(), settings.model_params(), settings.config(),
-            settings.to_dict(), seed=settings.seed, quiet=args.quiet, resume=args.resume,
-            overwrite=args.overwrite, t_start=t_start,
-            **{k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")})
+            out_dir,
+            settings.scenario(),
+            settings.model_params(),
+            settings.config(),
+            settings.to_dict(),
+            seed=settings.seed,
+            quiet=args.quiet,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            t_start=t_start,
+            **{k: scaling[k] for k in ("chunk_size", "devices", "metrics_only")},
+        )
     except NonFiniteError as e:
-        raise NonFiniteError(e.where, f"run (group {settings.group}, objective "
-                                      f"{settings.objective}, H = {settings.horizon}, "
-                                      f"seed {settings.seed})") from None
+        raise NonFiniteError(
+            e.where,
+            f"run (group {settings.group}, objective "
+            f"{settings.objective}, H = {settings.horizon}, "
+            f"seed {settings.seed})",
+        ) from None
     if not parallel.is_writer():
         return 0
     if not args.quiet:
         c = res.chunk
-        print(f"igtrack run: group {settings.group} ({settings.motion_name}), "
-              f"objective {settings.objective}, "
-              f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
-              f"{_plural(settings.steps, 'step')}, seed {settings.seed}; {c['calls']} chunk(s) "
-              f"of {c['trials_per_chunk']} trials on {c['devices']} device(s) in "
-              f"{c['processes']} process(es)")
+        print(
+            f"igtrack run: group {settings.group} ({settings.motion_name}), "
+            f"objective {settings.objective}, "
+            f"H = {settings.horizon}, {_plural(settings.trials, 'trial')} x "
+            f"{_plural(settings.steps, 'step')}, seed {settings.seed}; {c['calls']} chunk(s) "
+            f"of {c['trials_per_chunk']} trials on {c['devices']} device(s) in "
+            f"{c['processes']} process(es)"
+        )
         print(f"  wrote {', '.join(str(p) for p in files)}")
-        print(f"  average tracking error {res.avg_tracking_error_m:.3f} m; "
-              f"{1e3 * res.decision_time_s:.3f} ms per decision; compile "
-              f"{res.compile_time_s:.1f} s; wall {time.perf_counter() - t_start:.1f} s")
+        print(
+            f"  average tracking error {res.avg_tracking_error_m:.3f} m; "
+            f"{1e3 * res.decision_time_s:.3f} ms per decision; compile "
+            f"{res.compile_time_s:.1f} s; wall {time.perf_counter() - t_start:.1f} s"
+        )
     return 0
 
 
@@ -742,35 +1011,57 @@ def _cmd_grid_sweep(args, t_start: float) -> int:
     counts = _count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(_given(args.groups, "I"), "groups")
     horizons = inputs.parse_horizon_list(_given(args.horizons, str(PAPER_HORIZON)), "horizons")
-    objectives = inputs.parse_name_list(_given(args.objectives, _given(args.objective, "ig")),
-                                        "objectives", inputs.check_objective)
+    objectives = inputs.parse_name_list(
+        _given(args.objectives, _given(args.objective, "ig")), "objectives", inputs.check_objective
+    )
     scaling = _scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
-    motions = (None if args.motion is None else
-               inputs.parse_name_list(args.motion, "motion", inputs.check_motion))
+    motions = (
+        None
+        if args.motion is None
+        else inputs.parse_name_list(args.motion, "motion", inputs.check_motion)
+    )
     grid = make_grid(specs, groups=groups, horizons=horizons, motions=motions)
     filters = [inputs.check_filter(_given(args.filter, "cmkf"), "filter")]
-    inputs.check_memory(counts["trials"], counts["steps"],
-                        grid=len(objectives) * len(filters) * grid.size,
-                        metrics_only=scaling["metrics_only"])
+    inputs.check_memory(
+        counts["trials"],
+        counts["steps"],
+        grid=len(objectives) * len(filters) * grid.size,
+        metrics_only=scaling["metrics_only"],
+    )
     study = _lazy("grid_sweep", "sweep")
     if study is None:
         return 1
     out_dir = _out_for_writer(args.out)
-    res = study.grid_sweep(out_dir, grid, objectives=objectives, filters=filters,
-                           trials=counts["trials"],
-                           steps=counts["steps"], seed=counts["seed"],
-                           chunk_size=scaling["chunk_size"], devices=scaling["devices"],
-                           metrics_only=scaling["metrics_only"], quiet=args.quiet,
-                           resume=args.resume, overwrite=args.overwrite)
+    res = study.grid_sweep(
+        out_dir,
+        grid,
+        objectives=objectives,
+        filters=filters,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        chunk_size=scaling["chunk_size"],
+        devices=scaling["devices"],
+        metrics_only=scaling["metrics_only"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
     if parallel.is_writer() and not args.quiet:
         for row in res.rows():
-            coords = ", ".join(f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
-                               for n in res.names)
-            print(f"{coords}: error {row['mean_error_m']:.3f} m "
-                  f"[{row['ci95_low_m']:.3f}, {row['ci95_high_m']:.3f}], final RMSE "
-                  f"{row['final_rmse_m']:.3f} m, NEES {row['mean_nees']:.2f}")
+            coords = ", ".join(
+                f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
+                for n in res.names
+            )
+            print(
+                f"{coords}: error {row['mean_error_m']:.3f} m "
+                f"[{row['ci95_low_m']:.3f}, {row['ci95_high_m']:.3f}], final RMSE "
+                f"{row['final_rmse_m']:.3f} m, NEES {row['mean_nees']:.2f}"
+            )
         _report(out_dir, None, args.quiet, t_start)
     return 0
+
+
 def _resume_flags(args) -> None:
     if args.resume and args.overwrite:
         raise ConfigError("resume", "--resume and --overwrite exclude each other")
@@ -815,20 +1106,30 @@ def cmd_objectives(args, t_start: float) -> int:
     from igtrack_jax.objectives import OBJECTIVES
 
     counts = _count_flags(args, STUDY_DEFAULTS)
-    objectives = inputs.parse_name_list(_given(args.objectives, ",".join(OBJECTIVES.names())),
-                                        "objectives", inputs.check_objective)
-    filters = inputs.parse_name_list(_given(args.filters, "cmkf,ekf"), "filters",
-                                     inputs.check_filter)
+    objectives = inputs.parse_name_list(
+        _given(args.objectives, ",".join(OBJECTIVES.names())), "objectives", inputs.check_objective
+    )
+    filters = inputs.parse_name_list(
+        _given(args.filters, "cmkf,ekf"), "filters", inputs.check_filter
+    )
     _resume_flags(args)
     inputs.check_memory(counts["trials"], counts["steps"])
     study = _lazy("objectives_study", "objectives")
     if study is None:
         return 1
     out_dir = prepare_out_dir(args.out)
-    study.objectives_study(out_dir, objectives=objectives, filters=filters,
-                           trials=counts["trials"], steps=counts["steps"], seed=counts["seed"],
-                           horizon=counts["horizon"], quiet=args.quiet, resume=args.resume,
-                           overwrite=args.overwrite)
+    study.objectives_study(
+        out_dir,
+        objectives=objectives,
+        filters=filters,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
     _report(out_dir, "objectives.md", args.quiet, t_start)
     return 0
 
@@ -843,14 +1144,23 @@ def cmd_sensitivity(args, t_start: float) -> int:
     known = [s.field for s in study.SETTINGS]
     settings = None
     if args.settings is not None:
-        settings = inputs.parse_name_list(args.settings, "settings",
-                                          lambda v, f: inputs._check_name(v, f, known, "setting"))
+        settings = inputs.parse_name_list(
+            args.settings, "settings", lambda v, f: inputs._check_name(v, f, known, "setting")
+        )
     _resume_flags(args)
     out_dir = prepare_out_dir(args.out)
-    study.sensitivity(out_dir, trials=counts["trials"], steps=counts["steps"],
-                      seed=counts["seed"], horizon=counts["horizon"], settings=settings,
-                      groups=tuple(groups), quiet=args.quiet, resume=args.resume,
-                      overwrite=args.overwrite)
+    study.sensitivity(
+        out_dir,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        settings=settings,
+        groups=tuple(groups),
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
     _report(out_dir, None, args.quiet, t_start)
     return 0
 
@@ -901,16 +1211,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     # A command that joins jax.distributed creates the backends after the join itself
     # (with XLA's own pool); every other one gets its runtime threads here.
-    if not (getattr(args, "distributed", False) or any(
+    if not (
+        getattr(args, "distributed", False)
+        or any(
             getattr(args, k, None) is not None
-            for k in ("coordinator", "num_processes", "process_id"))):
+            for k in ("coordinator", "num_processes", "process_id")
+        )
+    ):
         xla_threads.limit_threads(threads)
 
     def line(err: BaseException) -> str:
         out = getattr(args, "out", None)
         resumable = out is not None and (Path(out) / ".units").is_dir()
-        return signals.interrupt_line(PROG, argv, err, out, saved_units(out) if out else 0,
-                                      resumable)
+        return signals.interrupt_line(
+            PROG, argv, err, out, saved_units(out) if out else 0, resumable
+        )
 
     try:
         with signals.interrupts_raise(line):
@@ -962,8 +1277,11 @@ def console_main() -> None:
     flush()
     if signals.interrupted() or status in (130, 143):
         os._exit(status)
-    if (os.environ.get("IGTRACK_FAST_EXIT", "") not in ("", "0")
-            and sys.getprofile() is None and sys.gettrace() is None):
+    if (
+        os.environ.get("IGTRACK_FAST_EXIT", "") not in ("", "0")
+        and sys.getprofile() is None
+        and sys.gettrace() is None
+    ):
         import logging
 
         jax.effects_barrier()

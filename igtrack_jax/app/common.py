@@ -1,7 +1,6 @@
 """Shared pieces of the studies (Table 2, the horizon study): constants, summaries,
 headers and the single-decision latency."""
 
-
 import json
 import sys
 from importlib import resources
@@ -23,7 +22,6 @@ from igtrack_jax.app.inputs import (
 from igtrack_jax.params import Config
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.planner import resolved_newton_iterations
-
 
 
 #: The paper's two criteria, in its table order: ``ig`` (sum det FIM) and ``kf``
@@ -74,10 +72,15 @@ def _ci(samples: np.ndarray) -> dict[str, float]:
 
 def _config_dict(config: Config) -> dict[str, Any]:
     return {
-        "objective": config.objective, "filter": config.filter,
-        "max_horizon": config.max_horizon, "trials": config.trials, "steps": config.steps,
-        "iterations": config.planner.iterations, "learning_rate": config.planner.learning_rate,
-        "final_lr_fraction": config.planner.final_lr_fraction, "starts": config.planner.starts,
+        "objective": config.objective,
+        "filter": config.filter,
+        "max_horizon": config.max_horizon,
+        "trials": config.trials,
+        "steps": config.steps,
+        "iterations": config.planner.iterations,
+        "learning_rate": config.planner.learning_rate,
+        "final_lr_fraction": config.planner.final_lr_fraction,
+        "starts": config.planner.starts,
         "newton_iterations": resolved_newton_iterations(config),
         "planner_dtype": config.planner.dtype,
     }
@@ -90,16 +93,33 @@ def _planner_dict(config: Config) -> dict[str, Any]:
     d = _config_dict(config)
     fields = config.planner.to_dict()  # every field, so that none is left out of the identity
     del fields["dtype"], fields["newton_iterations"]  # as planner_dtype, and resolved
-    return {**{k: d[k] for k in ("filter", "iterations", "learning_rate",
-                                 "final_lr_fraction", "starts", "newton_iterations",
-                                 "planner_dtype")},
-            "preset": config.planner.preset_name, **fields}
+    return {
+        **{
+            k: d[k]
+            for k in (
+                "filter",
+                "iterations",
+                "learning_rate",
+                "final_lr_fraction",
+                "starts",
+                "newton_iterations",
+                "planner_dtype",
+            )
+        },
+        "preset": config.planner.preset_name,
+        **fields,
+    }
 
 
 def _progress(total: int, desc: str, quiet: bool):
     # tqdm writes to stderr: show the bar only when that is a terminal.
-    return tqdm(total=total, desc=desc, unit="run", leave=False,
-                disable=bool(quiet) or not sys.stderr.isatty())
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit="run",
+        leave=False,
+        disable=bool(quiet) or not sys.stderr.isatty(),
+    )
 
 
 def _out_dir(out_dir) -> Path:
@@ -118,8 +138,9 @@ def _single_decision_latency(traj, step: int, params, config: Config, horizon: i
     (:func:`igtrack_jax.app.measure.decision_latency`)."""
     n = FIGURE_TRIAL
     belief = (traj.estimate[n, step], traj.estimate_cov[n, step], traj.uav[n, step])
-    lat = measure.decision_latency([belief], params, config, calls=LATENCY_CALLS,
-                                  warmup=LATENCY_WARMUP - 1, horizon=horizon)
+    lat = measure.decision_latency(
+        [belief], params, config, calls=LATENCY_CALLS, warmup=LATENCY_WARMUP - 1, horizon=horizon
+    )
     return {
         "median_s": lat["median_s"],
         "min_s": lat["min_s"],
@@ -154,8 +175,11 @@ def _header(title: str, result: dict[str, Any], extra: Iterable[str] = ()) -> li
         f"{p['iterations']} projected-Adam iterations (learning rate "
         f"{p['learning_rate']:g}{_screen_text(p)}), then a projected-Newton polish of "
         f"the best start ("
-        + ", ".join(f"{name}: {o.polish_iterations(p.get('hessian_update', 'none'))} iterations"
-                    for name, o in OBJECTIVES.items() if name in PAPER_OBJECTIVES)
+        + ", ".join(
+            f"{name}: {o.polish_iterations(p.get('hessian_update', 'none'))} iterations"
+            for name, o in OBJECTIVES.items()
+            if name in PAPER_OBJECTIVES
+        )
         + f"{_hessian_text(p)}); search dtype {p.get('planner_dtype', 'float64')}",
         f"- igtrack_jax {result['version']}",
         "",
@@ -200,5 +224,8 @@ def _sep(row: dict[str, Any]) -> str:
 
 
 def _check_common(trials, steps, seed) -> tuple[int, int, int]:
-    return (check_int(trials, "trials", minimum=1), check_int(steps, "steps", minimum=1),
-            check_seed(seed))
+    return (
+        check_int(trials, "trials", minimum=1),
+        check_int(steps, "steps", minimum=1),
+        check_seed(seed),
+    )

@@ -60,8 +60,14 @@ def compare_cell(ours_per_trial: Sequence[float], paper_rows: Sequence[float]) -
     diff = ours["mean"] - paper["mean"]
     comb = math.hypot(ours["se"], paper["se"])
     z = diff / comb if comb > 0 else (0.0 if diff == 0 else math.copysign(math.inf, diff))
-    return {"ours": ours, "paper": paper, "difference": diff, "combined_se": comb,
-            "z": z, "matched": bool(abs(diff) <= MATCH_SE * comb)}
+    return {
+        "ours": ours,
+        "paper": paper,
+        "difference": diff,
+        "combined_se": comb,
+        "z": z,
+        "matched": bool(abs(diff) <= MATCH_SE * comb),
+    }
 
 
 def count_matched(comparisons) -> dict[str, int]:

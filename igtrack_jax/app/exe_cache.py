@@ -68,7 +68,8 @@ def _register_types() -> None:
     for cls in (Params, Scenario, Trajectory, LoopState, PlanResult, TrialSummaries):
         try:
             export.register_namedtuple_serialization(
-                cls, serialized_name=f"igtrack_jax.{cls.__name__}")
+                cls, serialized_name=f"igtrack_jax.{cls.__name__}"
+            )
         except ValueError:  # already registered (another import path)
             pass
     _REGISTERED = True
@@ -140,6 +141,7 @@ def _runs_user_code(fn, config) -> bool:
     """Whether the program may run code from outside this package: a function, or a
     registered objective, filter or target motion (every registered motion is in
     every closed-loop program), defined elsewhere."""
+
     def outside(f) -> bool:
         f = getattr(f, "__wrapped__", f)
         return not str(getattr(f, "__module__", "") or "").startswith("igtrack_jax")
@@ -168,14 +170,24 @@ def stable_key(fn, args, config=None) -> str | None:
     dev = jax.devices()
     parts = (
         f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}",
-        repr(config), tuple(m.name for m in motions.in_order()),
-        tuple((tuple(np.shape(x)), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
-               else str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves),
+        repr(config),
+        tuple(m.name for m in motions.in_order()),
+        tuple(
+            (
+                tuple(np.shape(x)),
+                str(np.asarray(x).dtype) if not hasattr(x, "dtype") else str(x.dtype),
+                str(getattr(x, "sharding", None)),
+            )
+            for x in leaves
+        ),
         str(jax.tree.structure(args)),
-        _source_hash(), jax.__version__, getattr(jaxlib, "__version__", ""),
-        jax.default_backend(), tuple(f"{d.platform}:{d.id}:{getattr(d, 'device_kind', '')}"
-                                     for d in dev),
-        bool(jax.config.jax_enable_x64), str(jax.config.jax_default_matmul_precision),
+        _source_hash(),
+        jax.__version__,
+        getattr(jaxlib, "__version__", ""),
+        jax.default_backend(),
+        tuple(f"{d.platform}:{d.id}:{getattr(d, 'device_kind', '')}" for d in dev),
+        bool(jax.config.jax_enable_x64),
+        str(jax.config.jax_default_matmul_precision),
     )
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:40]
 
@@ -195,8 +207,6 @@ def _compile_exported(store, fn, args, config, skey: str):
     if now:
         store.save(skey, exported)
     return exe, now
-
-
 
 
 def _hook(fn, args, config):

@@ -242,10 +242,12 @@ def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
     """
     value_unit = PLAN_VALUE_UNITS.get(objective, "objective-defined")
     return {
-        f.name: dict(dims=["trial", "step", *(d for d, _ in f.axes)],
-                     components={d: list(c) for d, c in f.axes},
-                     units=value_unit if f.units is None else f.units,
-                     description=f.description)
+        f.name: dict(
+            dims=["trial", "step", *(d for d, _ in f.axes)],
+            components={d: list(c) for d, c in f.axes},
+            units=value_unit if f.units is None else f.units,
+            description=f.description,
+        )
         for f in STEP_FIELDS
     }
 
@@ -275,8 +277,11 @@ def trials_csv(arrays: Mapping[str, np.ndarray]) -> str:
     table = trials_table(arrays)
     lines = [",".join(table)]
     for i in range(table["trial"].size):
-        lines.append(",".join([str(int(table["trial"][i]))]
-                              + [repr(float(table[c][i])) for c in list(table)[1:]]))
+        lines.append(
+            ",".join(
+                [str(int(table["trial"][i]))] + [repr(float(table[c][i])) for c in list(table)[1:]]
+            )
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -289,8 +294,7 @@ def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
     configured = planner.get("newton_iterations")
     objective = settings.get("objective")
     if configured is None and objective is not None:
-        resolved = get_objective(objective).polish_iterations(planner.get("hessian_update",
-                                                                          "none"))
+        resolved = get_objective(objective).polish_iterations(planner.get("hessian_update", "none"))
     else:
         resolved = configured
     planner.update(
@@ -303,8 +307,9 @@ def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
     return planner
 
 
-def run_summary(result, settings: Mapping[str, Any], version: str, *,
-                wall_time_s: float) -> dict[str, Any]:
+def run_summary(
+    result, settings: Mapping[str, Any], version: str, *, wall_time_s: float
+) -> dict[str, Any]:
     """``summary.json`` of a run.
 
     Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``,
@@ -344,8 +349,14 @@ def run_summary(result, settings: Mapping[str, Any], version: str, *,
     )
 
 
-def run_files(out_dir: str | os.PathLike, result, settings: Mapping[str, Any], version: str, *,
-              wall_time_s: float) -> dict[Path, bytes | str]:
+def run_files(
+    out_dir: str | os.PathLike,
+    result,
+    settings: Mapping[str, Any],
+    version: str,
+    *,
+    wall_time_s: float,
+) -> dict[Path, bytes | str]:
     """The serialised files of a run, ``{path: content}`` for :func:`write_files`.
 
     Args:
@@ -365,9 +376,11 @@ def run_files(out_dir: str | os.PathLike, result, settings: Mapping[str, Any], v
     arrays = {name: np.asarray(getattr(traj, name)) for name in RESULT_ARRAYS}
     summary = run_summary(result, settings, version, wall_time_s=wall_time_s)
     schema = np.asarray(json_dumps(summary["arrays"], indent=None))
-    return {out / SUMMARY_FILE: json_dumps(summary),
-            out / RESULTS_FILE: npz_bytes(**arrays, **{SCHEMA_ENTRY: schema}),
-            out / TRIALS_FILE: trials_csv(arrays)}
+    return {
+        out / SUMMARY_FILE: json_dumps(summary),
+        out / RESULTS_FILE: npz_bytes(**arrays, **{SCHEMA_ENTRY: schema}),
+        out / TRIALS_FILE: trials_csv(arrays),
+    }
 
 
 def plan_output(problems, solution) -> dict[str, Any]:
@@ -379,8 +392,17 @@ def plan_output(problems, solution) -> dict[str, Any]:
       problems: the :class:`~igtrack_jax.engine.PlanProblem` sequence.
       solution: its :class:`~igtrack_jax.engine.PlanSolution`.
     """
-    results = [dict(objective=p.objective, horizon=int(p.horizon),
-                    actions=np.asarray(a).tolist(), value=float(v))
-               for p, a, v in zip(problems, solution.actions, solution.values)]
-    return dict(results=results, time_s=float(solution.time_s),
-                compile_time_s=float(solution.compile_time_s))
+    results = [
+        dict(
+            objective=p.objective,
+            horizon=int(p.horizon),
+            actions=np.asarray(a).tolist(),
+            value=float(v),
+        )
+        for p, a, v in zip(problems, solution.actions, solution.values)
+    ]
+    return dict(
+        results=results,
+        time_s=float(solution.time_s),
+        compile_time_s=float(solution.compile_time_s),
+    )

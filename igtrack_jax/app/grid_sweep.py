@@ -57,18 +57,26 @@ SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.
 SUMMARIES_FILE = "summaries.npz"
 
 
-def _store(out_dir, study: str, settings: dict, *, resume: bool, overwrite: bool,
-           devices: int | None):
+def _store(
+    out_dir, study: str, settings: dict, *, resume: bool, overwrite: bool, devices: int | None
+):
     """The chunk store of a one-process run (``None`` in several processes, where
     ``resume`` is refused). ``settings`` gain what else changes a chunk's arrays: the
     resolved device count, the planner, x64."""
     if jax.process_count() > 1:
         if resume:
-            raise ValidationError("resume", "needs a single process (chunks are not saved "
-                                            "when the run spans several processes)")
+            raise ValidationError(
+                "resume",
+                "needs a single process (chunks are not saved "
+                "when the run spans several processes)",
+            )
         return None, None
-    full = {**settings, "devices": int(devices or jax.local_device_count()),
-            "planner": PlannerConfig().to_dict(), "x64": bool(jax.config.jax_enable_x64)}
+    full = {
+        **settings,
+        "devices": int(devices or jax.local_device_count()),
+        "planner": PlannerConfig().to_dict(),
+        "x64": bool(jax.config.jax_enable_x64),
+    }
     units = UnitStore(out_dir, study, full, _version(), resume=resume, overwrite=overwrite)
     return units, ChunkUnits(units, full)
 
@@ -89,10 +97,22 @@ def _grid_settings(grid: grid_mod.Grid) -> dict:
     return {"names": list(grid.names), "coords": [dict(c) for c in grid.coords]}
 
 
-def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), trials: int,
-               steps: int, seed: int, chunk_size: int | None = None, metrics_only: bool = False,
-               devices: int | None = None, quiet: bool = False, resume: bool = False,
-               overwrite: bool = False) -> grid_mod.SweepResult:
+def grid_sweep(
+    out_dir,
+    grid: grid_mod.Grid,
+    *,
+    objectives,
+    filters=("cmkf",),
+    trials: int,
+    steps: int,
+    seed: int,
+    chunk_size: int | None = None,
+    metrics_only: bool = False,
+    devices: int | None = None,
+    quiet: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+) -> grid_mod.SweepResult:
     """Run ``grid`` and write the four files into ``out_dir`` (process 0 only).
 
     Args:
@@ -119,12 +139,26 @@ def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), t
       NonFiniteError: a non-finite number (nothing is written).
     """
     t0 = time.perf_counter()
-    units, store = _store(out_dir, "grid_sweep", {
-        "grid": _grid_settings(grid), "objectives": list(objectives), "filters": list(filters),
-        "trials": trials, "steps": steps, "seed": seed, "chunk_size": chunk_size,
-        "metrics_only": bool(metrics_only)}, resume=resume, overwrite=overwrite, devices=devices)
+    units, store = _store(
+        out_dir,
+        "grid_sweep",
+        {
+            "grid": _grid_settings(grid),
+            "objectives": list(objectives),
+            "filters": list(filters),
+            "trials": trials,
+            "steps": steps,
+            "seed": seed,
+            "chunk_size": chunk_size,
+            "metrics_only": bool(metrics_only),
+        },
+        resume=resume,
+        overwrite=overwrite,
+        devices=devices,
+    )
     pairs = [(o, f) for o in objectives for f in filters]
     with _progress(len(pairs), "sweep", quiet) as bar:
+
         def progress(o, f, done, total):
             bar.total = total * len(pairs)
             bar.n = pairs.index((o, f)) * total + done
@@ -132,22 +166,44 @@ def grid_sweep(out_dir, grid: grid_mod.Grid, *, objectives, filters=("cmkf",), t
             bar.refresh()
 
         with _abandon_on_failure(units):
-            res = grid_mod.run_sweep(grid, objectives=objectives, filters=filters,
-                                     trials=trials, steps=steps, seed=seed,
-                                     chunk_size=chunk_size, metrics_only=metrics_only,
-                                     devices=devices, store=store, progress=progress)
+            res = grid_mod.run_sweep(
+                grid,
+                objectives=objectives,
+                filters=filters,
+                trials=trials,
+                steps=steps,
+                seed=seed,
+                chunk_size=chunk_size,
+                metrics_only=metrics_only,
+                devices=devices,
+                store=store,
+                progress=progress,
+            )
     if parallel.is_writer():
-        formats.write_files(sweep_files(Path(out_dir), res, grid,
-                                        wall_time_s=time.perf_counter() - t0))
+        formats.write_files(
+            sweep_files(Path(out_dir), res, grid, wall_time_s=time.perf_counter() - t0)
+        )
     if units is not None:
         units.finish()
     return res
 
 
-def chunked_run(out_dir, scenario, params, config, run_settings: dict, *, seed: int,
-                chunk_size: int | None, metrics_only: bool, devices: int | None,
-                quiet: bool = False, resume: bool = False, overwrite: bool = False,
-                t_start: float | None = None) -> tuple[grid_mod.ChunkedRun, list[Path]]:
+def chunked_run(
+    out_dir,
+    scenario,
+    params,
+    config,
+    run_settings: dict,
+    *,
+    seed: int,
+    chunk_size: int | None,
+    metrics_only: bool,
+    devices: int | None,
+    quiet: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    t_start: float | None = None,
+) -> tuple[grid_mod.ChunkedRun, list[Path]]:
     """``igtrack run`` in chunks (:func:`igtrack_jax.grid.run_chunked`), each finished
     chunk saved in ``out_dir/.units`` (one process), then the final files (process 0).
 
@@ -174,26 +230,41 @@ def chunked_run(out_dir, scenario, params, config, run_settings: dict, *, seed: 
       As :func:`grid_sweep`.
     """
     t0 = time.perf_counter() if t_start is None else t_start
-    units, store = _store(out_dir, "run", {
-        "run": dict(run_settings), "chunk_size": chunk_size,
-        "metrics_only": bool(metrics_only)}, resume=resume, overwrite=overwrite, devices=devices)
+    units, store = _store(
+        out_dir,
+        "run",
+        {"run": dict(run_settings), "chunk_size": chunk_size, "metrics_only": bool(metrics_only)},
+        resume=resume,
+        overwrite=overwrite,
+        devices=devices,
+    )
     with _progress(1, "run", quiet) as bar:
+
         def progress(done, total):
             bar.total, bar.n = total, done
             bar.refresh()
 
         with _abandon_on_failure(units):
-            res = grid_mod.run_chunked(scenario, params, config, seed=seed,
-                                       chunk_size=chunk_size, metrics_only=metrics_only,
-                                       devices=devices, store=store, progress=progress)
+            res = grid_mod.run_chunked(
+                scenario,
+                params,
+                config,
+                seed=seed,
+                chunk_size=chunk_size,
+                metrics_only=metrics_only,
+                devices=devices,
+                store=store,
+                progress=progress,
+            )
     files: dict = {}
     if parallel.is_writer():
         out, wall = Path(out_dir), time.perf_counter() - t0
         if metrics_only:
             files = metrics_run_files(out, res, run_settings, _version(), wall_time_s=wall)
         else:
-            files = formats.run_files(out, res.as_run_output(), run_settings, _version(),
-                                      wall_time_s=wall)
+            files = formats.run_files(
+                out, res.as_run_output(), run_settings, _version(), wall_time_s=wall
+            )
         formats.write_files(files)
     if units is not None:
         units.finish()
@@ -209,31 +280,48 @@ def _csv_text(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-def sweep_files(out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *,
-                wall_time_s: float) -> dict[Path, bytes | str]:
+def sweep_files(
+    out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *, wall_time_s: float
+) -> dict[Path, bytes | str]:
     """The serialised ``sweep.json``, ``sweep.csv``, ``sweep.npz`` and ``sweep.png``."""
     rows = res.rows()
     doc = {
-        "study": "grid_sweep", "version": _version(),
-        "settings": {**res.settings, "swept": list(grid.swept),
-                     "groups": sorted({c["group"] for c in grid.coords}),
-                     "horizons": sorted({int(h) for h in grid.horizons}),
-                     "points": len(rows)},
-        "machine": machine_info(), "calls": list(res.calls), "names": list(res.names),
-        "rows": rows, "wall_time_s": wall_time_s,
+        "study": "grid_sweep",
+        "version": _version(),
+        "settings": {
+            **res.settings,
+            "swept": list(grid.swept),
+            "groups": sorted({c["group"] for c in grid.coords}),
+            "horizons": sorted({int(h) for h in grid.horizons}),
+            "points": len(rows),
+        },
+        "machine": machine_info(),
+        "calls": list(res.calls),
+        "names": list(res.names),
+        "rows": rows,
+        "wall_time_s": wall_time_s,
         "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG],
     }
-    arrays: dict[str, Any] = {f"coord_{n}": np.asarray([c[n] for c in res.coords])
-                              for n in res.names}
-    for name in res.METRICS + ("rmse_per_step_m", "nees_per_step", "trial_mean_error_m",
-                               "trial_final_error_m", "trial_mean_nees"):
+    arrays: dict[str, Any] = {
+        f"coord_{n}": np.asarray([c[n] for c in res.coords]) for n in res.names
+    }
+    for name in res.METRICS + (
+        "rmse_per_step_m",
+        "nees_per_step",
+        "trial_mean_error_m",
+        "trial_final_error_m",
+        "trial_mean_nees",
+    ):
         arrays[name] = getattr(res, name)
     if res.trajectory is not None:
         for name in formats.RESULT_ARRAYS:
             arrays[name] = getattr(res.trajectory, name)
-    return {out / SWEEP_JSON: formats.json_dumps(doc), out / SWEEP_CSV: _csv_text(rows),
-            out / SWEEP_NPZ: formats.npz_bytes(**arrays),
-            out / SWEEP_PNG: sweep_figure_bytes(res, grid)}
+    return {
+        out / SWEEP_JSON: formats.json_dumps(doc),
+        out / SWEEP_CSV: _csv_text(rows),
+        out / SWEEP_NPZ: formats.npz_bytes(**arrays),
+        out / SWEEP_PNG: sweep_figure_bytes(res, grid),
+    }
 
 
 def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
@@ -259,8 +347,13 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
             x = np.asarray([res.coords[i][x_name] for i in idx], dtype=float)
             y = res.mean_error_m[idx]
             err = np.vstack([y - res.ci95_low_m[idx], res.ci95_high_m[idx] - y])
-            label = ", ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
-                              for n, v in zip(others, key)) or None
+            label = (
+                ", ".join(
+                    f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
+                    for n, v in zip(others, key)
+                )
+                or None
+            )
             ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
         ax.set_xlabel(x_name)
         ax.set_ylabel("mean tracking error [m] (95% CI)")
@@ -271,8 +364,10 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
         if len(series) > 1:
             ax.legend(fontsize=7, loc="best")
     s = res.settings
-    fig.suptitle(f"Grid sweep: {len(res.coords)} points x {s['trials']} trials x "
-                 f"{s['steps']} steps", fontsize=10)
+    fig.suptitle(
+        f"Grid sweep: {len(res.coords)} points x {s['trials']} trials x {s['steps']} steps",
+        fontsize=10,
+    )
     fig.tight_layout()
     return formats.figure_bytes(fig, "png", dpi=DPI)
 
@@ -280,24 +375,39 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
 # --------------------------------------------------------------------------- scaled runs
 
 
-def metrics_run_files(out: Path, res: grid_mod.ChunkedRun, settings: dict, version: str, *,
-                      wall_time_s: float) -> dict[Path, bytes | str]:
+def metrics_run_files(
+    out: Path, res: grid_mod.ChunkedRun, settings: dict, version: str, *, wall_time_s: float
+) -> dict[Path, bytes | str]:
     """``igtrack run --metrics-only``: ``summary.json`` (the keys of a normal run, from
     the summaries, plus ``final_rmse_m``, ``mean_nees``, ``nees_per_step``, ``chunk``)
     and ``summaries.npz``: ``trial_mean_error_m``, ``trial_final_error_m``,
     ``trial_mean_nees`` (N,), ``rmse_per_step_m``, ``nees_per_step`` (K,)."""
     summary = dict(
-        config=dict(settings), avg_tracking_error_m=res.avg_tracking_error_m,
+        config=dict(settings),
+        avg_tracking_error_m=res.avg_tracking_error_m,
         rmse_per_step_m=[float(x) for x in res.rmse_per_step_m],
-        decision_time_s=float(res.decision_time_s), compile_time_s=float(res.compile_time_s),
-        wall_time_s=float(wall_time_s), version=version,
+        decision_time_s=float(res.decision_time_s),
+        compile_time_s=float(res.compile_time_s),
+        wall_time_s=float(wall_time_s),
+        version=version,
         final_rmse_m=float(res.rmse_per_step_m[-1]),
         mean_nees=float(np.mean(res.trial_mean_nees)),
         nees_per_step=[float(x) for x in res.nees_per_step],
-        metrics_only=True, chunk=dict(res.chunk), files=[formats.SUMMARY_FILE, SUMMARIES_FILE],
+        metrics_only=True,
+        chunk=dict(res.chunk),
+        files=[formats.SUMMARY_FILE, SUMMARIES_FILE],
     )
-    arrays = {name: getattr(res, name) for name in (
-        "trial_mean_error_m", "trial_final_error_m", "trial_mean_nees", "rmse_per_step_m",
-        "nees_per_step")}
-    return {out / formats.SUMMARY_FILE: formats.json_dumps(summary),
-            out / SUMMARIES_FILE: formats.npz_bytes(**arrays)}
+    arrays = {
+        name: getattr(res, name)
+        for name in (
+            "trial_mean_error_m",
+            "trial_final_error_m",
+            "trial_mean_nees",
+            "rmse_per_step_m",
+            "nees_per_step",
+        )
+    }
+    return {
+        out / formats.SUMMARY_FILE: formats.json_dumps(summary),
+        out / SUMMARIES_FILE: formats.npz_bytes(**arrays),
+    }

@@ -105,15 +105,27 @@ __all__ = [
 
 #: Defaults of ``igtrack run``: group I and the defaults of :class:`Config`.
 RUN_DEFAULTS: dict[str, Any] = dict(
-    group="I", objective=Config().objective, horizon=Config().max_horizon,
-    trials=Config().trials, steps=Config().steps, seed=PAPER_SEED, filter=Config().filter,
+    group="I",
+    objective=Config().objective,
+    horizon=Config().max_horizon,
+    trials=Config().trials,
+    steps=Config().steps,
+    seed=PAPER_SEED,
+    filter=Config().filter,
     motion=None,
 )
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
 PLANNER_KEYS = ("preset", "iterations", "learning_rate")
 
-PROBLEM_KEYS = ("objective", "horizon", "uav_state", "target_mean", "target_cov",
-                "params", "warm_start")
+PROBLEM_KEYS = (
+    "objective",
+    "horizon",
+    "uav_state",
+    "target_mean",
+    "target_cov",
+    "params",
+    "warm_start",
+)
 PROBLEM_REQUIRED = ("objective", "horizon", "uav_state", "target_mean", "target_cov")
 
 
@@ -131,8 +143,9 @@ def _join(prefix: str, name: str) -> str:
 # --------------------------------------------------------------------------- scalars
 
 
-def parse_int_text(text: str, field: str, *, minimum: int | None = None,
-                   maximum: int | None = None) -> int:
+def parse_int_text(
+    text: str, field: str, *, minimum: int | None = None, maximum: int | None = None
+) -> int:
     """An integer typed on the command line (decimal), range-checked as :func:`check_int`."""
     try:
         value = int(text.strip(), 10)
@@ -180,13 +193,15 @@ def _split_list(text: str, field: str) -> list[str]:
         raise ConfigError(field, f"must be a comma-separated list, got {_show(text)}")
     items = [s.strip() for s in text.split(",")]
     if not text.strip() or any(not s for s in items):
-        raise ConfigError(field, f"must be a non-empty comma-separated list without "
-                                 f"empty items, got {text!r}")
+        raise ConfigError(
+            field, f"must be a non-empty comma-separated list without empty items, got {text!r}"
+        )
     return items
 
 
 def parse_horizon_list(text: str, field: str = "horizons") -> list[int]:
     """``"1,2,5"`` -> ``[1, 2, 5]``: distinct integers in ``[1, MAX_HORIZON]``, order kept."""
+
     def one(item: str) -> int:
         try:
             h = int(item, 10)
@@ -195,24 +210,29 @@ def parse_horizon_list(text: str, field: str = "horizons") -> list[int]:
         if not 1 <= h <= MAX_HORIZON:
             raise ConfigError(field, f"{h} is outside [1, {MAX_HORIZON}] (in {text!r})")
         return h
+
     return check_distinct(_split_list(text, field), field, one, within=text)
 
 
 def parse_group_list(text: str, field: str = "groups") -> list[str]:
     """``"I,III"`` -> ``["I", "III"]``: distinct group names, order kept."""
+
     def one(item: str) -> str:
         if item not in GROUPS:
-            raise ConfigError(field, f"unknown group {item!r}; expected names from "
-                                     f"{sorted(GROUPS)} (in {text!r})")
+            raise ConfigError(
+                field, f"unknown group {item!r}; expected names from {sorted(GROUPS)} (in {text!r})"
+            )
         return item
+
     return check_distinct(_split_list(text, field), field, one, within=text)
 
 
 # --------------------------------------------------------------------------- params
 
 
-def check_params(overrides: Any, *, base: Params | None = None,
-                 field: str = "params", pairs: bool = True) -> dict[str, float]:
+def check_params(
+    overrides: Any, *, base: Params | None = None, field: str = "params", pairs: bool = True
+) -> dict[str, float]:
     """Validate a mapping of :class:`Params` overrides; returns them as floats.
 
     Here: known names and real, finite numbers (text -> values). The domain rules
@@ -244,14 +264,14 @@ def check_params(overrides: Any, *, base: Params | None = None,
     except ValidationError as err:
         # a bad pair is named by the bound that was set
         if err.field == "v_max" and "v_min" in out:
-            err = ValidationError("v_min", f"must be < v_max ({float(merged.v_max):g}), "
-                                           f"got {out['v_min']:g}")
+            err = ValidationError(
+                "v_min", f"must be < v_max ({float(merged.v_max):g}), got {out['v_min']:g}"
+            )
         raise err.within(field) from None
     return out
 
 
-def resolve_params(overrides: Any = None, *, group: str = "I",
-                   field: str = "params") -> Params:
+def resolve_params(overrides: Any = None, *, group: str = "I", field: str = "params") -> Params:
     """:class:`Params` of ``group`` with validated ``overrides`` (float64 scalar leaves)."""
     base = group_params(check_group(group))
     values = check_params({} if overrides is None else overrides, base=base, field=field)
@@ -270,8 +290,7 @@ def params_dict(params: Params) -> dict[str, float]:
 MAX_INPUT_BYTES = 16 * 2**20
 
 
-def read_text(path: str | Path, field: str | None = None, *,
-              limit: int = MAX_INPUT_BYTES) -> str:
+def read_text(path: str | Path, field: str | None = None, *, limit: int = MAX_INPUT_BYTES) -> str:
     """The UTF-8 text of a file (``"-"`` reads standard input), at most ``limit`` bytes.
 
     Raises:
@@ -343,8 +362,9 @@ def parse_plan_problem(obj: Any, prefix: str = "") -> PlanProblem:
         raise ConfigError(where, f"must be an object, got {_show(obj)}")
     for key in obj:
         if key not in PROBLEM_KEYS:
-            raise ConfigError(_join(prefix, str(key)),
-                              f"unknown field; expected some of {list(PROBLEM_KEYS)}")
+            raise ConfigError(
+                _join(prefix, str(key)), f"unknown field; expected some of {list(PROBLEM_KEYS)}"
+            )
     for key in PROBLEM_REQUIRED:
         if key not in obj:
             raise ConfigError(_join(prefix, key), "is required")
@@ -352,8 +372,9 @@ def parse_plan_problem(obj: Any, prefix: str = "") -> PlanProblem:
     horizon = check_horizon(obj["horizon"], _join(prefix, "horizon"))
     uav = _check_vector(obj["uav_state"], _join(prefix, "uav_state"), 4)
     if not uav[2] > 0:
-        raise ConfigError(_join(prefix, "uav_state") + "[2]",
-                          f"the speed v must be > 0, got {uav[2]:g}")
+        raise ConfigError(
+            _join(prefix, "uav_state") + "[2]", f"the speed v must be > 0, got {uav[2]:g}"
+        )
     mean = _check_vector(obj["target_mean"], _join(prefix, "target_mean"), 4)
     cov = check_covariance(obj["target_cov"], _join(prefix, "target_cov"))
     params = resolve_params(obj.get("params", {}), group="I", field=_join(prefix, "params"))
@@ -390,16 +411,23 @@ def parse_plan_input(text: str, source: str | Path = "-") -> list[PlanProblem]:
     try:
         obj = json.loads(text, object_pairs_hook=_no_duplicate_keys)
     except json.JSONDecodeError as e:
-        raise ConfigError(name, f"invalid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+        raise ConfigError(
+            name, f"invalid JSON: {e.msg} at line {e.lineno} column {e.colno}"
+        ) from None
     except _DuplicateKey as e:
-        raise ConfigError(name, f"invalid JSON: key {e.args[0]!r} appears twice in one object") from None
+        raise ConfigError(
+            name, f"invalid JSON: key {e.args[0]!r} appears twice in one object"
+        ) from None
     except RecursionError:
         raise ConfigError(name, "invalid JSON: nested too deeply") from None
     except ValueError as e:  # e.g. an integer with more digits than Python converts
         raise ConfigError(name, f"invalid JSON: {' '.join(str(e).split())[:120]}") from None
     if not isinstance(obj, dict):
-        raise ConfigError(name, f"must hold a JSON object (one problem or "
-                                f'{{"problems": [...]}}), got {type(obj).__name__}')
+        raise ConfigError(
+            name,
+            f"must hold a JSON object (one problem or "
+            f'{{"problems": [...]}}), got {type(obj).__name__}',
+        )
     if "problems" not in obj:
         return [parse_plan_problem(obj, "")]
     extra = [k for k in obj if k != "problems"]
@@ -407,7 +435,9 @@ def parse_plan_input(text: str, source: str | Path = "-") -> list[PlanProblem]:
         raise ConfigError(str(extra[0]), 'unknown field beside "problems"')
     problems = obj["problems"]
     if not isinstance(problems, list) or not problems:
-        raise ConfigError("problems", f"must be a non-empty list of problems, got {_show(problems)}")
+        raise ConfigError(
+            "problems", f"must be a non-empty list of problems, got {_show(problems)}"
+        )
     return [parse_plan_problem(p, f"problems[{i}]") for i, p in enumerate(problems)]
 
 
@@ -456,17 +486,28 @@ class RunSettings:
 
     def config(self) -> Config:
         """The static :class:`Config` (``max_horizon = horizon``)."""
-        return Config(objective=self.objective, filter=self.filter, max_horizon=self.horizon,
-                      trials=self.trials, steps=self.steps,
-                      planner=_run_planner(self.planner_preset, iterations=self.iterations,
-                                           learning_rate=self.learning_rate))
+        return Config(
+            objective=self.objective,
+            filter=self.filter,
+            max_horizon=self.horizon,
+            trials=self.trials,
+            steps=self.steps,
+            planner=_run_planner(
+                self.planner_preset, iterations=self.iterations, learning_rate=self.learning_rate
+            ),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration for ``summary.json`` (full params, planner)."""
         cfg = self.config()
         return dict(
-            group=self.group, motion=self.motion_name, objective=self.objective,
-            horizon=self.horizon, trials=self.trials, steps=self.steps, seed=self.seed,
+            group=self.group,
+            motion=self.motion_name,
+            objective=self.objective,
+            horizon=self.horizon,
+            trials=self.trials,
+            steps=self.steps,
+            seed=self.seed,
             params=params_dict(self.model_params()),
             planner={"preset": cfg.planner.preset_name, **cfg.planner.to_dict()},
             filter=cfg.filter,
@@ -537,8 +578,9 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
                 elif pk == "learning_rate":
                     planner[pk] = check_number(pv, field)
                 else:
-                    raise ConfigError(field, f"unknown key in {name}; expected some of "
-                                             f"{list(PLANNER_KEYS)}")
+                    raise ConfigError(
+                        field, f"unknown key in {name}; expected some of {list(PLANNER_KEYS)}"
+                    )
             try:  # the planner's rules (PlannerConfig's own)
                 _run_planner(**planner)
             except ValidationError as err:
@@ -575,8 +617,9 @@ def load_run_toml(path: str | Path) -> dict[str, Any]:
     return parse_run_toml(read_text(resolved, str(path)), path)
 
 
-def resolve_run(file_values: Mapping[str, Any] | None = None,
-                flag_values: Mapping[str, Any] | None = None) -> RunSettings:
+def resolve_run(
+    file_values: Mapping[str, Any] | None = None, flag_values: Mapping[str, Any] | None = None
+) -> RunSettings:
     """Defaults < config file < flags, validated.
 
     Args:
@@ -628,8 +671,9 @@ def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
         try:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as err:
-            raise ConfigError(field, f"cannot create directory {str(path)!r}: "
-                                     f"{err.strerror or err}") from None
+            raise ConfigError(
+                field, f"cannot create directory {str(path)!r}: {err.strerror or err}"
+            ) from None
         # permission bits do not stop root, and a read-only file system shows no
         # bits at all: try to create (and at once remove) a file there
         import tempfile
@@ -638,8 +682,9 @@ def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
             with tempfile.TemporaryFile(dir=path):
                 pass
         except OSError as err:
-            raise ConfigError(field, f"cannot write in {str(path)!r}: "
-                                     f"{err.strerror or err}") from None
+            raise ConfigError(
+                field, f"cannot write in {str(path)!r}: {err.strerror or err}"
+            ) from None
     return path
 
 
@@ -680,9 +725,11 @@ def parse_grid_specs(texts) -> list[tuple[str, list[float]]]:
 
 def parse_name_list(text: str, field: str, check) -> list[str]:
     """``"ig,kf"`` -> ``["ig", "kf"]``: distinct names, each checked by ``check(name, field)``."""
+
     def one(item: str) -> str:
         check(item, field)
         return item
+
     return check_distinct(_split_list(text, field), field, one, within=text)
 
 
@@ -697,8 +744,9 @@ def parse_coordinator(text: str, field: str = "coordinator") -> str:
     return text.strip()
 
 
-def resolve_distributed(coordinator: str | None, num_processes: str | None,
-                        process_id: str | None, auto: bool = False) -> dict | None:
+def resolve_distributed(
+    coordinator: str | None, num_processes: str | None, process_id: str | None, auto: bool = False
+) -> dict | None:
     """The ``jax.distributed`` settings of ``--coordinator/--num-processes/--process-id``
     (all three, or none) or ``--distributed`` (detect them from the cluster's
     environment); ``None`` for a single process.
@@ -710,14 +758,22 @@ def resolve_distributed(coordinator: str | None, num_processes: str | None,
     if not any(given):
         return {"coordinator": None, "num_processes": None, "process_id": None} if auto else None
     if not all(given):
-        missing = [n for n, g in zip(("--coordinator", "--num-processes", "--process-id"), given)
-                   if not g][0]
-        raise ConfigError(missing, "is required with --coordinator, --num-processes and "
-                                   "--process-id (give all three, or --distributed alone)")
+        missing = [
+            n for n, g in zip(("--coordinator", "--num-processes", "--process-id"), given) if not g
+        ][0]
+        raise ConfigError(
+            missing,
+            "is required with --coordinator, --num-processes and "
+            "--process-id (give all three, or --distributed alone)",
+        )
     n = parse_int_text(num_processes, "num_processes", minimum=1)
-    return {"coordinator": parse_coordinator(coordinator),
-            "num_processes": n,
-            "process_id": parse_int_text(process_id, "process_id", minimum=0, maximum=n - 1)}
+    return {
+        "coordinator": parse_coordinator(coordinator),
+        "num_processes": n,
+        "process_id": parse_int_text(process_id, "process_id", minimum=0, maximum=n - 1),
+    }
+
+
 # --------------------------------------------------------------------------- memory
 
 #: Floats per trial and step of a trajectory's per-step arrays (the step record's
@@ -752,8 +808,15 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:.3g} GiB"
 
 
-def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials",
-                 available: int | None = None, metrics_only: bool = False) -> int:
+def check_memory(
+    trials: int,
+    steps: int,
+    *,
+    grid: int = 1,
+    field: str = "trials",
+    available: int | None = None,
+    metrics_only: bool = False,
+) -> int:
     """Refuse sizes whose per-step arrays cannot fit in memory.
 
     The estimate is ``grid * trials * steps * STEP_FLOATS * 8`` bytes (float64),
@@ -780,7 +843,10 @@ def check_memory(trials: int, steps: int, *, grid: int = 1, field: str = "trials
     if avail is not None and need > avail:
         if grid != 1:
             size, dims = f"{grid} x {size}", f"G*{dims}"
-        raise ConfigError(field, f"{size} {what[0]} need an estimated {_gib(need)} for the "
-                                 f"{what[1]} ({dims}*{floats}*8 bytes), more than the "
-                                 f"{_gib(avail)} of memory available")
+        raise ConfigError(
+            field,
+            f"{size} {what[0]} need an estimated {_gib(need)} for the "
+            f"{what[1]} ({dims}*{floats}*8 bytes), more than the "
+            f"{_gib(avail)} of memory available",
+        )
     return need

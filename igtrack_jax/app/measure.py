@@ -81,8 +81,9 @@ def time_compiled(fn, args, repeats: int, config: Config | None = None):
     return compile_s, statistics.median(times), last[0]
 
 
-def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
-                     warmup: int, horizon: int | None = None) -> dict:
+def decision_latency(
+    beliefs, params: Params, config: Config, *, calls: int, warmup: int, horizon: int | None = None
+) -> dict:
     """Wall time of single warm decisions, the one latency measurement.
 
     Each call is one :func:`igtrack_jax.planner.decide_jit` on one belief (cycling
@@ -119,8 +120,12 @@ def decision_latency(beliefs, params: Params, config: Config, *, calls: int,
 
     first, times = time_calls(call, calls, warmup)
     return {
-        "calls": int(calls), "distinct_beliefs": len(beliefs),
-        "median_s": statistics.median(times), "p90_s": float(np.percentile(times, 90)),
-        "mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
+        "calls": int(calls),
+        "distinct_beliefs": len(beliefs),
+        "median_s": statistics.median(times),
+        "p90_s": float(np.percentile(times, 90)),
+        "mean_s": statistics.fmean(times),
+        "min_s": min(times),
+        "max_s": max(times),
         "first_call_s": first,
     }

@@ -26,10 +26,19 @@ from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import ValidationError
 
 
-def objectives_study(out_dir, *, objectives: Sequence[str] | None = None,
-                     filters: Sequence[str] = ("cmkf", "ekf"), trials: int = 200,
-                     steps: int = 100, seed: int = 0, horizon: int = 6, quiet: bool = False,
-                     resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+def objectives_study(
+    out_dir,
+    *,
+    objectives: Sequence[str] | None = None,
+    filters: Sequence[str] = ("cmkf", "ekf"),
+    trials: int = 200,
+    steps: int = 100,
+    seed: int = 0,
+    horizon: int = 6,
+    quiet: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+) -> dict[str, Any]:
     """Run every objective x group with each filter into ``out_dir``.
 
     Writes ``DIR/<filter>/`` (a Table 2 run each), ``DIR/objectives.json`` (the
@@ -54,8 +63,9 @@ def objectives_study(out_dir, *, objectives: Sequence[str] | None = None,
 
     objectives = list(OBJECTIVES.names() if objectives is None else objectives)
     if not set(PAPER_OBJECTIVES) <= set(objectives):
-        raise ValidationError("objectives", f"must include {' and '.join(PAPER_OBJECTIVES)} "
-                                            "(the references)")
+        raise ValidationError(
+            "objectives", f"must include {' and '.join(PAPER_OBJECTIVES)} (the references)"
+        )
     filters = list(filters)
     if not filters:
         raise ValidationError("filters", "must not be empty")
@@ -64,36 +74,60 @@ def objectives_study(out_dir, *, objectives: Sequence[str] | None = None,
     t0 = time.perf_counter()
     runs = {}
     for f in filters:
-        runs[f] = table2(out / f, trials=trials, steps=steps, seed=seed, horizon=horizon,
-                         quiet=quiet, resume=resume, overwrite=overwrite,
-                         objectives=objectives, filter=f)
+        runs[f] = table2(
+            out / f,
+            trials=trials,
+            steps=steps,
+            seed=seed,
+            horizon=horizon,
+            quiet=quiet,
+            resume=resume,
+            overwrite=overwrite,
+            objectives=objectives,
+            filter=f,
+        )
     rows = []
     for f, r in runs.items():
         for g, row in r["cells"].items():
             for o, c in row.items():
                 e, n = c["avg_tracking_error_m"], c["position_nees"]
-                rows.append({
-                    "filter": f, "group": g, "objective": o,
-                    "mean_error_m": e["mean"], "ci95_low_m": e["ci95_low"],
-                    "ci95_high_m": e["ci95_high"], "final_rmse_m": c["final_rmse_m"],
-                    "mean_nees": n["mean"], "median_nees": n["median"],
-                    "nees_band95": n["band95_of_trial_average"],
-                    "nees_mean_in_band": n["mean_in_band"],
-                    "decision_time_s": c["decision_time_s"],
-                    "single_decision_s": c["single_decision_latency_s"]["median_s"],
-                })
+                rows.append(
+                    {
+                        "filter": f,
+                        "group": g,
+                        "objective": o,
+                        "mean_error_m": e["mean"],
+                        "ci95_low_m": e["ci95_low"],
+                        "ci95_high_m": e["ci95_high"],
+                        "final_rmse_m": c["final_rmse_m"],
+                        "mean_nees": n["mean"],
+                        "median_nees": n["median"],
+                        "nees_band95": n["band95_of_trial_average"],
+                        "nees_mean_in_band": n["mean_in_band"],
+                        "decision_time_s": c["decision_time_s"],
+                        "single_decision_s": c["single_decision_latency_s"]["median_s"],
+                    }
+                )
     result = {
-        "study": "objectives", "version": _version(),
-        "settings": {"objectives": objectives, "filters": filters, "trials": trials,
-                     "steps": steps, "seed": seed, "horizon": horizon,
-                     "planner": next(iter(runs.values()))["settings"]["planner"]},
+        "study": "objectives",
+        "version": _version(),
+        "settings": {
+            "objectives": objectives,
+            "filters": filters,
+            "trials": trials,
+            "steps": steps,
+            "seed": seed,
+            "horizon": horizon,
+            "planner": next(iter(runs.values()))["settings"]["planner"],
+        },
         "machine": machine_info(),
         "rows": rows,
         "targets": _targets(rows, objectives, filters),
     }
     result["wall_time_s"] = time.perf_counter() - t0
-    write_files({out / "objectives.json": json_dumps(result),
-                 out / "objectives.md": _markdown(result)})
+    write_files(
+        {out / "objectives.json": json_dumps(result), out / "objectives.md": _markdown(result)}
+    )
     return result
 
 
@@ -108,25 +142,42 @@ def _targets(rows, objectives, filters) -> dict[str, Any]:
         for o in objectives:
             if o in PAPER_OBJECTIVES:
                 continue
-            acc = {g: _cell(rows, f, g, o)["mean_error_m"]
-                   <= min(_cell(rows, f, g, "ig")["mean_error_m"],
-                          _cell(rows, f, g, "kf")["mean_error_m"]) for g in groups}
-            fast = {g: _cell(rows, f, g, o)["decision_time_s"]
-                    <= _cell(rows, f, g, "ig")["decision_time_s"] for g in groups}
-            obj_target[f"{o} / {f}"] = {"at_least_as_accurate": acc, "no_slower_than_ig": fast,
-                                        "met": all(acc.values()) and all(fast.values())}
-    filt_target = {f: {g: _cell(rows, f, g, "ig")["nees_mean_in_band"] for g in groups}
-                   for f in filters}
+            acc = {
+                g: _cell(rows, f, g, o)["mean_error_m"]
+                <= min(
+                    _cell(rows, f, g, "ig")["mean_error_m"], _cell(rows, f, g, "kf")["mean_error_m"]
+                )
+                for g in groups
+            }
+            fast = {
+                g: _cell(rows, f, g, o)["decision_time_s"]
+                <= _cell(rows, f, g, "ig")["decision_time_s"]
+                for g in groups
+            }
+            obj_target[f"{o} / {f}"] = {
+                "at_least_as_accurate": acc,
+                "no_slower_than_ig": fast,
+                "met": all(acc.values()) and all(fast.values()),
+            }
+    filt_target = {
+        f: {g: _cell(rows, f, g, "ig")["nees_mean_in_band"] for g in groups} for f in filters
+    }
     return {
-        "objective": {"rule": "mean error <= min(ig, kf) mean error in every group, and "
-                              "batched decision time <= ig's", "per_objective": obj_target,
-                      "met_by": [k for k, v in obj_target.items() if v["met"]]},
-        "filter": {"rule": "mean position NEES of the ig closed loop inside the "
-                           f"{100 * CONFIDENCE:g}% band of "
-                           "an N-trial average, in every group",
-                   "per_filter": {f: {"groups": v, "met": all(v.values())}
-                                  for f, v in filt_target.items()},
-                   "met_by": [f for f, v in filt_target.items() if all(v.values())]},
+        "objective": {
+            "rule": "mean error <= min(ig, kf) mean error in every group, and "
+            "batched decision time <= ig's",
+            "per_objective": obj_target,
+            "met_by": [k for k, v in obj_target.items() if v["met"]],
+        },
+        "filter": {
+            "rule": "mean position NEES of the ig closed loop inside the "
+            f"{100 * CONFIDENCE:g}% band of "
+            "an N-trial average, in every group",
+            "per_filter": {
+                f: {"groups": v, "met": all(v.values())} for f, v in filt_target.items()
+            },
+            "met_by": [f for f, v in filt_target.items() if all(v.values())],
+        },
     }
 
 
@@ -151,21 +202,29 @@ def _markdown(r: dict[str, Any]) -> str:
             f"({x['ci95_low_m']:.3g}, {x['ci95_high_m']:.3g}) | {x['final_rmse_m']:.3g} "
             f"| {x['mean_nees']:.3g} | {x['median_nees']:.3g} "
             f"| {'yes' if x['nees_mean_in_band'] else 'no'} [{lo:.2f}, {hi:.2f}] "
-            f"| {1e3 * x['decision_time_s']:.3g} | {1e3 * x['single_decision_s']:.3g} |")
+            f"| {1e3 * x['decision_time_s']:.3g} | {1e3 * x['single_decision_s']:.3g} |"
+        )
     lines += ["", "## Targets", "", f"Objective: {t['objective']['rule']}.", ""]
     for k, v in t["objective"]["per_objective"].items():
         worse = [g for g, ok in v["at_least_as_accurate"].items() if not ok]
         slower = [g for g, ok in v["no_slower_than_ig"].items() if not ok]
-        lines.append(f"- {k}: {'met' if v['met'] else 'not met'}"
-                     + (f"; less accurate than the better of ig/kf in {', '.join(worse)}"
-                        if worse else "")
-                     + (f"; slower than ig in {', '.join(slower)}" if slower else ""))
+        lines.append(
+            f"- {k}: {'met' if v['met'] else 'not met'}"
+            + (f"; less accurate than the better of ig/kf in {', '.join(worse)}" if worse else "")
+            + (f"; slower than ig in {', '.join(slower)}" if slower else "")
+        )
     lines += ["", f"Filter: {t['filter']['rule']}.", ""]
     for f, v in t["filter"]["per_filter"].items():
         out_of = [g for g, ok in v["groups"].items() if not ok]
-        lines.append(f"- {f}: {'met' if v['met'] else 'not met'}"
-                     + (f" (outside the band in {', '.join(out_of)})" if out_of else ""))
-    lines += ["", "Per-filter Table 2 runs (figures, per-cell JSON): "
-              + ", ".join(f"`{f}/`" for f in s["filters"]) + ".", ""]
+        lines.append(
+            f"- {f}: {'met' if v['met'] else 'not met'}"
+            + (f" (outside the band in {', '.join(out_of)})" if out_of else "")
+        )
+    lines += [
+        "",
+        "Per-filter Table 2 runs (figures, per-cell JSON): "
+        + ", ".join(f"`{f}/`" for f in s["filters"])
+        + ".",
+        "",
+    ]
     return "\n".join(lines)
-

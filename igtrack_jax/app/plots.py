@@ -84,8 +84,9 @@ _LETTERS = "abcdefghijklmnopqrstuvwxyz"
 # --------------------------------------------------------------------------- helpers
 
 
-def figure_files(fig: Figure, path: str | os.PathLike, *,
-                 dpi: int = PRINT_DPI) -> dict[Path, bytes]:
+def figure_files(
+    fig: Figure, path: str | os.PathLike, *, dpi: int = PRINT_DPI
+) -> dict[Path, bytes]:
     """``fig`` serialised as a PNG at ``dpi`` and a PDF, ``{path: bytes}`` (for a set
     of files written together with :func:`igtrack_jax.app.formats.write_files`).
 
@@ -97,8 +98,10 @@ def figure_files(fig: Figure, path: str | os.PathLike, *,
     from igtrack_jax.app.formats import figure_bytes
 
     path = Path(path)
-    return {path.with_suffix(".png"): figure_bytes(fig, "png", dpi=dpi),
-            path.with_suffix(".pdf"): figure_bytes(fig, "pdf")}
+    return {
+        path.with_suffix(".png"): figure_bytes(fig, "png", dpi=dpi),
+        path.with_suffix(".pdf"): figure_bytes(fig, "pdf"),
+    }
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = PRINT_DPI) -> list[Path]:
@@ -209,9 +212,14 @@ def _arrows(ax, xy: np.ndarray, color: str, count: int = 3) -> None:
     if k < 3:
         return
     for i in np.linspace(0, k - 2, count + 2)[1:-1].astype(int):
-        ax.annotate("", xy=xy[i + 1], xytext=xy[i],
-                    arrowprops=dict(arrowstyle="-|>", color=color, lw=1.0,
-                                    mutation_scale=11, shrinkA=0, shrinkB=0))
+        ax.annotate(
+            "",
+            xy=xy[i + 1],
+            xytext=xy[i],
+            arrowprops=dict(
+                arrowstyle="-|>", color=color, lw=1.0, mutation_scale=11, shrinkA=0, shrinkB=0
+            ),
+        )
 
 
 def trajectory_figure(
@@ -246,8 +254,13 @@ def trajectory_figure(
     n = max(len(paths), 1)
     fig = Figure(figsize=(3.6 * n + 0.4, 4.0), dpi=DPI, layout="constrained")
     axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
-    pts = np.concatenate([np.asarray(p[k])[:, :2] for p in paths.values()
-                          for k in ("uav", "truth", "estimate")]) if paths else np.zeros((1, 2))
+    pts = (
+        np.concatenate(
+            [np.asarray(p[k])[:, :2] for p in paths.values() for k in ("uav", "truth", "estimate")]
+        )
+        if paths
+        else np.zeros((1, 2))
+    )
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(hi - lo)) or 1.0
     centre = 0.5 * (lo + hi)
@@ -275,11 +288,22 @@ def trajectory_figure(
             idx = np.arange(0, cov.shape[0], ellipses_every)
             ws, hs, angs = ellipse_axes(cov[idx], confidence)
             for j, (wj, hj, aj) in enumerate(zip(ws, hs, angs)):
-                ax.add_patch(Ellipse(est[idx[j]], wj * magnify, hj * magnify, angle=aj,
-                                     fill=False, ec=ESTIMATE_COLOR, lw=0.7, alpha=0.8,
-                                     label=None if j else
-                                     f"{int(round(100 * confidence))}% ellipse"
-                                     + (f" (x{magnify:g})" if magnify != 1 else "")))
+                ax.add_patch(
+                    Ellipse(
+                        est[idx[j]],
+                        wj * magnify,
+                        hj * magnify,
+                        angle=aj,
+                        fill=False,
+                        ec=ESTIMATE_COLOR,
+                        lw=0.7,
+                        alpha=0.8,
+                        label=None
+                        if j
+                        else f"{int(round(100 * confidence))}% ellipse"
+                        + (f" (x{magnify:g})" if magnify != 1 else ""),
+                    )
+                )
         ax.plot([], [], "o", color="w", mec="k", ms=5, label="start")
         ax.plot([], [], "s", color="w", mec="k", ms=5, label="end")
         panel_title(ax, i, _label(objective))
@@ -291,8 +315,14 @@ def trajectory_figure(
     axes[0].set_xlim(centre[0] - half, centre[0] + half)
     axes[0].set_ylim(centre[1] - half, centre[1] + half)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center",
-               ncols=min(len(labels), 7 if n > 1 else 3), fontsize=8, frameon=False)
+    fig.legend(
+        handles,
+        labels,
+        loc="outside lower center",
+        ncols=min(len(labels), 7 if n > 1 else 3),
+        fontsize=8,
+        frameon=False,
+    )
     fig.suptitle(title, fontsize=11)
     return fig
 
@@ -341,7 +371,7 @@ def rmse_figure(
         handles.append(Patch(color="0.5", alpha=0.3, lw=0))
         labels.append(f"{pct}% CI (bootstrap)")
         ax.legend(handles, labels, fontsize=7)
-    for ax in axes[len(groups):]:
+    for ax in axes[len(groups) :]:
         ax.set_visible(False)
     return fig
 
@@ -361,9 +391,11 @@ def decision_time_figure(
     """
     groups = list(times)
     objectives = list(dict.fromkeys(o for g in groups for o in times[g]))
-    sources = (("amortised", "ours, batched (amortised)", None, 1.0),
-               ("latency", "ours, single decision", "//", 0.75),
-               ("paper", "paper (MATLAB fmincon)", "xx", 0.45))
+    sources = (
+        ("amortised", "ours, batched (amortised)", None, 1.0),
+        ("latency", "ours, single decision", "//", 0.75),
+        ("paper", "paper (MATLAB fmincon)", "xx", 0.45),
+    )
     nbars = len(objectives) * len(sources)
     width = 0.8 / max(nbars, 1)
     fig = Figure(figsize=(7.0, 3.6), dpi=DPI, layout="constrained")
@@ -373,9 +405,17 @@ def decision_time_figure(
     for i, objective in enumerate(objectives):
         for key, name, hatch, alpha in sources:
             vals = [times[g].get(objective, {}).get(key, np.nan) for g in groups]
-            ax.bar(x - 0.4 + (j + 0.5) * width, vals, width, color=_color(objective, i),
-                   alpha=alpha, hatch=hatch, edgecolor="k", lw=0.4,
-                   label=f"{objective.upper()}: {name}")
+            ax.bar(
+                x - 0.4 + (j + 0.5) * width,
+                vals,
+                width,
+                color=_color(objective, i),
+                alpha=alpha,
+                hatch=hatch,
+                edgecolor="k",
+                lw=0.4,
+                label=f"{objective.upper()}: {name}",
+            )
             j += 1
     ax.set_yscale("log")
     seconds_axis(ax.yaxis)
@@ -459,28 +499,42 @@ def sweep_figure(
         from matplotlib.colors import BoundaryNorm, ListedColormap
 
         n_trend = int(trend.sum())
-        mappable = ScalarMappable(norm=BoundaryNorm(np.arange(n_trend + 1) - 0.5, n_trend),
-                                  cmap=ListedColormap(colors))
-        bar = fig.colorbar(mappable, ax=ax_r, ticks=np.arange(n_trend), pad=0.01,
-                           fraction=0.06, aspect=30)
+        mappable = ScalarMappable(
+            norm=BoundaryNorm(np.arange(n_trend + 1) - 0.5, n_trend), cmap=ListedColormap(colors)
+        )
+        bar = fig.colorbar(
+            mappable, ax=ax_r, ticks=np.arange(n_trend), pad=0.01, fraction=0.06, aspect=30
+        )
         bar.set_ticklabels([str(h) for h in horizons[trend]])
         bar.ax.tick_params(labelsize=7)
         bar.set_label("horizon H", fontsize=8)
 
-    def trend_panel(ax, y, yerr_lo, yerr_hi, marker, color, label, fmt_value, log,
-                    legend_loc="best"):
+    def trend_panel(
+        ax, y, yerr_lo, yerr_hi, marker, color, label, fmt_value, log, legend_loc="best"
+    ):
         if trend.any():
-            ax.errorbar(horizons[trend], y[trend],
-                        yerr=None if yerr_lo is None else
-                        np.vstack([y[trend] - yerr_lo[trend], yerr_hi[trend] - y[trend]]),
-                        fmt=f"{marker}-", color=color, ms=4, capsize=3, label=label)
+            ax.errorbar(
+                horizons[trend],
+                y[trend],
+                yerr=None
+                if yerr_lo is None
+                else np.vstack([y[trend] - yerr_lo[trend], yerr_hi[trend] - y[trend]]),
+                fmt=f"{marker}-",
+                color=color,
+                ms=4,
+                capsize=3,
+                label=label,
+            )
         if degenerate.any():
             lo_t = (yerr_lo if yerr_lo is not None else y)[trend]
             hi_t = (yerr_hi if yerr_hi is not None else y)[trend]
             if trend.any():
                 pad = (hi_t.max() / lo_t.min()) ** 0.1 if log else 0.1 * (hi_t.max() - lo_t.min())
-                ymin, ymax = ((lo_t.min() / pad, hi_t.max() * pad) if log else
-                              (lo_t.min() - pad, hi_t.max() + pad))
+                ymin, ymax = (
+                    (lo_t.min() / pad, hi_t.max() * pad)
+                    if log
+                    else (lo_t.min() - pad, hi_t.max() + pad)
+                )
                 if ymax == ymin:
                     ymin, ymax = ymin * 0.9, ymax * 1.1
                 ax.set_ylim(ymin, ymax)
@@ -488,13 +542,29 @@ def sweep_figure(
                 ymin, ymax = -np.inf, np.inf
             v = float(y[degenerate][0])
             if ymin <= v <= ymax:
-                ax.plot([1], [v], marker, mfc="w", mec="0.45", ms=6, ls="none",
-                        label=f"H = 1 (degenerate): {fmt_value(v)}")
+                ax.plot(
+                    [1],
+                    [v],
+                    marker,
+                    mfc="w",
+                    mec="0.45",
+                    ms=6,
+                    ls="none",
+                    label=f"H = 1 (degenerate): {fmt_value(v)}",
+                )
             else:  # a hollow arrowhead at the edge, the value in the legend
                 up = v > ymax
-                ax.plot([1], [ymax if up else ymin], "^" if up else "v", mfc="w", mec="0.45",
-                        ms=7, ls="none", clip_on=False,
-                        label=f"H = 1 (degenerate): {fmt_value(v)}, off scale")
+                ax.plot(
+                    [1],
+                    [ymax if up else ymin],
+                    "^" if up else "v",
+                    mfc="w",
+                    mec="0.45",
+                    ms=7,
+                    ls="none",
+                    clip_on=False,
+                    label=f"H = 1 (degenerate): {fmt_value(v)}, off scale",
+                )
         if log:  # headroom for the legend above a rising trend
             lo_y, hi_y = ax.get_ylim()
             ax.set_ylim(lo_y, hi_y * (hi_y / lo_y) ** 0.35)
@@ -503,15 +573,33 @@ def sweep_figure(
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc=legend_loc)
 
-    trend_panel(ax_e, avg_error, low, high, "o", "tab:blue",
-                f"mean over trials, {100 * CONFIDENCE:g}% CI",
-                lambda v: f"{v:.3g} m", False)
+    trend_panel(
+        ax_e,
+        avg_error,
+        low,
+        high,
+        "o",
+        "tab:blue",
+        f"mean over trials, {100 * CONFIDENCE:g}% CI",
+        lambda v: f"{v:.3g} m",
+        False,
+    )
     ax_e.set_ylabel("average tracking error [m]")
     panel_title(ax_e, 1, "average tracking error")
 
     eng = EngFormatter(unit="s", places=2)
-    trend_panel(ax_t, times, None, None, "s", "tab:green", "batched, per decision",
-                lambda v: eng(v), True, legend_loc="upper left")
+    trend_panel(
+        ax_t,
+        times,
+        None,
+        None,
+        "s",
+        "tab:green",
+        "batched, per decision",
+        lambda v: eng(v),
+        True,
+        legend_loc="upper left",
+    )
     ax_t.set_yscale("log")
     seconds_axis(ax_t.yaxis)
     ax_t.set_ylabel("decision time per step (log scale)")
@@ -520,9 +608,15 @@ def sweep_figure(
     return fig
 
 
-def actions_figure(actions: np.ndarray, *, dt: float, trial: int,
-                   accel_max: float | None = None, bank_max: float | None = None,
-                   title: str = "") -> Figure:
+def actions_figure(
+    actions: np.ndarray,
+    *,
+    dt: float,
+    trial: int,
+    accel_max: float | None = None,
+    bank_max: float | None = None,
+    title: str = "",
+) -> Figure:
     """The actions over time: acceleration and bank angle.
 
     Each panel shows one trial's action, the mean over all trials and the band
@@ -543,13 +637,14 @@ def actions_figure(actions: np.ndarray, *, dt: float, trial: int,
     k = np.arange(actions.shape[1])
     fig = Figure(figsize=(7.2, 2.9), dpi=DPI, layout="constrained")
     axes = fig.subplots(1, 2, sharex=True)
-    specs = (("acceleration a [m/s^2]", accel_max, "acceleration"),
-             ("bank angle phi [rad]", bank_max, "bank angle"))
+    specs = (
+        ("acceleration a [m/s^2]", accel_max, "acceleration"),
+        ("bank angle phi [rad]", bank_max, "bank angle"),
+    )
     for j, (ax, (ylabel, bound, name)) in enumerate(zip(axes, specs)):
         x = actions[..., j]
         p5, p95 = np.percentile(x, [5, 95], axis=0)
-        ax.fill_between(k, p5, p95, color="tab:blue", alpha=0.2, lw=0,
-                        label="5-95% of trials")
+        ax.fill_between(k, p5, p95, color="tab:blue", alpha=0.2, lw=0, label="5-95% of trials")
         ax.plot(k, x.mean(axis=0), color="tab:blue", lw=1.0, label="mean of trials")
         ax.step(k, x[trial], where="post", color="k", lw=1.0, label=f"trial {trial}")
         if bound is not None:
@@ -565,8 +660,9 @@ def actions_figure(actions: np.ndarray, *, dt: float, trial: int,
     return fig
 
 
-def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
-                title: str = "") -> Figure:
+def nees_figure(
+    nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE, title: str = ""
+) -> Figure:
     """The position NEES averaged over trials, with its chi-square band.
 
     For a consistent filter the average of N independent 2-dof NEES values
@@ -590,11 +686,22 @@ def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
     inside = float(np.mean((nees.mean(axis=0) >= lo) & (nees.mean(axis=0) <= hi)))
     fig = Figure(figsize=(4.8, 3.2), dpi=DPI, layout="constrained")
     ax = fig.subplots()
-    ax.axhspan(lo, hi, color="tab:green", alpha=0.2, lw=0,
-               label=f"{int(round(100 * confidence))}% band, chi-square 2 dof, N = {n}")
+    ax.axhspan(
+        lo,
+        hi,
+        color="tab:green",
+        alpha=0.2,
+        lw=0,
+        label=f"{int(round(100 * confidence))}% band, chi-square 2 dof, N = {n}",
+    )
     ax.axhline(2.0, color="tab:green", lw=0.8, ls="--", label="expected value 2")
-    ax.plot(k, nees.mean(axis=0), color="k", lw=1.1,
-            label=f"mean over trials ({100 * inside:.0f}% of steps in band)")
+    ax.plot(
+        k,
+        nees.mean(axis=0),
+        color="k",
+        lw=1.1,
+        label=f"mean over trials ({100 * inside:.0f}% of steps in band)",
+    )
     ax.set_yscale("log")
     plain_log_axis(ax.yaxis)
     step_axis(ax, dt)
@@ -611,17 +718,24 @@ def nees_figure(nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE,
 RUN_FIGURES = {
     "rmse": f"RMSE per step with its {100 * CONFIDENCE:g}% confidence band",
     "trajectory_trial{trial}": f"one trial's trajectory with {100 * CONFIDENCE:g}% "
-                               "covariance ellipses",
+    "covariance ellipses",
     "actions": "actions over time: one trial, the mean and the 5-95% band of the trials",
     "nees": f"position NEES averaged over the trials, with its chi-square "
-            f"{100 * CONFIDENCE:g}% band",
+    f"{100 * CONFIDENCE:g}% band",
 }
 
 
-def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
-                objective: str = "", group: str = "", accel_max: float | None = None,
-                bank_max: float | None = None, ellipses_every: int | None = None
-                ) -> dict[str, Figure]:
+def run_figures(
+    arrays: Mapping[str, np.ndarray],
+    *,
+    dt: float,
+    trial: int = 0,
+    objective: str = "",
+    group: str = "",
+    accel_max: float | None = None,
+    bank_max: float | None = None,
+    ellipses_every: int | None = None,
+) -> dict[str, Figure]:
     """The figures of one run (``igtrack plot``), by file stem (:data:`RUN_FIGURES`).
 
     Args:
@@ -643,24 +757,41 @@ def run_figures(arrays: Mapping[str, np.ndarray], *, dt: float, trial: int = 0,
     name = f"group {group}, " if group else ""
     what = f"{name}objective {objective.upper() or '?'}, {n} trials x {k} steps"
     every = ellipses_every or max(k // 10, 1)
-    path = {key: np.asarray(arrays[key])[trial]
-            for key in ("uav", "truth", "estimate", "estimate_cov")}
-    nees = np.asarray(metrics.position_nees(np.asarray(arrays["estimate"]),
-                                            np.asarray(arrays["estimate_cov"]),
-                                            np.asarray(arrays["truth"])))
+    path = {
+        key: np.asarray(arrays[key])[trial] for key in ("uav", "truth", "estimate", "estimate_cov")
+    }
+    nees = np.asarray(
+        metrics.position_nees(
+            np.asarray(arrays["estimate"]),
+            np.asarray(arrays["estimate_cov"]),
+            np.asarray(arrays["truth"]),
+        )
+    )
     return {
-        "rmse": rmse_figure({"run": {objective or "run": error}}, dt=dt,
-                            titles={"run": what}),
+        "rmse": rmse_figure({"run": {objective or "run": error}}, dt=dt, titles={"run": what}),
         f"trajectory_trial{trial}": trajectory_figure(
-            {objective or "run": path}, title=f"{what}: trial {trial}", ellipses_every=every),
-        "actions": actions_figure(arrays["actions"], dt=dt, trial=trial, accel_max=accel_max,
-                                  bank_max=bank_max, title=what),
+            {objective or "run": path}, title=f"{what}: trial {trial}", ellipses_every=every
+        ),
+        "actions": actions_figure(
+            arrays["actions"],
+            dt=dt,
+            trial=trial,
+            accel_max=accel_max,
+            bank_max=bank_max,
+            title=what,
+        ),
         "nees": nees_figure(nees, dt=dt, title=what),
     }
 
 
-def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: Mapping, *,
-                       paper: Mapping[str, float] | None = None) -> Figure:
+def sensitivity_figure(
+    group: str,
+    curves: Mapping,
+    tornado: Mapping,
+    settings: Mapping,
+    *,
+    paper: Mapping[str, float] | None = None,
+) -> Figure:
     """The sensitivity study of one group: a tornado chart and one curve per setting.
 
     Args:
@@ -689,8 +820,15 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
         rows = {r["setting"]: r for r in tornado[o]}
         lo = np.array([rows[s]["min_m"] for s in names])
         hi = np.array([rows[s]["max_m"] for s in names])
-        ax.barh(y + (0.2 if j == 0 else -0.2), hi - lo, left=lo, height=0.38,
-                color=_color(o), alpha=0.8, label=_label(o))
+        ax.barh(
+            y + (0.2 if j == 0 else -0.2),
+            hi - lo,
+            left=lo,
+            height=0.38,
+            color=_color(o),
+            alpha=0.8,
+            label=_label(o),
+        )
     if paper:
         for o, v in paper.items():
             ax.axvline(v, color=_color(o), ls="--", lw=1)
@@ -721,6 +859,9 @@ def sensitivity_figure(group: str, curves: Mapping, tornado: Mapping, settings: 
         panel_title(ax, k, name)
     for ax in axes[n:]:
         ax.set_visible(False)
-    fig.suptitle(f"Group {group}: sensitivity to the settings the paper leaves open "
-                 f"({100 * CONFIDENCE:g}% CI bands; dashed: the paper's mean)", fontsize=9)
+    fig.suptitle(
+        f"Group {group}: sensitivity to the settings the paper leaves open "
+        f"({100 * CONFIDENCE:g}% CI bands; dashed: the paper's mean)",
+        fontsize=9,
+    )
     return fig

@@ -49,8 +49,20 @@ GEOMETRIES = {"near": (30.0, 300.0), "far": (1000.0, 3000.0), "overhead": (0.0, 
 
 GROUP_NAMES = ("I", "II", "III", "IV")
 
-_PARAM_NAMES = ("dt", "altitude", "g", "sigma_r", "sigma_phi", "v_min", "v_max",
-                "accel_max", "bank_max", "q_filter", "q_truth", "eps")
+_PARAM_NAMES = (
+    "dt",
+    "altitude",
+    "g",
+    "sigma_r",
+    "sigma_phi",
+    "v_min",
+    "v_max",
+    "accel_max",
+    "bank_max",
+    "q_filter",
+    "q_truth",
+    "eps",
+)
 
 
 class ReferenceResult(NamedTuple):
@@ -193,8 +205,7 @@ def measurement_cov(d: np.ndarray, p: dict) -> np.ndarray:
     b = np.arctan2(d[..., 1], d[..., 0])
     rho = np.sqrt(np.maximum(r**2 - p["altitude"] ** 2, p["eps"] ** 2))
     c, s = np.cos(b), np.sin(b)
-    Jc = np.stack([np.stack([r / rho * c, -rho * s], -1),
-                   np.stack([r / rho * s, rho * c], -1)], -2)
+    Jc = np.stack([np.stack([r / rho * c, -rho * s], -1), np.stack([r / rho * s, rho * c], -1)], -2)
     C = np.zeros(d.shape[:-1] + (2, 2))
     C[..., 0, 0] = r**4 * p["sigma_r"] ** 2
     C[..., 1, 1] = p["sigma_phi"] ** 2
@@ -239,9 +250,13 @@ VALUE_FNS = {"ig": ig_value, "kf": kf_value}
 
 def value(objective: str, actions, mean, cov, uav, params) -> np.ndarray:
     """value ``J`` of ``actions (..., H, 2)`` for ``objective`` (``"ig"`` | ``"kf"``)."""
-    return _value_fn(objective)(np.asarray(actions, dtype=float), np.asarray(mean, dtype=float),
-                                np.asarray(cov, dtype=float), np.asarray(uav, dtype=float),
-                                numpy_params(params))
+    return _value_fn(objective)(
+        np.asarray(actions, dtype=float),
+        np.asarray(mean, dtype=float),
+        np.asarray(cov, dtype=float),
+        np.asarray(uav, dtype=float),
+        numpy_params(params),
+    )
 
 
 def _value_fn(objective: str):
@@ -256,8 +271,9 @@ def _value_fn(objective: str):
 # ------------------------------------------------------------------------- solver
 
 
-def reference_starts(horizon: int, *, n_random: int = 4, seed: int = 0,
-                     warm: np.ndarray | None = None) -> np.ndarray:
+def reference_starts(
+    horizon: int, *, n_random: int = 4, seed: int = 0, warm: np.ndarray | None = None
+) -> np.ndarray:
     """Normalised starting sequences ``(S, H, 2)`` in ``[-1, 1]``.
 
     Order: the warm start (clipped; if given, already normalised), the constant
@@ -272,10 +288,22 @@ def reference_starts(horizon: int, *, n_random: int = 4, seed: int = 0,
     return np.stack(first + fixed + rand)
 
 
-def solve(mean, cov, uav, objective: str, horizon: int, params, *,
-          warm: np.ndarray | None = None, n_random: int = 4, seed: int = 0,
-          maxiter: int = 200, ftol: float = 1e-10, single_start: bool = False,
-          one_at_a_time: bool = False) -> ReferenceResult:
+def solve(
+    mean,
+    cov,
+    uav,
+    objective: str,
+    horizon: int,
+    params,
+    *,
+    warm: np.ndarray | None = None,
+    n_random: int = 4,
+    seed: int = 0,
+    maxiter: int = 200,
+    ftol: float = 1e-10,
+    single_start: bool = False,
+    one_at_a_time: bool = False,
+) -> ReferenceResult:
     """Best action sequence by multi-start SLSQP on the action box (the fmincon analogue).
 
     Args:
@@ -332,7 +360,7 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
         E = FD_STEP * np.eye(n_dim)
         X = np.concatenate([x_flat[None], x_flat + E, x_flat - E])
         L = loss(np.array([J_of(x[None])[0] for x in X]) if one_at_a_time else J_of(X))
-        grad = (L[1:n_dim + 1] - L[n_dim + 1:]) / (2.0 * FD_STEP)
+        grad = (L[1 : n_dim + 1] - L[n_dim + 1 :]) / (2.0 * FD_STEP)
         return float(L[0]), grad
 
     warm_n = None if warm is None else np.asarray(warm, dtype=float) / scale
@@ -344,8 +372,14 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
 
     best_x, best_J, best_k = None, None, 0
     for k, (x0, j0) in enumerate(zip(x0s.reshape(len(x0s), n_dim), J0)):
-        res = minimize(fun_and_grad, x0, jac=True, method="SLSQP", bounds=bounds,
-                       options={"maxiter": maxiter, "ftol": ftol})
+        res = minimize(
+            fun_and_grad,
+            x0,
+            jac=True,
+            method="SLSQP",
+            bounds=bounds,
+            options={"maxiter": maxiter, "ftol": ftol},
+        )
         x = np.clip(res.x, -1.0, 1.0)  # SLSQP may step a rounding error outside
         j = float(J_of(x[None])[0])
         if not sign * j < sign * j0:  # keep the start unless SLSQP improved on it (or NaN)
@@ -353,8 +387,7 @@ def solve(mean, cov, uav, objective: str, horizon: int, params, *,
         if best_J is None or sign * j < sign * best_J:
             best_x, best_J, best_k = x, j, k
     actions = best_x.reshape(horizon, 2) * scale
-    return ReferenceResult(actions, best_J, np.asarray(J0), best_k, nfev,
-                           time.perf_counter() - t0)
+    return ReferenceResult(actions, best_J, np.asarray(J0), best_k, nfev, time.perf_counter() - t0)
 
 
 def problem_params(problem: Mapping):
@@ -380,8 +413,10 @@ def solve_many(problems: Sequence[Mapping], objective: str, **solve_kwargs) -> M
     """
     plist = [numpy_params(problem_params(pr)) for pr in problems]
     t0 = time.perf_counter()
-    results = [solve(pr["mean"], pr["cov"], pr["uav"], objective, pr["horizon"], p,
-                     **solve_kwargs) for pr, p in zip(problems, plist)]
+    results = [
+        solve(pr["mean"], pr["cov"], pr["uav"], objective, pr["horizon"], p, **solve_kwargs)
+        for pr, p in zip(problems, plist)
+    ]
     elapsed = time.perf_counter() - t0
     return ManyResult(results, np.array([r.value for r in results]), elapsed)
 
@@ -401,9 +436,14 @@ def _random_cov(rng: np.random.Generator) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def sample_problems(seed: int, n: int, *, horizon: int | Sequence[int] = 6,
-                    geometries: Sequence[str] = ("near", "far", "overhead"),
-                    groups: Sequence[str] = GROUP_NAMES) -> list[dict]:
+def sample_problems(
+    seed: int,
+    n: int,
+    *,
+    horizon: int | Sequence[int] = 6,
+    geometries: Sequence[str] = ("near", "far", "overhead"),
+    groups: Sequence[str] = GROUP_NAMES,
+) -> list[dict]:
     """Random decision problems for tests and benchmarks.
 
     Groups and geometries are cycled (problem ``i`` has group ``groups[i % G]`` and
@@ -434,8 +474,9 @@ def sample_problems(seed: int, n: int, *, horizon: int | Sequence[int] = 6,
         cov = _random_cov(rng)
         dist, bearing = rng.uniform(lo, hi), rng.uniform(-np.pi, np.pi)
         uav_pos = pos - dist * np.array([np.cos(bearing), np.sin(bearing)])
-        uav = np.array([uav_pos[0], uav_pos[1], rng.uniform(25.0, 35.0),
-                        rng.uniform(-np.pi, np.pi)])
+        uav = np.array(
+            [uav_pos[0], uav_pos[1], rng.uniform(25.0, 35.0), rng.uniform(-np.pi, np.pi)]
+        )
         h = int(horizon) if np.ndim(horizon) == 0 else int(rng.choice(np.asarray(horizon)))
         out.append(dict(group=group, geometry=geometry, mean=mean, cov=cov, uav=uav, horizon=h))
     return out

@@ -20,17 +20,55 @@ import numpy as np
 
 #: Arithmetic primitives: one floating-point operation per output element
 #: (``dot_general``: ``2 k`` per output element, reductions: one per input element).
-FLOP_PRIMITIVES = frozenset({
-    "add", "sub", "mul", "div", "neg", "max", "min", "abs", "sign", "square", "add_any",
-    "integer_pow", "rem", "floor", "ceil", "round", "clamp", "reduce_sum", "reduce_max",
-    "reduce_min", "cumsum", "dot_general"})
+FLOP_PRIMITIVES = frozenset(
+    {
+        "add",
+        "sub",
+        "mul",
+        "div",
+        "neg",
+        "max",
+        "min",
+        "abs",
+        "sign",
+        "square",
+        "add_any",
+        "integer_pow",
+        "rem",
+        "floor",
+        "ceil",
+        "round",
+        "clamp",
+        "reduce_sum",
+        "reduce_max",
+        "reduce_min",
+        "cumsum",
+        "dot_general",
+    }
+)
 #: Transcendental primitives (tens of instructions each, not FMAs).
-TRANSCENDENTAL_PRIMITIVES = frozenset({
-    "sin", "cos", "tan", "log", "exp", "sqrt", "rsqrt", "pow", "atan2", "log1p", "expm1",
-    "tanh", "logistic", "cbrt"})
+TRANSCENDENTAL_PRIMITIVES = frozenset(
+    {
+        "sin",
+        "cos",
+        "tan",
+        "log",
+        "exp",
+        "sqrt",
+        "rsqrt",
+        "pow",
+        "atan2",
+        "log1p",
+        "expm1",
+        "tanh",
+        "logistic",
+        "cbrt",
+    }
+)
 #: Comparisons, selects and logic.
-SELECT_PRIMITIVES = frozenset({
-    "lt", "gt", "le", "ge", "eq", "ne", "select_n", "and", "or", "not", "is_finite"})
+SELECT_PRIMITIVES = frozenset(
+    {"lt", "gt", "le", "ge", "eq", "ne", "select_n", "and", "or", "not", "is_finite"}
+)
 
 
 def _size(var) -> int:
@@ -50,8 +88,9 @@ def _count(jaxpr, mult: int, acc: collections.Counter) -> None:
                 _count(branch.jaxpr, mult, acc)
             continue
         # "call": the body of a jax.custom_batching.custom_vmap function
-        inner = [eqn.params[k] for k in ("jaxpr", "call_jaxpr", "fun_jaxpr", "call")
-                 if k in eqn.params]
+        inner = [
+            eqn.params[k] for k in ("jaxpr", "call_jaxpr", "fun_jaxpr", "call") if k in eqn.params
+        ]
         if inner:
             for j in inner:
                 _count(getattr(j, "jaxpr", j), mult, acc)
@@ -88,9 +127,14 @@ def decision_operations(objective: str, planner_config, horizon: int = 6) -> dic
     from igtrack_jax.params import Config
 
     dtype = jnp.result_type(float)
-    args = (jnp.array([100.0, 50.0, 15.0, 0.0], dtype), jnp.eye(4, dtype=dtype),
-            jnp.array([0.0, 50.0, 30.0, 0.0], dtype), jnp.zeros((horizon, 2), dtype),
-            jnp.asarray(horizon), scenarios.group_params("I"))
+    args = (
+        jnp.array([100.0, 50.0, 15.0, 0.0], dtype),
+        jnp.eye(4, dtype=dtype),
+        jnp.array([0.0, 50.0, 30.0, 0.0], dtype),
+        jnp.zeros((horizon, 2), dtype),
+        jnp.asarray(horizon),
+        scenarios.group_params("I"),
+    )
     config = Config(objective=objective, max_horizon=horizon, planner=planner_config)
     return count_operations(lambda *a: planner.decide(*a, config=config), *args)
 
@@ -105,8 +149,10 @@ def main() -> None:  # pragma: no cover - a report for the docs
     for name in ("v0.1", "default"):
         for objective in PAPER_OBJECTIVES:
             c = decision_operations(objective, PlannerConfig.preset(name))
-            print(f"| {name} | {objective} | {c['flops']:,} | {c['transcendentals']:,} "
-                  f"| {c['selects']:,} |")
+            print(
+                f"| {name} | {objective} | {c['flops']:,} | {c['transcendentals']:,} "
+                f"| {c['selects']:,} |"
+            )
 
 
 if __name__ == "__main__":  # pragma: no cover

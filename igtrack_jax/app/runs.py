@@ -87,8 +87,9 @@ class RunData:
         try:
             import xarray as xr
         except ImportError as err:  # an optional extra
-            raise ImportError("RunData.to_xarray needs xarray: "
-                              "pip install 'igtrack_jax[xarray]'") from err
+            raise ImportError(
+                "RunData.to_xarray needs xarray: pip install 'igtrack_jax[xarray]'"
+            ) from err
         coords: dict[str, Any] = {
             "trial": np.arange(self.trials),
             "step": np.arange(self.steps),
@@ -106,12 +107,12 @@ class RunData:
             if isinstance(units, str):
                 attrs["units"] = units
             else:
-                attrs["units"] = ", ".join(json.dumps(u) if isinstance(u, list) else u
-                                           for u in units)
+                attrs["units"] = ", ".join(
+                    json.dumps(u) if isinstance(u, list) else u for u in units
+                )
                 attrs["component_units"] = json.dumps(units)
             data_vars[name] = (tuple(entry["dims"]), array, attrs)
-        return xr.Dataset(data_vars, coords=coords,
-                          attrs={"summary": json.dumps(self.summary)})
+        return xr.Dataset(data_vars, coords=coords, attrs={"summary": json.dumps(self.summary)})
 
 
 def read_trials_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -129,8 +130,11 @@ def read_trials_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     out = {}
     for j, name in enumerate(header):
         col = [r[j] for r in rows]
-        out[name] = np.asarray([int(c) for c in col]) if name == "trial" else \
-            np.asarray([float(c) for c in col])
+        out[name] = (
+            np.asarray([int(c) for c in col])
+            if name == "trial"
+            else np.asarray([float(c) for c in col])
+        )
     return out
 
 
@@ -154,8 +158,10 @@ def load_run(directory: str | os.PathLike) -> RunData:
     d = Path(directory)
     npz = d / formats.RESULTS_FILE
     if not npz.is_file():
-        raise ConfigError("run_dir", f"{str(d)!r} holds no {formats.RESULTS_FILE} "
-                                     "(the output directory of igtrack run)")
+        raise ConfigError(
+            "run_dir",
+            f"{str(d)!r} holds no {formats.RESULTS_FILE} (the output directory of igtrack run)",
+        )
     try:
         with np.load(npz, allow_pickle=False) as z:
             raw = {k: z[k] for k in z.files}

@@ -74,47 +74,106 @@ def _default_of(field: str, group: str) -> float:
     p, sc = scenarios.group_params(group), scenarios.group_scenario(group)
     if field in p._fields:
         return float(getattr(p, field))
-    return {"p0_pos": float(sc.P0[0, 0]), "p0_vel": float(sc.P0[2, 2]),
-            "uav_heading": float(sc.uav0[3]),
-            "circle_direction": float(np.sign(sc.omega))}[field]
+    return {
+        "p0_pos": float(sc.P0[0, 0]),
+        "p0_vel": float(sc.P0[2, 2]),
+        "uav_heading": float(sc.uav0[3]),
+        "circle_direction": float(np.sign(sc.omega)),
+    }[field]
 
 
 #: The open settings and their values (the defaults are among them).
 SETTINGS = (
-    Setting("q_filter", (0.01, 0.03, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0), "m^2/s^3",
-            "1 (I, II), 5 (III, IV)", GROUPS, "filter process noise q_filter", log=True),
-    Setting("p0_pos", (0.01, 0.1, 1.0, 10.0, 100.0), "m^2", 1.0, GROUPS,
-            "P0 position block", log=True),
-    Setting("p0_vel", (0.01, 0.1, 1.0, 4.0, 25.0, 100.0), "m^2/s^2", 1.0, GROUPS,
-            "P0 velocity block", log=True),
-    Setting("bank_max", tuple(round(f * math.pi, 12) for f in (1 / 8, 1 / 6, 1 / 4, 1 / 3,
-                                                              0.4, 0.45)),
-            "rad", round(math.pi / 4, 12), GROUPS, "bank bound bank_max"),
-    Setting("accel_max", (1.0, 2.5, 5.0, 10.0, 20.0), "m/s^2", 5.0, GROUPS,
-            "acceleration bound accel_max", log=True),
-    Setting("q_truth", (0.0, 0.001, 0.01, 0.1, 1.0), "m^2/s^3", 0.01, RECTILINEAR,
-            "truth process noise q_truth"),
-    Setting("uav_heading", tuple(round(f * math.pi, 12) for f in (-0.5, 0.0, 0.25, 0.5, 1.0)),
-            "rad", 0.0, GROUPS, "initial UAV heading"),
-    Setting("circle_direction", (1.0, -1.0), "1", 1.0, CIRCULAR,
-            "circle direction (+1 ccw, -1 cw)"),
+    Setting(
+        "q_filter",
+        (0.01, 0.03, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0),
+        "m^2/s^3",
+        "1 (I, II), 5 (III, IV)",
+        GROUPS,
+        "filter process noise q_filter",
+        log=True,
+    ),
+    Setting(
+        "p0_pos", (0.01, 0.1, 1.0, 10.0, 100.0), "m^2", 1.0, GROUPS, "P0 position block", log=True
+    ),
+    Setting(
+        "p0_vel",
+        (0.01, 0.1, 1.0, 4.0, 25.0, 100.0),
+        "m^2/s^2",
+        1.0,
+        GROUPS,
+        "P0 velocity block",
+        log=True,
+    ),
+    Setting(
+        "bank_max",
+        tuple(round(f * math.pi, 12) for f in (1 / 8, 1 / 6, 1 / 4, 1 / 3, 0.4, 0.45)),
+        "rad",
+        round(math.pi / 4, 12),
+        GROUPS,
+        "bank bound bank_max",
+    ),
+    Setting(
+        "accel_max",
+        (1.0, 2.5, 5.0, 10.0, 20.0),
+        "m/s^2",
+        5.0,
+        GROUPS,
+        "acceleration bound accel_max",
+        log=True,
+    ),
+    Setting(
+        "q_truth",
+        (0.0, 0.001, 0.01, 0.1, 1.0),
+        "m^2/s^3",
+        0.01,
+        RECTILINEAR,
+        "truth process noise q_truth",
+    ),
+    Setting(
+        "uav_heading",
+        tuple(round(f * math.pi, 12) for f in (-0.5, 0.0, 0.25, 0.5, 1.0)),
+        "rad",
+        0.0,
+        GROUPS,
+        "initial UAV heading",
+    ),
+    Setting(
+        "circle_direction", (1.0, -1.0), "1", 1.0, CIRCULAR, "circle direction (+1 ccw, -1 cw)"
+    ),
 )
 
 
-def _run_setting(s: Setting, groups, paper, planner, *, trials, steps, seed, horizon,
-                 objectives) -> dict[str, Any]:
+def _run_setting(
+    s: Setting, groups, paper, planner, *, trials, steps, seed, horizon, objectives
+) -> dict[str, Any]:
     """One setting's grid sweep (its groups x values, both objectives), as JSON-able
     curves ``{group: {objective: {"values", "mean_error_m", "ci95_low_m",
     "ci95_high_m", "mean_nees", "matched_paper"}}}`` and the sweep's call records."""
     grid = grid_mod.make_grid({s.field: list(s.values)}, groups=groups, horizons=[horizon])
-    res = grid_mod.run_sweep(grid, objectives=objectives, trials=trials, steps=steps,
-                             seed=seed, planner=planner, metrics_only=True)
+    res = grid_mod.run_sweep(
+        grid,
+        objectives=objectives,
+        trials=trials,
+        steps=steps,
+        seed=seed,
+        planner=planner,
+        metrics_only=True,
+    )
     curves: dict[str, dict] = {}
     for i, c in enumerate(res.coords):
         g, o = c["group"], c["objective"]
-        cur = curves.setdefault(g, {}).setdefault(o, {
-            "values": [], "mean_error_m": [], "ci95_low_m": [], "ci95_high_m": [],
-            "mean_nees": [], "matched_paper": []})
+        cur = curves.setdefault(g, {}).setdefault(
+            o,
+            {
+                "values": [],
+                "mean_error_m": [],
+                "ci95_low_m": [],
+                "ci95_high_m": [],
+                "mean_nees": [],
+                "matched_paper": [],
+            },
+        )
         cur["values"].append(float(c[s.field]))
         for k in ("mean_error_m", "ci95_low_m", "ci95_high_m", "mean_nees"):
             cur[k].append(float(getattr(res, k)[i]))
@@ -127,11 +186,20 @@ def _swing(values: list[float]) -> float:
     return float(max(values) - min(values))
 
 
-def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
-                horizon: int = PAPER_HORIZON, settings: tuple[str, ...] | None = None,
-                groups: tuple[str, ...] = GROUPS, planner: PlannerConfig | None = None,
-                quiet: bool = False, resume: bool = False,
-                overwrite: bool = False) -> dict[str, Any]:
+def sensitivity(
+    out_dir,
+    *,
+    trials: int = 200,
+    steps: int = 100,
+    seed: int = 0,
+    horizon: int = PAPER_HORIZON,
+    settings: tuple[str, ...] | None = None,
+    groups: tuple[str, ...] = GROUPS,
+    planner: PlannerConfig | None = None,
+    quiet: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+) -> dict[str, Any]:
     """Run the sensitivity study into ``out_dir``.
 
     Writes ``sensitivity.json`` (the returned dict), ``sensitivity.md`` (per group:
@@ -162,17 +230,30 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         if n not in by_name:
             from igtrack_jax.params import ValidationError
 
-            raise ValidationError("settings", f"unknown setting {n!r}; expected some of "
-                                              f"{list(by_name)}")
+            raise ValidationError(
+                "settings", f"unknown setting {n!r}; expected some of {list(by_name)}"
+            )
     out = _out_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     paper = paper_table2()["groups"]
     planner = planner or PlannerConfig()
-    common = {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
-              "planner": planner.to_dict(), "objectives": list(PAPER_OBJECTIVES)}
-    store = UnitStore(out, "sensitivity", {**common, "settings": names, "groups": list(groups)},
-                      _version(), resume=resume, overwrite=overwrite)
+    common = {
+        "trials": trials,
+        "steps": steps,
+        "seed": seed,
+        "horizon": horizon,
+        "planner": planner.to_dict(),
+        "objectives": list(PAPER_OBJECTIVES),
+    }
+    store = UnitStore(
+        out,
+        "sensitivity",
+        {**common, "settings": names, "groups": list(groups)},
+        _version(),
+        resume=resume,
+        overwrite=overwrite,
+    )
     curves: dict[str, dict] = {g: {} for g in groups}
     calls = []
     with _progress(len(names), "sensitivity", quiet) as bar:
@@ -186,8 +267,17 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
             unit_settings = {**common, "setting": name, "values": list(s.values), "groups": gs}
             unit = store.load(unit_settings)
             if unit is None:
-                meta = _run_setting(s, gs, paper, planner, trials=trials, steps=steps,
-                                    seed=seed, horizon=horizon, objectives=PAPER_OBJECTIVES)
+                meta = _run_setting(
+                    s,
+                    gs,
+                    paper,
+                    planner,
+                    trials=trials,
+                    steps=steps,
+                    seed=seed,
+                    horizon=horizon,
+                    objectives=PAPER_OBJECTIVES,
+                )
                 store.save(unit_settings, {}, meta)
             else:
                 meta = unit.meta
@@ -203,44 +293,72 @@ def sensitivity(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
             rows = []
             for name, per_obj in curves[g].items():
                 cur = per_obj[o]
-                rows.append({"setting": name, "swing_m": _swing(cur["mean_error_m"]),
-                             "min_m": min(cur["mean_error_m"]),
-                             "max_m": max(cur["mean_error_m"]),
-                             "argmin": cur["values"][int(np.argmin(cur["mean_error_m"]))],
-                             "argmax": cur["values"][int(np.argmax(cur["mean_error_m"]))],
-                             "matching_values": [v for v, m in zip(cur["values"],
-                                                                   cur["matched_paper"]) if m]})
+                rows.append(
+                    {
+                        "setting": name,
+                        "swing_m": _swing(cur["mean_error_m"]),
+                        "min_m": min(cur["mean_error_m"]),
+                        "max_m": max(cur["mean_error_m"]),
+                        "argmin": cur["values"][int(np.argmin(cur["mean_error_m"]))],
+                        "argmax": cur["values"][int(np.argmax(cur["mean_error_m"]))],
+                        "matching_values": [
+                            v for v, m in zip(cur["values"], cur["matched_paper"]) if m
+                        ],
+                    }
+                )
             rows.sort(key=lambda r: -r["swing_m"])
             summary[g][o] = rows
     result = {
         "study": "sensitivity",
         "version": _version(),
-        "settings": {"trials": trials, "steps": steps, "seed": seed, "horizon": horizon,
-                     "groups": list(groups), "objectives": list(PAPER_OBJECTIVES),
-                     "planner": planner.to_dict(),
-                     "swept": [{"field": s.field, "values": list(s.values), "unit": s.unit,
-                                "default": s.default, "groups": list(s.groups),
-                                "label": s.label} for s in SETTINGS if s.field in names],
-                     "defaults": {g: {n: _default_of(n, g) for n in names} for g in groups},
-                     "paper_match_rule": "|ours - paper| <= 2 sqrt(se_ours^2 + se_paper^2), "
-                                         "the paper's se from its ten rows"},
+        "settings": {
+            "trials": trials,
+            "steps": steps,
+            "seed": seed,
+            "horizon": horizon,
+            "groups": list(groups),
+            "objectives": list(PAPER_OBJECTIVES),
+            "planner": planner.to_dict(),
+            "swept": [
+                {
+                    "field": s.field,
+                    "values": list(s.values),
+                    "unit": s.unit,
+                    "default": s.default,
+                    "groups": list(s.groups),
+                    "label": s.label,
+                }
+                for s in SETTINGS
+                if s.field in names
+            ],
+            "defaults": {g: {n: _default_of(n, g) for n in names} for g in groups},
+            "paper_match_rule": "|ours - paper| <= 2 sqrt(se_ours^2 + se_paper^2), "
+            "the paper's se from its ten rows",
+        },
         "machine": machine_info(),
         "curves": curves,
         "tornado": summary,
         "calls": calls,
     }
     result["wall_time_s"] = time.perf_counter() - t_start
-    contents: dict[Path, Any] = {out / "sensitivity.json": json_dumps(result),
-                                 out / "sensitivity.md": _markdown(result)}
+    contents: dict[Path, Any] = {
+        out / "sensitivity.json": json_dumps(result),
+        out / "sensitivity.md": _markdown(result),
+    }
     from igtrack_jax.app import plots  # matplotlib, only for the figures
 
     labels = {s.field: s for s in SETTINGS}
     for g in groups:
         if curves[g]:
-            fig = plots.sensitivity_figure(g, curves[g], summary[g], labels,
-                                           paper={o: float(np.mean(
-                                               paper[g]["avg_tracking_error_m"][o]))
-                                               for o in PAPER_OBJECTIVES})
+            fig = plots.sensitivity_figure(
+                g,
+                curves[g],
+                summary[g],
+                labels,
+                paper={
+                    o: float(np.mean(paper[g]["avg_tracking_error_m"][o])) for o in PAPER_OBJECTIVES
+                },
+            )
             contents.update(plots.figure_files(fig, out / f"sensitivity_{g}"))
     write_files(contents)
     store.finish()
@@ -265,12 +383,16 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     for g, per_obj in r["tornado"].items():
-        lines += [f"## Group {g}", "",
-                  "Tornado ranking (swing = largest minus smallest average error over the "
-                  "setting's values):", "",
-                  "| rank | IG: setting | swing [m] | min..max [m] | matches paper at "
-                  "| KF: setting | swing [m] | min..max [m] | matches paper at |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## Group {g}",
+            "",
+            "Tornado ranking (swing = largest minus smallest average error over the "
+            "setting's values):",
+            "",
+            "| rank | IG: setting | swing [m] | min..max [m] | matches paper at "
+            "| KF: setting | swing [m] | min..max [m] | matches paper at |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         ig_rows, kf_rows = per_obj["ig"], per_obj["kf"]
         for k in range(max(len(ig_rows), len(kf_rows))):
             cells = []
@@ -278,15 +400,24 @@ def _markdown(r: dict[str, Any]) -> str:
                 if k < len(rows):
                     x = rows[k]
                     match = ", ".join(_g(v) for v in x["matching_values"]) or "none"
-                    cells += [x["setting"], _g(x["swing_m"]),
-                              f"{_g(x['min_m'])}..{_g(x['max_m'])}", match]
+                    cells += [
+                        x["setting"],
+                        _g(x["swing_m"]),
+                        f"{_g(x['min_m'])}..{_g(x['max_m'])}",
+                        match,
+                    ]
                 else:
                     cells += ["", "", "", ""]
             lines.append(f"| {k + 1} | " + " | ".join(cells) + " |")
         lines += [""]
         for name, cur in r["curves"][g].items():
-            lines += [f"{name}:", "", f"| value | IG error [m] ({pct}% CI) | IG NEES "
-                      f"| KF error [m] ({pct}% CI) | KF NEES |", "|---|---|---|---|---|"]
+            lines += [
+                f"{name}:",
+                "",
+                f"| value | IG error [m] ({pct}% CI) | IG NEES "
+                f"| KF error [m] ({pct}% CI) | KF NEES |",
+                "|---|---|---|---|---|",
+            ]
             ig_c, kf_c = cur["ig"], cur["kf"]
             for j, v in enumerate(ig_c["values"]):
                 lines.append(
@@ -295,7 +426,8 @@ def _markdown(r: dict[str, Any]) -> str:
                     f"| {_g(ig_c['mean_nees'][j])} "
                     f"| {_g(kf_c['mean_error_m'][j])} ({_g(kf_c['ci95_low_m'][j])}, "
                     f"{_g(kf_c['ci95_high_m'][j])}){' *' if kf_c['matched_paper'][j] else ''} "
-                    f"| {_g(kf_c['mean_nees'][j])} |")
+                    f"| {_g(kf_c['mean_nees'][j])} |"
+                )
             lines += ["", "(* matches the paper's cell)", ""]
         lines += [f"Figure: `sensitivity_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)

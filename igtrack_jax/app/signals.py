@@ -60,8 +60,15 @@ import weakref
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-__all__ = ["Interrupted", "interrupts_raise", "interrupt_line", "install_early",
-           "set_line", "report", "console_entry"]
+__all__ = [
+    "Interrupted",
+    "interrupts_raise",
+    "interrupt_line",
+    "install_early",
+    "set_line",
+    "report",
+    "console_entry",
+]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -69,8 +76,9 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 RECHECK_S = 0.01
 
 #: Modules whose code an interrupt never cuts: the atomic writers and the unit saves.
-DEFER_MODULES = frozenset({"igtrack_jax.app.formats", "igtrack_jax.app.checkpoint",
-                           "igtrack_jax.app.exe_cache", __name__})
+DEFER_MODULES = frozenset(
+    {"igtrack_jax.app.formats", "igtrack_jax.app.checkpoint", "igtrack_jax.app.exe_cache", __name__}
+)
 
 
 class Interrupted(BaseException):
@@ -94,9 +102,9 @@ class _State:
         self.argv: list[str] = []
 
     def reset(self) -> None:
-        self.signum: int | None = None      # the first signal
-        self.delivered = False              # Interrupted raised into the command
-        self.printed = False                # the one line is on standard error
+        self.signum: int | None = None  # the first signal
+        self.delivered = False  # Interrupted raised into the command
+        self.printed = False  # the one line is on standard error
         self.line: Callable[[Interrupted], str] | None = None
         self.finished_status: int | None = None
         self.exit_requested = False
@@ -108,8 +116,10 @@ _PRINT_LOCK = threading.Lock()
 
 def _line(err: Interrupted) -> str:
     if _S.finished_status is not None and _S.finished_status not in (130, 143):
-        return (f"{_S.prog}: interrupted by {err.name} while exiting (the command had "
-                f"ended with status {_S.finished_status})")
+        return (
+            f"{_S.prog}: interrupted by {err.name} while exiting (the command had "
+            f"ended with status {_S.finished_status})"
+        )
     maker = _S.line
     if maker is not None:
         try:
@@ -186,9 +196,13 @@ def interrupted() -> bool:
 
 # --------------------------------------------------------------------------- the command
 
-_DEFER_CODES = frozenset({weakref.finalize.__call__.__code__,
-                          pathlib.Path.write_bytes.__code__,
-                          pathlib.Path.write_text.__code__})
+_DEFER_CODES = frozenset(
+    {
+        weakref.finalize.__call__.__code__,
+        pathlib.Path.write_bytes.__code__,
+        pathlib.Path.write_text.__code__,
+    }
+)
 
 
 def _jax_codes() -> frozenset:
@@ -208,8 +222,11 @@ def _deferred(frame) -> bool:
     codes = _DEFER_CODES | _jax_codes() | {getattr(cb, "__code__", None) for cb in gc.callbacks}
     while frame is not None:
         code = frame.f_code
-        if code in codes or code.co_name == "__del__" or \
-                frame.f_globals.get("__name__") in DEFER_MODULES:
+        if (
+            code in codes
+            or code.co_name == "__del__"
+            or frame.f_globals.get("__name__") in DEFER_MODULES
+        ):
             return True
         frame = frame.f_back
     return False
@@ -353,8 +370,14 @@ def interrupts_raise(line: Callable[[Interrupted], str] | None = None) -> Iterat
         raise Interrupted(_S.signum, finished=True)
 
 
-def interrupt_line(prog: str, argv: Sequence[str], err: BaseException, out_dir=None,
-                   saved: int = 0, resumable: bool = False) -> str:
+def interrupt_line(
+    prog: str,
+    argv: Sequence[str],
+    err: BaseException,
+    out_dir=None,
+    saved: int = 0,
+    resumable: bool = False,
+) -> str:
     """The one line printed after an interrupt: what was saved and how to go on."""
     name = err.name if isinstance(err, Interrupted) else "SIGINT"
     head = f"{prog}: interrupted by {name}"
@@ -363,10 +386,15 @@ def interrupt_line(prog: str, argv: Sequence[str], err: BaseException, out_dir=N
     if resumable and out_dir is not None:
         args = [a for a in argv if a not in ("--resume", "--overwrite")] + ["--resume"]
         units = Path(out_dir) / ".units"
-        what = (f"{saved} finished unit{'s' if saved != 1 else ''} saved in {units}"
-                if saved else f"no unit finished yet ({units} is ready)")
-        return (f"{head}: no partial file was left; {what}; resume with: "
-                f"{prog} {' '.join(shlex.quote(a) for a in args)}")
+        what = (
+            f"{saved} finished unit{'s' if saved != 1 else ''} saved in {units}"
+            if saved
+            else f"no unit finished yet ({units} is ready)"
+        )
+        return (
+            f"{head}: no partial file was left; {what}; resume with: "
+            f"{prog} {' '.join(shlex.quote(a) for a in args)}"
+        )
     return f"{head}: no output file was written (nothing partial); run the command again"
 
 

@@ -35,8 +35,14 @@ class Status:
         only at the start and end of a phase.
     """
 
-    def __init__(self, enabled: bool, stream: IO[str] | None = None, *,
-                 prefix: str = "igtrack", tick_s: float = 0.5):
+    def __init__(
+        self,
+        enabled: bool,
+        stream: IO[str] | None = None,
+        *,
+        prefix: str = "igtrack",
+        tick_s: float = 0.5,
+    ):
         self.enabled = bool(enabled)
         self.stream = sys.stderr if stream is None else stream
         self.prefix = prefix

@@ -89,12 +89,22 @@ def _check_groups(groups) -> list[str]:
     return check_distinct(groups, "groups", lambda g: check_group(g, "groups"))
 
 
-def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int = 200,
-          steps: int = 100, seed: int = 0, groups: Sequence[str] = ("I", "III"),
-          objective: str = "ig", quiet: bool = False,
-          timing_trials: int | None = None, resume: bool = False,
-          overwrite: bool = False, filter: str = "cmkf",
-          motion: str | None = None) -> dict[str, Any]:
+def sweep(
+    out_dir,
+    *,
+    horizons: Sequence[int] = tuple(range(1, 11)),
+    trials: int = 200,
+    steps: int = 100,
+    seed: int = 0,
+    groups: Sequence[str] = ("I", "III"),
+    objective: str = "ig",
+    quiet: bool = False,
+    timing_trials: int | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    filter: str = "cmkf",
+    motion: str | None = None,
+) -> dict[str, Any]:
     """The horizon study (paper Figs. 7-8) into ``out_dir``.
 
     ``motion`` (a registered target motion) replaces each group's own truth motion
@@ -149,33 +159,55 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     gs = _check_groups(groups)
     objective = check_objective(objective)
     trials, steps, seed = _check_common(trials, steps, seed)
-    timing_trials = trials if timing_trials is None else check_int(
-        timing_trials, "timing_trials", minimum=1)
+    timing_trials = (
+        trials if timing_trials is None else check_int(timing_trials, "timing_trials", minimum=1)
+    )
     out = _out_dir(out_dir)
     t_start = time.perf_counter()
 
     G = len(hs)
     h_max = max(hs)
-    batched_config = Config(objective=objective, filter=filter, max_horizon=h_max,
-                            trials=trials, steps=steps)
+    batched_config = Config(
+        objective=objective, filter=filter, max_horizon=h_max, trials=trials, steps=steps
+    )
     results: dict[str, Any] = {}
     errors: dict[str, np.ndarray] = {}
     dtype = None
-    common = {"horizons": hs, "trials": trials, "steps": steps, "seed": seed,
-              "objective": objective, "filter": filter, "timing_trials": timing_trials,
-              "planner": _planner_dict(batched_config), "x64": bool(jax.config.jax_enable_x64)}
+    common = {
+        "horizons": hs,
+        "trials": trials,
+        "steps": steps,
+        "seed": seed,
+        "objective": objective,
+        "filter": filter,
+        "timing_trials": timing_trials,
+        "planner": _planner_dict(batched_config),
+        "x64": bool(jax.config.jax_enable_x64),
+    }
     if motion is not None:
         common["motion"] = motion
-    store = UnitStore(out, "sweep", {**common, "groups": gs}, _version(),
-                      resume=resume, overwrite=overwrite)
+    store = UnitStore(
+        out, "sweep", {**common, "groups": gs}, _version(), resume=resume, overwrite=overwrite
+    )
     with _progress(len(gs) * (1 + G), "sweep", quiet) as bar:
         for g in gs:
             scenario, params = scenarios.group_scenario(g, motion), scenarios.group_params(g)
             unit_settings = {**common, "group": g, "params": params_dict(params)}
             unit = store.load(unit_settings)
             if unit is None:
-                unit = _sweep_group(g, scenario, params, hs, batched_config, objective,
-                                    timing_trials, trials, steps, seed, bar)
+                unit = _sweep_group(
+                    g,
+                    scenario,
+                    params,
+                    hs,
+                    batched_config,
+                    objective,
+                    timing_trials,
+                    trials,
+                    steps,
+                    seed,
+                    bar,
+                )
                 store.save(unit_settings, unit.arrays, unit.meta)
             else:
                 bar.update(1 + G)
@@ -195,14 +227,21 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
         "excluded and listed apart.",
     ]
     files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [
-        f"sweep_{g}.{ext}" for g in gs for ext in ("png", "pdf")]
+        f"sweep_{g}.{ext}" for g in gs for ext in ("png", "pdf")
+    ]
     result = {
         "study": "sweep",
         "version": _version(),
         "settings": {
-            "horizons": hs, "trials": trials, "steps": steps, "seed": seed,
-            "groups": gs, "objective": objective, "timing_trials": timing_trials,
-            "dtype": dtype, "planner": _planner_dict(batched_config),
+            "horizons": hs,
+            "trials": trials,
+            "steps": steps,
+            "seed": seed,
+            "groups": gs,
+            "objective": objective,
+            "timing_trials": timing_trials,
+            "dtype": dtype,
+            "planner": _planner_dict(batched_config),
             "confidence": CONFIDENCE,
         },
         "machine": machine_info(),
@@ -226,11 +265,12 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
             decision_time_s=np.asarray([r["decision_time_s"] for r in rows]),
             dt=dt,
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
-                  "effect of the planning horizon",
+            "effect of the planning horizon",
         )
         contents.update(plots.figure_files(fig, out / f"sweep_{g}"))
     contents[out / "sweep_errors.npz"] = npz_bytes(
-        horizons=np.asarray(hs), **{f"error_{g}": e for g, e in errors.items()})
+        horizons=np.asarray(hs), **{f"error_{g}": e for g, e in errors.items()}
+    )
     contents[out / "sweep.md"] = _sweep_markdown(result)
     result["wall_time_s"] = time.perf_counter() - t_start
     contents[out / "sweep.json"] = json_dumps(result)
@@ -239,19 +279,37 @@ def sweep(out_dir, *, horizons: Sequence[int] = tuple(range(1, 11)), trials: int
     return result
 
 
-def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str,
-                 timing_trials: int, trials: int, steps: int, seed: int, bar) -> Unit:
+def _sweep_group(
+    g,
+    scenario,
+    params,
+    hs,
+    batched_config: Config,
+    objective: str,
+    timing_trials: int,
+    trials: int,
+    steps: int,
+    seed: int,
+    bar,
+) -> Unit:
     """One group of the sweep as a saved unit: the batched call over all horizons
     (arrays: ``error`` (G, N, K)) and one timed run per horizon (meta: the group's
     JSON)."""
     G = len(hs)
     bar.set_postfix_str(f"group {g}, all horizons (batched)")
     try:
-        res = engine.run_grid(scenarios.stack([scenario] * G), scenarios.stack([params] * G),
-                              np.asarray(hs), batched_config, seed=seed)
+        res = engine.run_grid(
+            scenarios.stack([scenario] * G),
+            scenarios.stack([params] * G),
+            np.asarray(hs),
+            batched_config,
+            seed=seed,
+        )
     except NonFiniteError as e:
-        raise NonFiniteError(e.where, f"sweep group {g}, objective {objective}, horizon "
-                                      f"{hs[e.where.grid]} (batched call)") from None
+        raise NonFiniteError(
+            e.where,
+            f"sweep group {g}, objective {objective}, horizon {hs[e.where.grid]} (batched call)",
+        ) from None
     err = res.trajectory.error  # (G, N, K)
     bar.update(1)
     rmse = metrics.rmse_per_step(err)  # (G, K)
@@ -260,34 +318,50 @@ def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str
     for i, h in enumerate(hs):
         bar.set_postfix_str(f"group {g}, timing H={h}")
         try:
-            timed = engine.run(scenario, params,
-                               Config(objective=objective, filter=batched_config.filter, max_horizon=h,
-                                      trials=timing_trials, steps=steps), seed=seed)
+            timed = engine.run(
+                scenario,
+                params,
+                Config(
+                    objective=objective,
+                    filter=batched_config.filter,
+                    max_horizon=h,
+                    trials=timing_trials,
+                    steps=steps,
+                ),
+                seed=seed,
+            )
         except NonFiniteError as e:
-            raise NonFiniteError(e.where, f"sweep group {g}, objective {objective}, "
-                                          f"H = {h} (timed run)") from None
+            raise NonFiniteError(
+                e.where, f"sweep group {g}, objective {objective}, H = {h} (timed run)"
+            ) from None
         separate = None
         if timing_trials == trials:
             diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
             separate = _ci(metrics.per_trial_error(timed.trajectory.error))
-        rows.append({
-            "separate_run_avg_tracking_error_m": separate,
-            "horizon": h,
-            "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
-            "final_rmse_m": float(rmse[i, -1]),
-            "rmse_per_step_m": rmse[i].tolist(),
-            "decision_time_s": timed.decision_time_s,
-            "compile_time_s": timed.compile_time_s,
-            "run_time_s": timed.run_time_s,
-            "timing_trials": timing_trials,
-        })
+        rows.append(
+            {
+                "separate_run_avg_tracking_error_m": separate,
+                "horizon": h,
+                "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
+                "final_rmse_m": float(rmse[i, -1]),
+                "rmse_per_step_m": rmse[i].tolist(),
+                "decision_time_s": timed.decision_time_s,
+                "compile_time_s": timed.compile_time_s,
+                "run_time_s": timed.run_time_s,
+                "timing_trials": timing_trials,
+            }
+        )
         bar.update(1)
     meta = {
         "group": g,
         "motion": motion_name(int(scenario.motion)),
-        "batched": {"max_horizon": max(hs), "compile_time_s": res.compile_time_s,
-                    "run_time_s": res.run_time_s, "decisions": res.decisions,
-                    "decision_time_s": res.decision_time_s},
+        "batched": {
+            "max_horizon": max(hs),
+            "compile_time_s": res.compile_time_s,
+            "run_time_s": res.run_time_s,
+            "decisions": res.decisions,
+            "decision_time_s": res.decision_time_s,
+        },
         "horizons": rows,
         "batched_vs_separate_max_abs_error_diff_m": max(diffs) if diffs else None,
     }
@@ -298,9 +372,12 @@ def _sweep_group(g, scenario, params, hs, batched_config: Config, objective: str
 def _sweep_markdown(result: dict[str, Any]) -> str:
     s = result["settings"]
     lines = _header(
-        "Horizon study (paper Figs. 7-8)", result,
-        extra=[f"- objective: {s['objective'].upper()}; horizons: "
-               f"{', '.join(map(str, s['horizons']))}; timed runs: {s['timing_trials']} trials"],
+        "Horizon study (paper Figs. 7-8)",
+        result,
+        extra=[
+            f"- objective: {s['objective'].upper()}; horizons: "
+            f"{', '.join(map(str, s['horizons']))}; timed runs: {s['timing_trials']} trials"
+        ],
     )
     lines += [f"Note: {n}" for n in result["notes"]]
     lines.append("")
@@ -312,11 +389,14 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             "",
             f"Batched accuracy call (all horizons, max_horizon = {b['max_horizon']}): "
             f"compile {b['compile_time_s']:.1f} s, run {b['run_time_s']:.2f} s"
-            + (f"; largest single |error| difference from the separate runs (same keys): "
-               f"{diff:.2g} m (vectorisation rounding amplified by the closed loop; see the "
-               "module docstring of `igtrack_jax.experiments`). The separate runs' average "
-               "errors are listed beside the batched ones."
-               if diff is not None else ".")
+            + (
+                f"; largest single |error| difference from the separate runs (same keys): "
+                f"{diff:.2g} m (vectorisation rounding amplified by the closed loop; see the "
+                "module docstring of `igtrack_jax.experiments`). The separate runs' average "
+                "errors are listed beside the batched ones."
+                if diff is not None
+                else "."
+            )
             + " Compile times are those of each executable; one compiled earlier in the "
             "process (same shapes and config) is reused, not recompiled.",
             "",
@@ -335,4 +415,3 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             )
         lines += ["", f"Figure: `sweep_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
-

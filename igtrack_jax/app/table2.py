@@ -50,7 +50,12 @@ from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
 from igtrack_jax.app.inputs import params_dict
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.metrics import CONFIDENCE
-from igtrack_jax.params import Config, PlannerConfig, ValidationError as ConfigError, validate_config
+from igtrack_jax.params import (
+    Config,
+    PlannerConfig,
+    ValidationError as ConfigError,
+    validate_config,
+)
 
 from igtrack_jax.app.common import (
     _check_common,
@@ -75,10 +80,20 @@ from igtrack_jax.app.common import (
 # --------------------------------------------------------------------------- Table 2
 
 
-def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
-           horizon: int = 6, quiet: bool = False, resume: bool = False,
-           overwrite: bool = False, objectives: Sequence[str] = PAPER_OBJECTIVES,
-           filter: str = "cmkf", planner: str = "default") -> dict[str, Any]:
+def table2(
+    out_dir,
+    *,
+    trials: int = 200,
+    steps: int = 100,
+    seed: int = 0,
+    horizon: int = 6,
+    quiet: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    objectives: Sequence[str] = PAPER_OBJECTIVES,
+    filter: str = "cmkf",
+    planner: str = "default",
+) -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
     Runs the four groups x ``ig``/``kf`` (eight compiled batched runs of
@@ -143,24 +158,40 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     cells: dict[str, dict[str, Any]] = {g: {} for g in groups}
     trajs: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     dtype = None
-    base = Config(max_horizon=horizon, trials=trials, steps=steps, filter=filter,
-                  planner=planner_config)
-    common = {"trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
-              "filter": filter, "planner": _planner_dict(base),
-              "x64": bool(jax.config.jax_enable_x64)}
-    store = UnitStore(out, "table2", {**common, "groups": groups, "objectives": objectives},
-                      _version(), resume=resume, overwrite=overwrite)
+    base = Config(
+        max_horizon=horizon, trials=trials, steps=steps, filter=filter, planner=planner_config
+    )
+    common = {
+        "trials": trials,
+        "steps": steps,
+        "horizon": horizon,
+        "seed": seed,
+        "filter": filter,
+        "planner": _planner_dict(base),
+        "x64": bool(jax.config.jax_enable_x64),
+    }
+    store = UnitStore(
+        out,
+        "table2",
+        {**common, "groups": groups, "objectives": objectives},
+        _version(),
+        resume=resume,
+        overwrite=overwrite,
+    )
     with _progress(len(groups) * len(objectives), "table2", quiet) as bar:
         for g in groups:
             scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
             for obj in objectives:
                 bar.set_postfix_str(f"group {g} {obj}")
-                unit_settings = {**common, "group": g, "objective": obj,
-                                 "params": params_dict(params)}
+                unit_settings = {
+                    **common,
+                    "group": g,
+                    "objective": obj,
+                    "params": params_dict(params),
+                }
                 unit = store.load(unit_settings)
                 if unit is None:
-                    unit = _table2_cell(g, obj, scenario, params, base, seed, horizon,
-                                        paper[g])
+                    unit = _table2_cell(g, obj, scenario, params, base, seed, horizon, paper[g])
                     store.save(unit_settings, unit.arrays, unit.meta)
                 cells[g][obj] = unit.meta
                 trajs[(g, obj)] = unit.arrays
@@ -172,35 +203,52 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
         ig, kf = cells[g]["ig"], cells[g]["kf"]
         ratios[g] = {
             "amortised": ig["decision_time_s"] / kf["decision_time_s"],
-            "single_decision": (ig["single_decision_latency_s"]["median_s"]
-                                / kf["single_decision_latency_s"]["median_s"]),
-            "paper": (ig["paper"]["decision_time_s"]["mean"]
-                      / kf["paper"]["decision_time_s"]["mean"]),
+            "single_decision": (
+                ig["single_decision_latency_s"]["median_s"]
+                / kf["single_decision_latency_s"]["median_s"]
+            ),
+            "paper": (
+                ig["paper"]["decision_time_s"]["mean"] / kf["paper"]["decision_time_s"]["mean"]
+            ),
         }
 
     files = ["table2.json", "table2.md", "table2_errors.npz"] + [
-        f"{stem}.{ext}" for stem in FIGURES for ext in ("png", "pdf")]
+        f"{stem}.{ext}" for stem in FIGURES for ext in ("png", "pdf")
+    ]
     result = {
         "study": "table2",
         "version": _version(),
         "settings": {
-            "trials": trials, "steps": steps, "horizon": horizon, "seed": seed,
-            "dtype": dtype, "groups": groups, "objectives": objectives, "filter": filter,
+            "trials": trials,
+            "steps": steps,
+            "horizon": horizon,
+            "seed": seed,
+            "dtype": dtype,
+            "groups": groups,
+            "objectives": objectives,
+            "filter": filter,
             "planner": _planner_dict(base),
-            "latency": {"calls": LATENCY_CALLS, "warmup": LATENCY_WARMUP,
-                        "belief": {"trial": FIGURE_TRIAL, "step": steps // 2}},
+            "latency": {
+                "calls": LATENCY_CALLS,
+                "warmup": LATENCY_WARMUP,
+                "belief": {"trial": FIGURE_TRIAL, "step": steps // 2},
+            },
             "confidence": CONFIDENCE,
         },
         "machine": machine_info(),
         "cells": cells,
         "ratios": ratios,
         "paper_comparison": {
-            **count_matched(c["paper_comparison"] for row in cells.values()
-                            for c in row.values() if c["paper_comparison"] is not None),
+            **count_matched(
+                c["paper_comparison"]
+                for row in cells.values()
+                for c in row.values()
+                if c["paper_comparison"] is not None
+            ),
             "rule": f"|ours - paper| <= {MATCH_SE:g} sqrt(se_ours^2 + se_paper^2)",
             "assumption": "the paper's ten rows of a cell are independent repetitions of "
-                          "the same experiment: its mean has the standard error "
-                          "std(rows, ddof=1) / sqrt(10)",
+            "the same experiment: its mean has the standard error "
+            "std(rows, ddof=1) / sqrt(10)",
         },
         "paper_source": paper_table2()["source"],
         "files": files,
@@ -210,7 +258,8 @@ def table2(out_dir, *, trials: int = 200, steps: int = 100, seed: int = 0,
     # Every final file is serialised first and renamed into place as one set.
     contents = _table2_figures(out, trajs, cells, dt, objectives)
     contents[out / "table2_errors.npz"] = npz_bytes(
-        **{f"error_{g}_{o}": t["error"] for (g, o), t in trajs.items()})
+        **{f"error_{g}_{o}": t["error"] for (g, o), t in trajs.items()}
+    )
     contents[out / "table2.md"] = _table2_markdown(result)
     result["wall_time_s"] = time.perf_counter() - t_start
     contents[out / "table2.json"] = json_dumps(result)
@@ -225,14 +274,16 @@ def _nees(traj) -> dict[str, Any]:
     nees = np.asarray(metrics.position_nees(traj.estimate, traj.estimate_cov, traj.truth))
     lo, hi = metrics.nees_band(int(nees.shape[0]), dof=2)
     per_step = nees.mean(axis=0)
-    return {"mean": float(nees.mean()), "median": float(np.median(nees)),
-            "band95_of_trial_average": [lo, hi],
-            "steps_with_average_in_band": float(np.mean((per_step >= lo) & (per_step <= hi))),
-            "mean_in_band": bool(lo <= float(nees.mean()) <= hi)}
+    return {
+        "mean": float(nees.mean()),
+        "median": float(np.median(nees)),
+        "band95_of_trial_average": [lo, hi],
+        "steps_with_average_in_band": float(np.mean((per_step >= lo) & (per_step <= hi))),
+        "mean_in_band": bool(lo <= float(nees.mean()) <= hi),
+    }
 
 
-def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int,
-                 pg) -> Unit:
+def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int, pg) -> Unit:
     """One cell: the batched run and the single-decision latency, as a saved unit
     (arrays: ``error`` (N, K) and trial :data:`FIGURE_TRIAL`'s ``uav``, ``truth``,
     ``estimate`` (K, 4); meta: the cell's JSON)."""
@@ -240,8 +291,9 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
     try:
         res = engine.run(scenario, params, config, seed=seed)
     except NonFiniteError as err:
-        raise NonFiniteError(err.where, f"table2 cell group {g}, objective {obj}, "
-                                        f"H = {horizon}") from None
+        raise NonFiniteError(
+            err.where, f"table2 cell group {g}, objective {obj}, H = {horizon}"
+        ) from None
     traj = res.trajectory
     latency = _single_decision_latency(traj, base.steps // 2, params, config, horizon)
     meta = {
@@ -249,9 +301,11 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
         "motion": scenarios.GROUPS[g].motion,
         "objective": obj,
         "avg_tracking_error_m": _ci(metrics.per_trial_error(traj.error)),
-        "paper_comparison": (compare_cell(metrics.per_trial_error(traj.error),
-                                          pg["avg_tracking_error_m"][obj])
-                             if obj in pg["avg_tracking_error_m"] else None),
+        "paper_comparison": (
+            compare_cell(metrics.per_trial_error(traj.error), pg["avg_tracking_error_m"][obj])
+            if obj in pg["avg_tracking_error_m"]
+            else None
+        ),
         "position_nees": _nees(traj),
         "rmse_per_step_m": metrics.rmse_per_step(traj.error).tolist(),
         "final_rmse_m": float(metrics.rmse_per_step(traj.error)[-1]),
@@ -260,47 +314,66 @@ def _table2_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int
         "compile_time_s": res.compile_time_s,
         "run_time_s": res.run_time_s,
         "decisions": res.decisions,
-        "paper": ({
-            "avg_tracking_error_m": _summary(pg["avg_tracking_error_m"][obj]),
-            "decision_time_s": _summary(pg["decision_time_s"][obj]),
-        } if obj in pg["avg_tracking_error_m"] else None),
+        "paper": (
+            {
+                "avg_tracking_error_m": _summary(pg["avg_tracking_error_m"][obj]),
+                "decision_time_s": _summary(pg["decision_time_s"][obj]),
+            }
+            if obj in pg["avg_tracking_error_m"]
+            else None
+        ),
     }
     # the meta goes through JSON now, so a fresh cell and a loaded one are equal
     meta = json.loads(json_dumps(meta))
     n = FIGURE_TRIAL
-    arrays = {"error": traj.error, "uav": traj.uav[n], "truth": traj.truth[n],
-              "estimate": traj.estimate[n], "estimate_cov": traj.estimate_cov[n]}
+    arrays = {
+        "error": traj.error,
+        "uav": traj.uav[n],
+        "truth": traj.truth[n],
+        "estimate": traj.estimate[n],
+        "estimate_cov": traj.estimate_cov[n],
+    }
     return Unit(arrays, meta)
 
 
 #: The figures of the study (each written as ``.png`` and ``.pdf``).
-FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step",
-           "decision_time")
+FIGURES = ("trajectories_rectilinear", "trajectories_circular", "rmse_per_step", "decision_time")
 
 
-def _table2_figures(out: Path, trajs, cells, dt: float,
-                    objectives: Sequence[str] = PAPER_OBJECTIVES) -> dict[Path, bytes]:
+def _table2_figures(
+    out: Path, trajs, cells, dt: float, objectives: Sequence[str] = PAPER_OBJECTIVES
+) -> dict[Path, bytes]:
     from igtrack_jax.app import plots  # matplotlib, only for the figures
 
     contents = {}
     for name, g in (("rectilinear", "I"), ("circular", "III")):
         fig = plots.trajectory_figure(
-            {o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate", "estimate_cov")}
-             for o in objectives},
+            {
+                o: {k: trajs[(g, o)][k] for k in ("uav", "truth", "estimate", "estimate_cov")}
+                for o in objectives
+            },
             title=f"Group {g} ({name} target), trial {FIGURE_TRIAL}",
         )
         contents.update(plots.figure_files(fig, out / f"trajectories_{name}"))
-    errors = {g: {o: np.asarray(trajs[(g, o)]["error"]) for o in objectives}
-              for g in cells}
+    errors = {g: {o: np.asarray(trajs[(g, o)]["error"]) for o in objectives} for g in cells}
     titles = {g: f"Group {g} ({scenarios.GROUPS[g].motion})" for g in cells}
-    contents.update(plots.figure_files(
-        plots.rmse_figure(errors, dt=dt, titles=titles, confidence=CONFIDENCE),
-        out / "rmse_per_step"))
-    times = {g: {o: {"amortised": c["decision_time_s"],
-                     "latency": c["single_decision_latency_s"]["median_s"],
-                     "paper": (c["paper"]["decision_time_s"]["mean"] if c["paper"]
-                               else np.nan)}
-                 for o, c in cells[g].items()} for g in cells}
+    contents.update(
+        plots.figure_files(
+            plots.rmse_figure(errors, dt=dt, titles=titles, confidence=CONFIDENCE),
+            out / "rmse_per_step",
+        )
+    )
+    times = {
+        g: {
+            o: {
+                "amortised": c["decision_time_s"],
+                "latency": c["single_decision_latency_s"]["median_s"],
+                "paper": (c["paper"]["decision_time_s"]["mean"] if c["paper"] else np.nan),
+            }
+            for o, c in cells[g].items()
+        }
+        for g in cells
+    }
     contents.update(plots.figure_files(plots.decision_time_figure(times), out / "decision_time"))
     return contents
 
@@ -336,30 +409,43 @@ def _table2_markdown(result: dict[str, Any]) -> str:
     for g, row in result["cells"].items():
         for o, c in row.items():
             cmp = c["paper_comparison"]
-            ours = cmp["ours"] if cmp else {"mean": c["avg_tracking_error_m"]["mean"],
-                                            "se": float("nan"), "sd": float("nan")}
+            ours = (
+                cmp["ours"]
+                if cmp
+                else {
+                    "mean": c["avg_tracking_error_m"]["mean"],
+                    "se": float("nan"),
+                    "sd": float("nan"),
+                }
+            )
             lat = c["single_decision_latency_s"]["median_s"]
             nees = c["position_nees"]
             if cmp:
                 paper = cmp["paper"]
-                paper_cols = (f"| {_m(paper['mean'])} +- {_m(paper['se'])} | {cmp['z']:+.1f} "
-                              f"| {'yes' if cmp['matched'] else 'no'} | {_m(ours['sd'])} "
-                              f"| {_m(paper['sd'])} ")
+                paper_cols = (
+                    f"| {_m(paper['mean'])} +- {_m(paper['se'])} | {cmp['z']:+.1f} "
+                    f"| {'yes' if cmp['matched'] else 'no'} | {_m(ours['sd'])} "
+                    f"| {_m(paper['sd'])} "
+                )
                 pt = _ms(c["paper"]["decision_time_s"]["mean"])
             else:
                 paper_cols, pt = "| - | - | - | - | - ", "-"
             lines.append(
                 f"| {g} ({c['motion']}) | {o.upper()} "
-                f"| {_m(ours['mean'])} +- {_m(ours['se']) if cmp else '-'} " + paper_cols +
-                f"| {nees['mean']:.3g}, {nees['median']:.3g} "
+                f"| {_m(ours['mean'])} +- {_m(ours['se']) if cmp else '-'} "
+                + paper_cols
+                + f"| {nees['mean']:.3g}, {nees['median']:.3g} "
                 f"| {_ms(c['decision_time_s'])} | {_ms(lat)} | {pt} "
                 f"| {c['compile_time_s']:.1f} |"
             )
     nb = next(iter(next(iter(result["cells"].values())).values()))["position_nees"]
-    lines += ["", "Position NEES `e^T P_pos^-1 e` over all trials and steps (2 for a "
-              f"consistent filter; the {100 * CONFIDENCE:g}% band of an N-trial average is "
-              f"[{nb['band95_of_trial_average'][0]:.3g}, {nb['band95_of_trial_average'][1]:.3g}]"
-              f"; the median of a single consistent 2-dof NEES is 2 ln 2 = 1.39)."]
+    lines += [
+        "",
+        "Position NEES `e^T P_pos^-1 e` over all trials and steps (2 for a "
+        f"consistent filter; the {100 * CONFIDENCE:g}% band of an N-trial average is "
+        f"[{nb['band95_of_trial_average'][0]:.3g}, {nb['band95_of_trial_average'][1]:.3g}]"
+        f"; the median of a single consistent 2-dof NEES is 2 ln 2 = 1.39).",
+    ]
     pc = result["paper_comparison"]
     lines += ["", f"Matched cells: **{pc['matched']} of {pc['cells']}**."]
     lines += [
@@ -370,8 +456,9 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "|---|---|---|---|",
     ]
     for g, r in result["ratios"].items():  # empty unless both ig and kf ran
-        lines.append(f"| {g} | {r['amortised']:.2f} | {r['single_decision']:.2f} "
-                     f"| {r['paper']:.2f} |")
+        lines.append(
+            f"| {g} | {r['amortised']:.2f} | {r['single_decision']:.2f} | {r['paper']:.2f} |"
+        )
     lines += [
         "",
         "Figures (each as PNG and PDF): `trajectories_rectilinear.png` (Fig. 1, group I), "
@@ -381,5 +468,3 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
-
-

@@ -43,16 +43,21 @@ SOURCE_TRIALS, SOURCE_STEPS = 8, 100
 
 def _spread(xs) -> dict[str, float]:
     xs = [float(x) for x in xs]
-    return {"mean": statistics.fmean(xs), "sd": statistics.stdev(xs) if len(xs) > 1 else 0.0,
-            "min": min(xs), "max": max(xs), "values": xs}
+    return {
+        "mean": statistics.fmean(xs),
+        "sd": statistics.stdev(xs) if len(xs) > 1 else 0.0,
+        "min": min(xs),
+        "max": max(xs),
+        "values": xs,
+    }
 
 
 def _problems(n: int, seed: int):
     """``n`` beliefs from a short group-I closed loop (distinct trial/step pairs)."""
-    config = Config(objective="ig", max_horizon=HORIZON, trials=SOURCE_TRIALS,
-                    steps=SOURCE_STEPS)
-    run = engine.run(scenarios.group_scenario(GROUP), scenarios.group_params(GROUP),
-                     config, seed=seed)
+    config = Config(objective="ig", max_horizon=HORIZON, trials=SOURCE_TRIALS, steps=SOURCE_STEPS)
+    run = engine.run(
+        scenarios.group_scenario(GROUP), scenarios.group_params(GROUP), config, seed=seed
+    )
     t = run.trajectory
     rng = np.random.default_rng(seed)
     flat = rng.choice(SOURCE_TRIALS * SOURCE_STEPS, size=n, replace=False)
@@ -77,8 +82,9 @@ def _evaluation_cost(objective: str, beliefs, params, repeats: int) -> float:
     return statistics.median(times)
 
 
-def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
-           quiet: bool = False) -> dict[str, Any]:
+def timing(
+    out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0, quiet: bool = False
+) -> dict[str, Any]:
     """Measure the IG/KF decision-time ratio sequentially and with JAX into ``out_dir``.
 
     Writes ``timing.json`` (the returned dict) and ``timing.md``.
@@ -109,16 +115,31 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
     jax_single = {o: [] for o in PAPER_OBJECTIVES}
     with _progress(repeats * len(PAPER_OBJECTIVES), "timing", quiet) as bar:
         for r in range(repeats):
-            for o in (PAPER_OBJECTIVES if r % 2 == 0 else PAPER_OBJECTIVES[::-1]):
+            for o in PAPER_OBJECTIVES if r % 2 == 0 else PAPER_OBJECTIVES[::-1]:
                 t0 = time.perf_counter()
-                res = [reference.solve(m, P, s, o, HORIZON, params, warm=zeros,
-                                       single_start=True, one_at_a_time=True)
-                       for m, P, s in np_beliefs]
+                res = [
+                    reference.solve(
+                        m,
+                        P,
+                        s,
+                        o,
+                        HORIZON,
+                        params,
+                        warm=zeros,
+                        single_start=True,
+                        one_at_a_time=True,
+                    )
+                    for m, P, s in np_beliefs
+                ]
                 seq[o].append((time.perf_counter() - t0) / problems)
                 nfev[o].append(statistics.fmean(x.nfev for x in res))
-                lat = measure.decision_latency(beliefs, params,
-                                              Config(objective=o, max_horizon=HORIZON),
-                                              calls=problems, warmup=2)
+                lat = measure.decision_latency(
+                    beliefs,
+                    params,
+                    Config(objective=o, max_horizon=HORIZON),
+                    calls=problems,
+                    warmup=2,
+                )
                 jax_single[o].append(lat["median_s"])
                 bar.update(1)
     eval_cost = {o: _evaluation_cost(o, np_beliefs, params, repeats) for o in PAPER_OBJECTIVES}
@@ -127,28 +148,39 @@ def timing(out_dir, *, problems: int = 30, repeats: int = 5, seed: int = 0,
     result = {
         "study": "timing",
         "version": _version(),
-        "settings": {"problems": problems, "repeats": repeats, "seed": seed,
-                     "group": GROUP, "horizon": HORIZON,
-                     "source_run": {"trials": SOURCE_TRIALS, "steps": SOURCE_STEPS,
-                                    "objective": "ig"},
-                     "sequential": "SciPy SLSQP, single start (zero sequence), objective "
-                                   "values one sequence at a time (NumPy), finite-difference "
-                                   "gradient, problems one after the other",
-                     "jax": "igtrack_jax planner (4 starts, projected Adam, Newton polish "
-                            "for ig), one warm single decision at a time"},
+        "settings": {
+            "problems": problems,
+            "repeats": repeats,
+            "seed": seed,
+            "group": GROUP,
+            "horizon": HORIZON,
+            "source_run": {"trials": SOURCE_TRIALS, "steps": SOURCE_STEPS, "objective": "ig"},
+            "sequential": "SciPy SLSQP, single start (zero sequence), objective "
+            "values one sequence at a time (NumPy), finite-difference "
+            "gradient, problems one after the other",
+            "jax": "igtrack_jax planner (4 starts, projected Adam, Newton polish "
+            "for ig), one warm single decision at a time",
+        },
         "machine": machine_info(),
         "problems_used": [{"trial": i, "step": k} for i, k in idx],
-        "sequential": {o: {"decision_time_s": _spread(seq[o]),
-                           "objective_evaluations_per_decision": _spread(nfev[o]),
-                           "evaluation_time_s": eval_cost[o]} for o in PAPER_OBJECTIVES},
-        "jax_single_decision": {o: {"decision_time_s": _spread(jax_single[o])}
-                                for o in PAPER_OBJECTIVES},
+        "sequential": {
+            o: {
+                "decision_time_s": _spread(seq[o]),
+                "objective_evaluations_per_decision": _spread(nfev[o]),
+                "evaluation_time_s": eval_cost[o],
+            }
+            for o in PAPER_OBJECTIVES
+        },
+        "jax_single_decision": {
+            o: {"decision_time_s": _spread(jax_single[o])} for o in PAPER_OBJECTIVES
+        },
         "ratio_ig_over_kf": {
             "sequential": _spread(ratio_seq),
             "jax_single_decision": _spread(ratio_jax),
             "evaluation_cost": eval_cost["ig"] / eval_cost["kf"],
-            "evaluations_per_decision": (statistics.fmean(nfev["ig"])
-                                         / statistics.fmean(nfev["kf"])),
+            "evaluations_per_decision": (
+                statistics.fmean(nfev["ig"]) / statistics.fmean(nfev["kf"])
+            ),
             "paper": 0.5,
         },
     }
@@ -202,4 +234,3 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
-

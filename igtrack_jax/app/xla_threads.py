@@ -126,8 +126,12 @@ def limit_threads(threads: int | None = None) -> bool:
       by an earlier call or an earlier JAX computation; call this first, after
       :func:`jax.distributed.initialize` if the process joins it).
     """
-    if _state["created"] or not hasattr(os, "sched_setaffinity") or \
-            not os.path.isdir("/proc/self/task") or pool_threads():
+    if (
+        _state["created"]
+        or not hasattr(os, "sched_setaffinity")
+        or not os.path.isdir("/proc/self/task")
+        or pool_threads()
+    ):
         return False
     import jax
 
