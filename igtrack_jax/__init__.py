@@ -25,73 +25,105 @@ Main entry points:
   (:func:`planner_policy` by default, :func:`fixed_actions`, or your own).
 """
 
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from igtrack_jax.engine import (
-    PlanProblem,
-    PlanSolution,
-    RunOutput,
-    clear_cache,
-    run,
-    run_grid,
-    solve_problems,
-)
-from igtrack_jax.grid import (
-    GRID_FIELDS,
-    ChunkedRun,
-    Grid,
-    SweepResult,
-    make_grid,
-    run_chunked,
-    run_sweep,
-    sweep_grid,
-)
-from igtrack_jax.finite import NonFinite, NonFiniteError, check_finite, first_nonfinite
-from igtrack_jax.kalman import FILTERS, Filter, get_filter, register_filter
-from igtrack_jax.metrics import (
-    avg_tracking_error,
-    mean_confidence_interval,
-    per_trial_error,
-    position_nees,
-    rmse_per_step,
-)
-from igtrack_jax.motions import MOTIONS, Motion, get_motion, motion_index, register_motion
-from igtrack_jax.objectives import OBJECTIVES, Objective, get_objective, register_objective
-from igtrack_jax.params import (
-    Config,
-    Params,
-    PlannerConfig,
-    Scenario,
-    ValidationError,
-    as_params,
-    validate_params,
-)
-from igtrack_jax.planner import PlanResult, plan
-from igtrack_jax.scenarios import (
-    GROUPS,
-    SCENARIO_KNOBS,
-    apply_knobs,
-    group_params,
-    group_scenario,
-    motion_scenario,
-    stack,
-    with_motion,
-)
-from igtrack_jax.simulate import (
-    Decision,
-    PolicyInput,
-    fixed_actions,
-    planner_policy,
-    simulate_trial,
-    trial_keys,
-)
-from igtrack_jax.trajectory import STEP_FIELDS, StepField, Trajectory
-from igtrack_jax.validation import validate_config, validate_scenario
+#: Where each public name lives: the package imports a module (and with it JAX) the
+#: first time one of its names is used, so that ``import igtrack_jax`` and the
+#: application's signal handling (:mod:`igtrack_jax.app.signals`) load without JAX
+#: and the command line can install its handler before the long JAX import.
+_LAZY = {
+    "PlanProblem": "engine",
+    "PlanSolution": "engine",
+    "RunOutput": "engine",
+    "clear_cache": "engine",
+    "run": "engine",
+    "run_grid": "engine",
+    "solve_problems": "engine",
+    "GRID_FIELDS": "grid",
+    "ChunkedRun": "grid",
+    "Grid": "grid",
+    "SweepResult": "grid",
+    "make_grid": "grid",
+    "run_chunked": "grid",
+    "run_sweep": "grid",
+    "sweep_grid": "grid",
+    "NonFinite": "finite",
+    "NonFiniteError": "finite",
+    "check_finite": "finite",
+    "first_nonfinite": "finite",
+    "FILTERS": "kalman",
+    "Filter": "kalman",
+    "get_filter": "kalman",
+    "register_filter": "kalman",
+    "avg_tracking_error": "metrics",
+    "mean_confidence_interval": "metrics",
+    "per_trial_error": "metrics",
+    "position_nees": "metrics",
+    "rmse_per_step": "metrics",
+    "MOTIONS": "motions",
+    "Motion": "motions",
+    "get_motion": "motions",
+    "motion_index": "motions",
+    "register_motion": "motions",
+    "OBJECTIVES": "objectives",
+    "Objective": "objectives",
+    "get_objective": "objectives",
+    "register_objective": "objectives",
+    "Config": "params",
+    "Params": "params",
+    "PlannerConfig": "params",
+    "Scenario": "params",
+    "ValidationError": "params",
+    "as_params": "params",
+    "validate_params": "params",
+    "PlanResult": "planner",
+    "plan": "planner",
+    "GROUPS": "scenarios",
+    "SCENARIO_KNOBS": "scenarios",
+    "apply_knobs": "scenarios",
+    "group_params": "scenarios",
+    "group_scenario": "scenarios",
+    "motion_scenario": "scenarios",
+    "stack": "scenarios",
+    "with_motion": "scenarios",
+    "Decision": "simulate",
+    "PolicyInput": "simulate",
+    "fixed_actions": "simulate",
+    "planner_policy": "simulate",
+    "simulate_trial": "simulate",
+    "trial_keys": "simulate",
+    "STEP_FIELDS": "trajectory",
+    "StepField": "trajectory",
+    "Trajectory": "trajectory",
+    "validate_config": "validation",
+    "validate_scenario": "validation",
+}
 
 try:
     __version__ = _version("igtrack_jax")
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
+
+
+def __getattr__(name: str):
+    """A public name, or a submodule such as ``igtrack_jax.engine``, on first use."""
+    module = _LAZY.get(name)
+    if module is not None:
+        value = getattr(import_module(f"{__name__}.{module}"), name)
+        globals()[name] = value  # later lookups skip this function
+        return value
+    try:
+        return import_module(f"{__name__}.{name}")
+    except ModuleNotFoundError as e:
+        if e.name != f"{__name__}.{name}":
+            raise
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     # running

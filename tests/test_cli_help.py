@@ -78,39 +78,51 @@ def test_packaged_configs_by_name(capsys):
 
 
 def test_console_main_exits_with_mains_status_after_flushing(monkeypatch):
-    """The executable skips the interpreter's teardown (``os._exit``) with the status of
-    ``main``, after running the exit handlers and flushing the streams; a closed
-    stdout is not an error."""
-    import atexit
+    """By default the executable exits as usual (``sys.exit``) with the status of ``main``,
+    after flushing the streams; a closed stdout is not an error."""
     import io
     import os
-
-    class Exited(Exception):
-        pass
 
     class Closed(io.StringIO):
         def flush(self):
             raise BrokenPipeError
 
-    def fake_exit(status):
-        raise Exited(status, handlers)
+    err = io.StringIO()
+    monkeypatch.delenv("IGTRACK_FAST_EXIT", raising=False)
+    monkeypatch.setattr(cli, "main", lambda: print("to stderr", file=sys.stderr) or 3)
+    monkeypatch.setattr(os, "_exit", lambda status: (_ for _ in ()).throw(AssertionError))
+    monkeypatch.setattr(sys, "stdout", Closed())
+    monkeypatch.setattr(sys, "stderr", err)
+    with pytest.raises(SystemExit) as info:
+        cli.console_main()
+    assert info.value.code == 3
+    assert err.getvalue() == "to stderr\n"
 
-    handlers = []
+
+def test_console_main_fast_exit_is_opt_in(monkeypatch):
+    """``IGTRACK_FAST_EXIT=1`` skips the interpreter's teardown: ``os._exit`` with the
+    status of ``main``, after flushing the streams (not under a profiler or tracer)."""
+    import io
+    import logging
+    import os
+
+    class Exited(Exception):
+        pass
+
+    def fake_exit(status):
+        raise Exited(status)
 
     err = io.StringIO()
+    monkeypatch.setenv("IGTRACK_FAST_EXIT", "1")
     monkeypatch.setattr(cli, "main", lambda: print("to stderr", file=sys.stderr) or 3)
     monkeypatch.setattr(os, "_exit", fake_exit)
-    monkeypatch.setattr(atexit, "_run_exitfuncs", lambda: handlers.append("ran"))
-    monkeypatch.setattr(sys, "stdout", Closed())
+    monkeypatch.setattr(logging, "shutdown", lambda: None)  # pytest's handlers stay open
     monkeypatch.setattr(sys, "stderr", err)
     monkeypatch.setattr(sys, "gettrace", lambda: None)
     monkeypatch.setattr(sys, "getprofile", lambda: None)
-    try:
+    with pytest.raises(Exited) as info:
         cli.console_main()
-    except Exited as e:
-        assert e.args == (3, ["ran"])
-    else:
-        raise AssertionError("console_main returned")
+    assert info.value.args == (3,)
     assert err.getvalue() == "to stderr\n"
 
 
@@ -119,6 +131,7 @@ def test_console_main_exits_normally_under_a_profiler(monkeypatch):
     that the profiler can write its results."""
     import os
 
+    monkeypatch.setenv("IGTRACK_FAST_EXIT", "1")
     monkeypatch.setattr(cli, "main", lambda: 2)
     monkeypatch.setattr(os, "_exit", lambda status: (_ for _ in ()).throw(AssertionError))
     monkeypatch.setattr(sys, "getprofile", lambda: object())

@@ -10,9 +10,8 @@ Oracles:
 * the command line (``python -m igtrack_jax``): an interrupted ``table2`` exits 130 with
   exactly one line on standard error (no "Traceback", no "Exception ignored"), and
   ``--resume`` then writes the files of an uninterrupted run (timings aside); an
-  interrupt while the interpreter is still importing exits 130 with one line too
-  (expected to fail while the package imports JAX before its entry point can install
-  a handler, see :func:`_entry_point_is_jax_free`).
+  interrupt while the interpreter is still importing JAX exits 130 with one line too
+  (the entry point installs its handler before it imports JAX).
 * slow: under CPU load (two busy processes), 13 interrupts spread from the first second
   to the end of ``table2``, ``sweep --grid`` and a chunked ``run``: each exits 130 or 143
   with one line and no traceback, and ``--resume`` reproduces the uninterrupted files.
@@ -23,7 +22,6 @@ first command compiles and the later ones load.
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import signal
@@ -53,8 +51,12 @@ spec.loader.exec_module(sig)
 def _script(body: str, *, timeout: float = 60.0, signals_at=(), sig=signal.SIGINT):
     """Run ``body`` (after :data:`_LOAD`) in a fresh interpreter; send ``sig`` at each time
     of ``signals_at`` [s] after it printed ``READY``. Returns (status, stdout, stderr)."""
-    proc = subprocess.Popen([sys.executable, "-c", _LOAD + textwrap.dedent(body)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _LOAD + textwrap.dedent(body)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "READY"
     t0 = time.monotonic()
     for t in signals_at:
@@ -68,7 +70,8 @@ def _script(body: str, *, timeout: float = 60.0, signals_at=(), sig=signal.SIGIN
 def test_signal_in_a_gc_callback_is_raised_after_it():
     """A garbage collector callback that takes most of the time (as JAX's
     ``_xla_gc_callback`` can): the interrupt is raised outside it, nothing is printed."""
-    status, out, err = _script("""
+    status, out, err = _script(
+        """
         import gc, os, time
         inside = []
         def slow_callback(phase, info):
@@ -86,7 +89,9 @@ def test_signal_in_a_gc_callback_is_raised_after_it():
         except sig.Interrupted as e:
             late = time.monotonic() - t0 > 10
             print("interrupted", e.status, "inside" if inside else "outside", "late" if late else "soon")
-    """, signals_at=[0.3])
+    """,
+        signals_at=[0.3],
+    )
     assert (status, out.split(), err) == (0, ["interrupted", "130", "outside", "soon"], "")
 
 
@@ -94,7 +99,8 @@ def test_signal_swallowed_in_a_weakref_callback_is_raised_again():
     """A weakref callback is not recognised beforehand: the interrupt raised in it is
     swallowed by the interpreter, which hands it to :data:`sys.unraisablehook`; it is
     not printed and is raised again outside."""
-    status, out, err = _script("""
+    status, out, err = _script(
+        """
         import time, weakref
         class Thing:
             pass
@@ -111,7 +117,9 @@ def test_signal_swallowed_in_a_weakref_callback_is_raised_again():
             print("not interrupted")
         except sig.Interrupted as e:
             print("interrupted", e.status, "late" if time.monotonic() - t0 > 10 else "soon")
-    """, signals_at=[0.3])
+    """,
+        signals_at=[0.3],
+    )
     assert (status, out.split(), err) == (0, ["interrupted", "130", "soon"], "")
 
 
@@ -119,7 +127,8 @@ def test_signal_during_a_write_is_raised_after_the_write():
     """Inside the package's writers (here a function of a module named like
     ``igtrack_jax.app.formats``, 0.3 s long) the interrupt waits for the write to end,
     and is raised in the work after it."""
-    status, out, err = _script("""
+    status, out, err = _script(
+        """
         import time, types
         formats = types.ModuleType("igtrack_jax.app.formats")
         exec(
@@ -142,7 +151,10 @@ def test_signal_during_a_write_is_raised_after_the_write():
                     log.append("between")
         except sig.Interrupted as e:
             print("interrupted", e.status, log[-1], log.count("start") - log.count("end"))
-    """, signals_at=[0.15], sig=signal.SIGTERM)
+    """,
+        signals_at=[0.15],
+        sig=signal.SIGTERM,
+    )
     assert (status, out.split(), err) == (0, ["interrupted", "143", "end", "0"], "")
 
 
@@ -150,14 +162,17 @@ def test_second_signal_ends_the_process_while_the_main_thread_is_blocked():
     """The main thread is blocked in C (it cannot run a Python handler): the first
     SIGINT is recorded, the second ends the process at once with 130 and one line."""
     t0 = time.monotonic()
-    status, out, err = _script("""
+    status, out, err = _script(
+        """
         import ctypes, signal
         with sig.interrupts_raise(lambda e: f"igtrack: interrupted by {e.name}: the line"):
             signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
             print("READY", flush=True)
             ctypes.CDLL(None).sleep(30)
         print("returned")
-    """, signals_at=[0.3, 0.8])
+    """,
+        signals_at=[0.3, 0.8],
+    )
     assert time.monotonic() - t0 < 20
     assert (status, out, err) == (130, "", "igtrack: interrupted by SIGINT: the line\n")
 
@@ -201,25 +216,34 @@ except signals.Interrupted as e:
     print("interrupted", "inside" if inside else "after", "during" if during else "before")
 jax.clear_caches()
 """
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=600)
-    assert (proc.returncode, proc.stdout.split()) == (0, ["interrupted", "after", "during"]), \
-        (proc.stdout, proc.stderr)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=600
+    )
+    assert (proc.returncode, proc.stdout.split()) == (0, ["interrupted", "after", "during"]), (
+        proc.stdout,
+        proc.stderr,
+    )
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_start_up_handler_exits_with_one_line(sig, status):
-    got, out, err = _script("""
+    got, out, err = _script(
+        """
         import time
         sig.install_early("igtrack", ["run", "--out", "x"])
         print("READY", flush=True)
         while True:
             sum(range(1000))
-    """, signals_at=[0.2], sig=sig)
+    """,
+        signals_at=[0.2],
+        sig=sig,
+    )
     name = signal.Signals(sig).name
     assert (got, out) == (status, "")
-    assert err == (f"igtrack: interrupted by {name}: no output file was written (nothing "
-                   "partial); run the command again\n")
+    assert err == (
+        f"igtrack: interrupted by {name}: no output file was written (nothing "
+        "partial); run the command again\n"
+    )
 
 
 # --------------------------------------------------------------------------- the executable's exit
@@ -276,8 +300,7 @@ def test_console_main_exits_as_usual_with_mains_status(console):
 
 
 @pytest.mark.parametrize("status, interrupted", [(130, True), (143, True), (130, False)])
-def test_console_main_after_an_interrupt_ends_without_exit_handlers(console, status,
-                                                                    interrupted):
+def test_console_main_after_an_interrupt_ends_without_exit_handlers(console, status, interrupted):
     how, code, calls, _ = console(status, interrupted=interrupted)
     assert (how, code) == ("os._exit", status) and "logging" not in calls
 
@@ -293,26 +316,74 @@ def test_console_main_fast_exit_is_opt_in(console):
 
 # --------------------------------------------------------------------------- the command line
 
-TABLE2 = ["table2", "--trials", "2", "--steps", "4", "--horizon", "2", "--objectives", "kf",
-          "--quiet"]
-GRID = ["sweep", "--grid", "sigma_r=1e-4,8e-4", "--trials", "4", "--steps", "3",
-        "--horizons", "2", "--chunk-size", "2", "--quiet"]
-RUN = ["run", "--trials", "6", "--steps", "3", "--horizon", "2", "--chunk-size", "2",
-       "--metrics-only", "--quiet"]
+TABLE2 = [
+    "table2",
+    "--trials",
+    "2",
+    "--steps",
+    "4",
+    "--horizon",
+    "2",
+    "--objectives",
+    "kf",
+    "--quiet",
+]
+GRID = [
+    "sweep",
+    "--grid",
+    "sigma_r=1e-4,8e-4",
+    "--trials",
+    "4",
+    "--steps",
+    "3",
+    "--horizons",
+    "2",
+    "--chunk-size",
+    "2",
+    "--quiet",
+]
+RUN = [
+    "run",
+    "--trials",
+    "6",
+    "--steps",
+    "3",
+    "--horizon",
+    "2",
+    "--chunk-size",
+    "2",
+    "--metrics-only",
+    "--quiet",
+]
 
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    """The subprocesses' environment: this package, a compile cache of their own."""
+    """The subprocesses' environment: this package, a compile cache of their own, and
+    matplotlib's font cache built here first (on a fresh machine matplotlib prints a line
+    while it builds it, which is not the command's output)."""
+    import matplotlib
+    import matplotlib.font_manager  # noqa: F401  (builds the font cache once)
+
     cache = tmp_path_factory.mktemp("cache")
     e = {k: v for k, v in os.environ.items() if k != "IGTRACK_NO_COMPILE_CACHE"}
-    return {**e, "PYTHONPATH": str(ROOT), "XDG_CACHE_HOME": str(cache)}
+    return {
+        **e,
+        "PYTHONPATH": str(ROOT),
+        "XDG_CACHE_HOME": str(cache),
+        "MPLCONFIGDIR": matplotlib.get_cachedir(),
+    }
 
 
 def _igtrack(argv, env, out_dir):
-    return subprocess.Popen([sys.executable, "-m", "igtrack_jax", *map(str, argv),
-                             "--out", str(out_dir)], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "igtrack_jax", *map(str, argv), "--out", str(out_dir)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _finish(argv, env, out_dir, timeout=1800):
@@ -327,8 +398,9 @@ def _saved(out_dir: Path) -> int:
     return sum(1 for p in units.glob("*.json") if p.name != "run.json") if units.is_dir() else 0
 
 
-def _interrupt(argv, env, out_dir, *, at=None, when=None, sig=signal.SIGINT, twice=False,
-               timeout=1800):
+def _interrupt(
+    argv, env, out_dir, *, at=None, when=None, sig=signal.SIGINT, twice=False, timeout=1800
+):
     """Start the command, send ``sig`` ``at`` seconds after the start or once ``when()``
     holds (a second one 50 ms later if ``twice``); returns (status, stderr, sent)."""
     proc = _igtrack(argv, env, out_dir)
@@ -364,8 +436,12 @@ def _table2_doc(out_dir: Path) -> dict:
     doc.pop("wall_time_s")
     for row in doc["cells"].values():
         for cell in row.values():
-            for k in ("decision_time_s", "single_decision_latency_s", "compile_time_s",
-                      "run_time_s"):
+            for k in (
+                "decision_time_s",
+                "single_decision_latency_s",
+                "compile_time_s",
+                "run_time_s",
+            ):
                 cell.pop(k)
     for r in doc["ratios"].values():
         for k in ("amortised", "single_decision"):
@@ -393,9 +469,11 @@ def _run_doc(out_dir: Path) -> dict:
 
 
 #: Per command: the arrays file, the arrays that are timings, and the JSON without timings.
-RESULTS = {"table2": ("table2_errors.npz", (), _table2_doc),
-           "sweep": ("sweep.npz", ("decision_time_s",), _grid_doc),
-           "run": ("summaries.npz", (), _run_doc)}
+RESULTS = {
+    "table2": ("table2_errors.npz", (), _table2_doc),
+    "sweep": ("sweep.npz", ("decision_time_s",), _grid_doc),
+    "run": ("summaries.npz", (), _run_doc),
+}
 
 
 def _same_results(argv, out_dir: Path, ref_dir: Path) -> bool:
@@ -407,7 +485,8 @@ def _same_results(argv, out_dir: Path, ref_dir: Path) -> bool:
         return False
     with np.load(out_dir / npz) as a, np.load(ref_dir / npz) as b:
         if sorted(a.files) != sorted(b.files) or any(
-                a[k].tobytes() != b[k].tobytes() for k in a.files if k not in timings):
+            a[k].tobytes() != b[k].tobytes() for k in a.files if k not in timings
+        ):
             return False
     return doc(out_dir) == doc(ref_dir)
 
@@ -419,25 +498,32 @@ def table2_reference(env, tmp_path_factory):
     return ref
 
 
-@functools.lru_cache(maxsize=None)
-def _entry_point_is_jax_free() -> bool:
-    """Whether ``python -m igtrack_jax`` installs its start-up handler before JAX is
-    imported: the package and ``signals`` import without JAX, and ``__main__`` goes
-    through :func:`igtrack_jax.app.signals.console_entry`."""
-    probe = subprocess.run([sys.executable, "-c", "import sys, igtrack_jax.app.signals; "
-                            "print(int('jax' in sys.modules))"], cwd=ROOT,
-                           env={**os.environ, "PYTHONPATH": str(ROOT)},
-                           capture_output=True, text=True, timeout=300)
-    main = (ROOT / "igtrack_jax" / "__main__.py").read_text()
-    return probe.stdout.strip() == "0" and "console_entry" in main
+def test_the_entry_point_installs_its_handler_before_jax():
+    """``python -m igtrack_jax`` and the ``igtrack`` script go through
+    :func:`igtrack_jax.app.signals.console_entry`, and the package and ``signals``
+    import without JAX: the start-up handler is in place before the long JAX import."""
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, igtrack_jax.app.signals; print(int('jax' in sys.modules))",
+        ],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert probe.stdout.strip() == "0", probe.stderr
+    assert "console_entry" in (ROOT / "igtrack_jax" / "__main__.py").read_text()
+    assert (
+        'igtrack = "igtrack_jax.app.signals:console_entry"' in (ROOT / "pyproject.toml").read_text()
+    )
 
 
 def test_interrupt_while_importing_exits_130_with_one_line(env, tmp_path):
     """SIGINT 0.3-1 s after the start, while the interpreter imports the package and
     JAX: exit 130, one line, nothing written."""
-    if not _entry_point_is_jax_free():
-        pytest.xfail("the package imports JAX before the entry point can install its "
-                     "handler (igtrack_jax/__init__.py imports the core eagerly)")
     for at in (0.3, 1.0):
         out_dir = tmp_path / f"at{at}"
         status, err, sent = _interrupt(TABLE2, env, out_dir, at=at)
@@ -451,12 +537,10 @@ def test_interrupted_table2_resumes_to_the_uninterrupted_files(env, tmp_path, ta
     then writes what an uninterrupted run writes."""
     out_dir = tmp_path / "t2"
     status, err, _ = _interrupt(TABLE2, env, out_dir, at=1.0)
-    if "Traceback" in err and not _entry_point_is_jax_free():
-        pass  # still importing: the start-up phase (the test above) is expected to fail
-    else:
-        _check_one_line(status, err)
-    status, err, _ = _interrupt([*TABLE2, "--resume"], env, out_dir,
-                                when=lambda: _saved(out_dir) >= 1, twice=True)
+    _check_one_line(status, err)
+    status, err, _ = _interrupt(
+        [*TABLE2, "--resume"], env, out_dir, when=lambda: _saved(out_dir) >= 1, twice=True
+    )
     _check_one_line(status, err)
     assert "--resume" in err and "finished unit" in err
     assert _saved(out_dir) >= 1
@@ -471,8 +555,9 @@ class _Busy:
     """Two processes that keep the CPUs busy while the block runs."""
 
     def __enter__(self):
-        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                      for _ in range(2)]
+        self.procs = [
+            subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)
+        ]
         return self
 
     def __exit__(self, *exc):
@@ -491,7 +576,7 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
         for name, argv, count in (("table2", TABLE2, 5), ("grid", GRID, 4), ("run", RUN, 4)):
             ref = tmp_path / f"{name}_ref"
             t0 = time.monotonic()
-            _finish(argv, env, ref)       # also compiles this command's programs
+            _finish(argv, env, ref)  # also compiles this command's programs
             t0 = time.monotonic()
             _finish(argv, env, tmp_path / f"{name}_warm")
             duration = time.monotonic() - t0
@@ -502,15 +587,26 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                 status, err, sent = _interrupt(argv, env, out_dir, at=at, sig=sig)
                 lines = err.splitlines()
                 _finish([*argv, "--resume"], env, out_dir)
-                rows.append(dict(command=name, delay=round(at, 1), signal=signal.Signals(sig).name,
-                                 sent=sent is not None, status=status, lines=len(lines),
-                                 traceback="Traceback" in err or "Exception ignored" in err,
-                                 same=_same_results(argv, out_dir, ref), err=err))
+                rows.append(
+                    dict(
+                        command=name,
+                        delay=round(at, 1),
+                        signal=signal.Signals(sig).name,
+                        sent=sent is not None,
+                        status=status,
+                        lines=len(lines),
+                        traceback="Traceback" in err or "Exception ignored" in err,
+                        same=_same_results(argv, out_dir, ref),
+                        err=err,
+                    )
+                )
     with capsys.disabled():
         print("\ncommand  delay[s]  signal   status  stderr lines  traceback  resume equal")
         for r in rows:
-            print(f"{r['command']:8} {r['delay']:8.1f}  {r['signal']:7}  {r['status']:6}  "
-                  f"{r['lines']:12}  {str(r['traceback']):9}  {r['same']}")
+            print(
+                f"{r['command']:8} {r['delay']:8.1f}  {r['signal']:7}  {r['status']:6}  "
+                f"{r['lines']:12}  {str(r['traceback']):9}  {r['same']}"
+            )
     assert len(rows) >= 12
     for r in rows:
         want = (128 + signal.Signals[r["signal"]]) if r["sent"] else 0
