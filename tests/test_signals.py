@@ -420,6 +420,7 @@ def _interrupt(
             pytest.fail("the command did not reach the moment of the signal")
         time.sleep(0.01)
     _, err = proc.communicate(timeout=timeout)
+    _interrupt.exit_after = None if sent is None else time.monotonic() - t0 - sent
     return proc.returncode, err, sent
 
 
@@ -528,6 +529,8 @@ def test_interrupt_while_importing_exits_130_with_one_line(env, tmp_path):
         out_dir = tmp_path / f"at{at}"
         status, err, sent = _interrupt(TABLE2, env, out_dir, at=at)
         _check_one_line(status, err)
+        # at once: not held until the command has finished
+        assert "as the command finished" not in err, err
         assert not out_dir.exists() or _saved(out_dir) == 0
 
 
@@ -585,6 +588,7 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                 sig = signal.SIGTERM if len(rows) % 3 == 2 else signal.SIGINT
                 out_dir = tmp_path / f"{name}_{i}"
                 status, err, sent = _interrupt(argv, env, out_dir, at=at, sig=sig)
+                exit_after = _interrupt.exit_after
                 lines = err.splitlines()
                 _finish([*argv, "--resume"], env, out_dir)
                 rows.append(
@@ -595,20 +599,27 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                         sent=sent is not None,
                         status=status,
                         lines=len(lines),
+                        exit_after=exit_after,
                         traceback="Traceback" in err or "Exception ignored" in err,
                         same=_same_results(argv, out_dir, ref),
                         err=err,
                     )
                 )
     with capsys.disabled():
-        print("\ncommand  delay[s]  signal   status  stderr lines  traceback  resume equal")
+        print(
+            "\ncommand  delay[s]  signal   status  exit after[s]  stderr lines  traceback  "
+            "resume equal"
+        )
         for r in rows:
+            after = "-" if r["exit_after"] is None else f"{r['exit_after']:.1f}"
             print(
                 f"{r['command']:8} {r['delay']:8.1f}  {r['signal']:7}  {r['status']:6}  "
-                f"{r['lines']:12}  {str(r['traceback']):9}  {r['same']}"
+                f"{after:>13}  {r['lines']:12}  {str(r['traceback']):9}  {r['same']}"
             )
     assert len(rows) >= 12
     for r in rows:
         want = (128 + signal.Signals[r["signal"]]) if r["sent"] else 0
         assert r["status"] == want and r["lines"] == (1 if r["sent"] else 0), r
         assert not r["traceback"] and r["same"], r
+        # a signal waits at most for one compilation to return, never for the command
+        assert r["exit_after"] is None or r["exit_after"] < 60, r

@@ -41,6 +41,7 @@ from jax import export
 
 from igtrack_jax import engine, motions
 from igtrack_jax.app.formats import write_bytes
+from igtrack_jax.app.signals import defer_interrupts
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config
@@ -90,6 +91,7 @@ class ExecutableCache:
     def _file(self, key: str) -> Path:
         return self.path / f"{key}.jaxexport"
 
+    @defer_interrupts
     def load(self, key: str) -> Any | None:
         """The program saved under ``key``, or ``None`` (missing or unreadable)."""
         f = self._file(key)
@@ -105,6 +107,7 @@ class ExecutableCache:
         self.loaded += 1
         return exported
 
+    @defer_interrupts
     def save(self, key: str, exported: Any) -> None:
         """Keep ``exported`` under ``key``; a program that cannot be serialised (or a
         cache directory that cannot be written) is skipped silently: a cache only."""

@@ -23,8 +23,9 @@ prints a traceback, and every one ends the process with the conventional status
   collector callback (JAX's ``_xla_gc_callback`` among them: there an exception is
   printed as "Exception ignored" and lost), a ``__del__`` method or a
   :class:`weakref.finalize` callback, the package's file writers and unit saves
-  (:mod:`~igtrack_jax.app.formats`, :mod:`~igtrack_jax.app.checkpoint`,
-  :mod:`~igtrack_jax.app.exe_cache`), :meth:`pathlib.Path.write_bytes` and
+  (:mod:`~igtrack_jax.app.formats`, :mod:`~igtrack_jax.app.checkpoint`, and the
+  program store's entry reads and writes, marked with :func:`defer_interrupts`),
+  :meth:`pathlib.Path.write_bytes` and
   :meth:`~pathlib.Path.write_text` (JAX's persistent compilation cache writes its
   entries with them, not atomically: a cut write would leave a damaged entry that
   every later run warns about), and this module. An :class:`Interrupted` that is
@@ -61,6 +62,7 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 __all__ = [
+    "defer_interrupts",
     "Interrupted",
     "interrupts_raise",
     "interrupt_line",
@@ -75,10 +77,23 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Seconds between two checks of a signal that could not be raised yet.
 RECHECK_S = 0.01
 
-#: Modules whose code an interrupt never cuts: the atomic writers and the unit saves.
-DEFER_MODULES = frozenset(
-    {"igtrack_jax.app.formats", "igtrack_jax.app.checkpoint", "igtrack_jax.app.exe_cache", __name__}
-)
+#: Modules whose code an interrupt never cuts: the atomic writers and the unit saves
+#: (short calls each; nothing long runs below them).
+DEFER_MODULES = frozenset({"igtrack_jax.app.formats", "igtrack_jax.app.checkpoint", __name__})
+
+#: Functions an interrupt never cuts (:func:`defer_interrupts`), by their code objects.
+_DEFER_FUNCTIONS: set = set()
+
+
+def defer_interrupts(fn):
+    """Decorator: a signal that arrives while ``fn`` runs is raised once it returns.
+    For short calls only (a cache entry's read or write): the program store's
+    :meth:`~igtrack_jax.app.exe_cache.ExecutableCache.load` and ``save``, which must
+    neither leave half an entry nor swallow the interrupt in their ``except``; never
+    for a call that traces or compiles, which would hold the interrupt for its whole
+    duration."""
+    _DEFER_FUNCTIONS.add(fn.__code__)
+    return fn
 
 
 class Interrupted(BaseException):
@@ -219,10 +234,15 @@ def _jax_codes() -> frozenset:
 def _deferred(frame) -> bool:
     """Whether an exception raised in ``frame`` would be swallowed, would cut a write or
     would leave JAX's caches broken."""
-    codes = _DEFER_CODES | _jax_codes() | {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    codes = (
+        _DEFER_CODES
+        | _DEFER_FUNCTIONS
+        | _jax_codes()
+        | {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    )
     while frame is not None:
         code = frame.f_code
-        if (
+        if code is not _ENTRY_CODE and (
             code in codes
             or code.co_name == "__del__"
             or frame.f_globals.get("__name__") in DEFER_MODULES
@@ -405,3 +425,8 @@ def console_entry() -> None:
     from igtrack_jax.app.cli import console_main
 
     console_main()
+
+
+#: The entry point's frame is below every command's: it never defers a signal (this
+#: module's other code does).
+_ENTRY_CODE = console_entry.__code__
