@@ -21,7 +21,6 @@ import io as _stdio
 import json
 import os
 import sys
-import types
 from pathlib import Path
 
 import jax
@@ -479,6 +478,18 @@ def test_run_out_is_a_file(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
+def _studies_refuse_work(monkeypatch):
+    """Replace the studies' work functions by ones that fail the test if called."""
+    from igtrack_jax.app import bench, sweep, table2
+
+    def refuse(*a, **k):
+        raise AssertionError("a study ran before its input was validated")
+
+    monkeypatch.setattr(table2, "table2", refuse)
+    monkeypatch.setattr(sweep, "sweep", refuse)
+    monkeypatch.setattr(bench, "run_bench", refuse)
+
+
 @pytest.mark.parametrize(
     "argv, field",
     [
@@ -499,11 +510,8 @@ def test_run_out_is_a_file(tmp_path, capsys):
     ],
 )
 def test_study_commands_validate_before_delegating(tmp_path, capsys, monkeypatch, argv, field):
-    # No study module may be used for a validation error (sentinels without functions).
-    for name in ("table2", "sweep", "bench"):
-        monkeypatch.setitem(
-            sys.modules, f"igtrack_jax.app.{name}", types.ModuleType(f"igtrack_jax.app.{name}")
-        )
+    # No study's work may start for a validation error.
+    _studies_refuse_work(monkeypatch)
     out_dir = tmp_path / "out"
     extra = ["--out", out_dir] if argv and argv[0] in ("sweep", "table2", "bench") else []
     rc, out, err = call([*argv, *extra], capsys)
@@ -513,15 +521,19 @@ def test_study_commands_validate_before_delegating(tmp_path, capsys, monkeypatch
 
 
 def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeypatch):
+    from igtrack_jax.app import bench, sweep, table2
+
     calls = {}
-    table2 = types.ModuleType("igtrack_jax.app.table2")
-    table2.table2 = lambda out_dir, **kw: calls.setdefault("table2", (out_dir, kw))
-    sweep = types.ModuleType("igtrack_jax.app.sweep")
-    sweep.sweep = lambda out_dir, **kw: calls.setdefault("sweep", (out_dir, kw))
-    bench = types.ModuleType("igtrack_jax.app.bench")
-    bench.run_bench = lambda out_dir, **kw: calls.setdefault("bench", (out_dir, kw))
-    for module in (table2, sweep, bench):
-        monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setattr(
+        table2, "table2", lambda out_dir, **kw: calls.setdefault("table2", (out_dir, kw))
+    )
+    monkeypatch.setattr(
+        sweep, "sweep", lambda out_dir, **kw: calls.setdefault("sweep", (out_dir, kw))
+    )
+    monkeypatch.setattr(
+        bench, "run_bench", lambda out_dir, **kw: calls.setdefault("bench", (out_dir, kw)) or {}
+    )
+    monkeypatch.setattr(bench, "format_summary", lambda result: "")
 
     assert call(["table2", "--trials", "3", "--quiet", "--out", tmp_path / "t"], capsys)[0] == 0
     assert (
@@ -578,16 +590,17 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
 
 def test_bench_measures_compilation_with_both_caches_off(tmp_path, capsys, monkeypatch):
     # A user's warm cache must not turn the bench's compile times into cache loads.
+    from igtrack_jax.app import bench
 
     seen = {}
-    bench = types.ModuleType("igtrack_jax.app.bench")
 
     def run_bench(out_dir, **kw):
         seen["xla_cache"] = bool(jax.config.jax_enable_compilation_cache)
         seen["store"] = exe_cache.set_executable_store(None)
+        return {}
 
-    bench.run_bench = run_bench
-    monkeypatch.setitem(sys.modules, bench.__name__, bench)
+    monkeypatch.setattr(bench, "run_bench", run_bench)
+    monkeypatch.setattr(bench, "format_summary", lambda result: "")
     monkeypatch.delenv("IGTRACK_NO_COMPILE_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     old_store = exe_cache.set_executable_store(None)

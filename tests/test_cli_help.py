@@ -31,9 +31,12 @@ def _subparsers(parser):
 def test_every_option_has_help_with_its_default():
     """Walk the parser: each option that takes a value has help text, and it names
     its default unless the option is required or a positional."""
-    parser = cli.build_parser()
+    subs = list(_subparsers(cli.build_parser()).items())
+    # the second mode of `sweep`, selected by --grid, has a parser of its own
+    subs.append(("sweep --grid", _subparsers(cli.build_parser(["sweep", "--grid"]))["sweep"]))
+    assert len({id(p) for _, p in subs}) == len(subs)
     missing = []
-    for name, sub in _subparsers(parser).items():
+    for name, sub in subs:
         assert sub.allow_abbrev is False, name
         assert "examples:" in (sub.epilog or ""), name
         assert "writes:" in (sub.epilog or ""), name

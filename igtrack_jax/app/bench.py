@@ -47,6 +47,7 @@ shows a ``tqdm`` progress bar on a terminal (standard error), and prints nothing
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -60,13 +61,18 @@ from tqdm import tqdm
 
 from igtrack_jax import engine, metrics, planner, scenarios
 from igtrack_jax.app import measure, reference
+from igtrack_jax.app.command import (
+    Command,
+    prepare_out_dir,
+    report,
+)
 from igtrack_jax.app.common import PAPER_OBJECTIVES
 from igtrack_jax.app.formats import json_dumps, write_files, write_text
 from igtrack_jax.app.inputs import check_out_dir
 from igtrack_jax.objectives import OBJECTIVES
+from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.simulate import simulate_batch_jit
 from igtrack_jax.simulate import trial_keys as _trial_keys
-from igtrack_jax.params import Config, PlannerConfig
 
 __all__ = [
     "Sizes",
@@ -1202,3 +1208,41 @@ def format_summary(result: dict[str, Any]) -> str:
         f"{cr['paper']['claim_time_ratio']}, Table 1 ops {cr['paper']['table1_total_ratio']:.2f}",
     ]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack bench
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="small sizes (a smoke run, ~1 min)")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
+
+
+def cmd_bench(args, t_start: float) -> int:
+    """``igtrack bench``: validate, then ``igtrack_jax.app.bench.run_bench``."""
+    from igtrack_jax.app.exe_cache import set_executable_store
+
+    out_dir = prepare_out_dir(args.out)
+    # the bench measures compilation: neither the program store nor JAX's
+    # persistent cache may answer it
+    set_executable_store(None)
+    jax.config.update("jax_enable_compilation_cache", False)
+    result = run_bench(out_dir, quick=args.quick, quiet=args.quiet)
+    if not args.quiet:
+        print(format_summary(result))
+    report(out_dir, None, args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="bench",
+    help="the performance comparison",
+    description="Benchmark the engine: batched decisions/s, single-decision latency, JAX vs "
+    "SciPy SLSQP on the same problems, scaling in N and H, the IG/KF cost ratio. "
+    "Every program is compiled afresh (the compile cache is not used).",
+    examples=["igtrack bench --out out/bench", "igtrack bench --quick --out out/bench-quick"],
+    files=["DIR/bench.md, DIR/bench.json, DIR/bench_scaling.{png,pdf}"],
+    arguments=_arguments,
+    main=cmd_bench,
+)

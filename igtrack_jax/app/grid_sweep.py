@@ -33,6 +33,7 @@ directory cannot be assumed.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import csv
 import io
@@ -45,11 +46,27 @@ import numpy as np
 
 from igtrack_jax import grid as grid_mod
 from igtrack_jax import parallel
-from igtrack_jax.app import formats
+from igtrack_jax.app import formats, inputs
 from igtrack_jax.app.checkpoint import ChunkUnits, UnitStore
+from igtrack_jax.app.command import (
+    STUDY_DEFAULTS,
+    Command,
+    check_resume,
+    count_flags,
+    filter_flag,
+    given,
+    h,
+    motion_names,
+    objective_names,
+    out_for_writer,
+    report,
+    scaling_args,
+    scaling_flags,
+    study_flags,
+)
 from igtrack_jax.app.common import _progress, _version, machine_info
 from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.params import PlannerConfig, ValidationError
+from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, ValidationError
 
 SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.npz", "sweep.png"
 
@@ -411,3 +428,119 @@ def metrics_run_files(
         out / formats.SUMMARY_FILE: formats.json_dumps(summary),
         out / SUMMARIES_FILE: formats.npz_bytes(**arrays),
     }
+
+
+# --------------------------------------------------------------------------- igtrack sweep --grid
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--grid",
+        metavar="NAME=V1,V2,...",
+        action="append",
+        required=True,
+        help="a swept Params field or scenario knob (repeat the flag for a product; "
+        "see docs/scaling.md)",
+    )
+    p.add_argument(
+        "--horizons", metavar="1,2,...", help=h("planning horizons (an axis)", 6, "steps")
+    )
+    study_flags(p, horizon=False)
+    p.add_argument("--groups", metavar="I,III", help=h("groups (an axis)", "I"))
+    p.add_argument(
+        "--motion",
+        metavar="NAME[,...]",
+        help=h(
+            f"target motion replacing each group's ({motion_names()}); a list is an axis",
+            "the group's",
+        ),
+    )
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=h(f"objectives (an axis; {objective_names()})", "ig"),
+    )
+    p.add_argument(
+        "--objective", metavar="NAME", help=h("one objective (as --objectives NAME)", "ig")
+    )
+    filter_flag(p)
+    scaling_flags(p)
+
+
+def cmd_grid_sweep(args, t_start: float) -> int:
+    """``igtrack sweep --grid ...``: parse, validate the grid, then :func:`grid_sweep`
+    (process 0 writes the files and prints one line per point)."""
+    from igtrack_jax import parallel
+    from igtrack_jax.grid import make_grid
+
+    check_resume(args)
+    specs = inputs.parse_grid_specs(args.grid)
+    counts = count_flags(args, STUDY_DEFAULTS)
+    groups = inputs.parse_group_list(given(args.groups, "I"), "groups")
+    horizons = inputs.parse_horizon_list(given(args.horizons, str(PAPER_HORIZON)), "horizons")
+    objectives = inputs.parse_name_list(
+        given(args.objectives, given(args.objective, "ig")), "objectives", inputs.check_objective
+    )
+    scaling = scaling_args(args) or dict(chunk_size=None, devices=None, metrics_only=False)
+    motions = (
+        None
+        if args.motion is None
+        else inputs.parse_name_list(args.motion, "motion", inputs.check_motion)
+    )
+    grid = make_grid(specs, groups=groups, horizons=horizons, motions=motions)
+    filters = [inputs.check_filter(given(args.filter, "cmkf"), "filter")]
+    inputs.check_memory(
+        counts["trials"],
+        counts["steps"],
+        grid=len(objectives) * len(filters) * grid.size,
+        metrics_only=scaling["metrics_only"],
+    )
+    out_dir = out_for_writer(args.out)
+    res = grid_sweep(
+        out_dir,
+        grid,
+        objectives=objectives,
+        filters=filters,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        chunk_size=scaling["chunk_size"],
+        devices=scaling["devices"],
+        metrics_only=scaling["metrics_only"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
+    if parallel.is_writer() and not args.quiet:
+        for row in res.rows():
+            coords = ", ".join(
+                f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
+                for n in res.names
+            )
+            print(
+                f"{coords}: error {row['mean_error_m']:.3f} m "
+                f"[{row['ci95_low_m']:.3f}, {row['ci95_high_m']:.3f}], final RMSE "
+                f"{row['final_rmse_m']:.3f} m, NEES {row['mean_nees']:.2f}"
+            )
+        report(out_dir, None, args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="sweep",
+    mode_flag="--grid",
+    help="a grid sweep",
+    description="A grid sweep: the Cartesian product of any numeric Params fields and "
+    "scenario knobs (--grid, repeated) x groups x motions x objectives x horizons, in "
+    "chunks of (point, trial) pairs, sharded over the local devices and over "
+    "jax.distributed processes; every finished chunk is saved for --resume.",
+    examples=[
+        "igtrack sweep --grid sigma_r=1e-4,8e-4 --grid altitude=100,150,200 "
+        "--objectives ig,kf --out out/grid",
+        "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
+        "--devices 2 --out out/q",
+    ],
+    files=["DIR/sweep.json, sweep.csv, sweep.npz, sweep.png"],
+    arguments=_arguments,
+    main=cmd_grid_sweep,
+)

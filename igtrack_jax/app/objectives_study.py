@@ -16,11 +16,25 @@ and the decision time. Two targets are checked and reported as they are:
 
 from __future__ import annotations
 
-import time
+import argparse
 from typing import Any, Sequence
 
-from igtrack_jax.app.common import PAPER_OBJECTIVES, _out_dir, _version, machine_info
-from igtrack_jax.app.formats import json_dumps, write_files
+from igtrack_jax.app import inputs
+from igtrack_jax.app.command import (
+    STUDY_DEFAULTS,
+    Command,
+    check_resume,
+    count_flags,
+    filter_names,
+    given,
+    h,
+    objective_names,
+    prepare_out_dir,
+    report,
+    study_flags,
+)
+from igtrack_jax.app.common import PAPER_OBJECTIVES, machine_info
+from igtrack_jax.app.study import StudyRun
 from igtrack_jax.app.table2 import table2
 from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import ValidationError
@@ -69,9 +83,9 @@ def objectives_study(
     filters = list(filters)
     if not filters:
         raise ValidationError("filters", "must not be empty")
-    out = _out_dir(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    # each filter's Table 2 is a study of its own, with its units, in out/<filter>
+    run = StudyRun("objectives", out_dir, {}, total=0, quiet=True, units=False)
+    out = run.out
     runs = {}
     for f in filters:
         runs[f] = table2(
@@ -110,7 +124,7 @@ def objectives_study(
                 )
     result = {
         "study": "objectives",
-        "version": _version(),
+        "version": run.version,
         "settings": {
             "objectives": objectives,
             "filters": filters,
@@ -124,11 +138,7 @@ def objectives_study(
         "rows": rows,
         "targets": _targets(rows, objectives, filters),
     }
-    result["wall_time_s"] = time.perf_counter() - t0
-    write_files(
-        {out / "objectives.json": json_dumps(result), out / "objectives.md": _markdown(result)}
-    )
-    return result
+    return run.finish(result, {out / "objectives.md": _markdown(result)}, "objectives.json")
 
 
 def _cell(rows, f, g, o):
@@ -228,3 +238,64 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack objectives
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    study_flags(p, horizon=True)
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=h(f"objectives ({objective_names()}; must include ig and kf)", "all registered"),
+    )
+    p.add_argument(
+        "--filters", metavar="NAME,...", help=h(f"filters ({filter_names()})", "cmkf,ekf")
+    )
+
+
+def cmd_objectives(args, t_start: float) -> int:
+    """``igtrack objectives``: validate, then the objectives-and-filters study."""
+    from igtrack_jax.objectives import OBJECTIVES
+
+    counts = count_flags(args, STUDY_DEFAULTS)
+    objectives = inputs.parse_name_list(
+        given(args.objectives, ",".join(OBJECTIVES.names())), "objectives", inputs.check_objective
+    )
+    filters = inputs.parse_name_list(
+        given(args.filters, "cmkf,ekf"), "filters", inputs.check_filter
+    )
+    check_resume(args)
+    inputs.check_memory(counts["trials"], counts["steps"])
+    out_dir = prepare_out_dir(args.out)
+    objectives_study(
+        out_dir,
+        objectives=objectives,
+        filters=filters,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
+    report(out_dir, "objectives.md", args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="objectives",
+    help="every objective x the four groups, with each filter",
+    description="Run every registered objective (or --objectives) on the four groups with the "
+    "paper's filter and the radar-aware EKF (or --filters): accuracy with 95% CIs, "
+    "position NEES with its chi-square band, decision time, and the targets.",
+    examples=[
+        "igtrack objectives --out out/objectives",
+        "igtrack objectives --objectives ig,kf,pcrlb --filters cmkf --trials 50 --out out/o",
+    ],
+    files=["DIR/objectives.md, DIR/objectives.json, DIR/<filter>/ (a Table 2 run each)"],
+    arguments=_arguments,
+    main=cmd_objectives,
+)

@@ -5,7 +5,8 @@
 array's dimensions, components and units (:func:`igtrack_jax.app.formats.result_schema`),
 and the summary. :meth:`RunData.to_xarray` turns it into a labelled
 ``xarray.Dataset`` when the optional ``xarray`` package is installed
-(``pip install "igtrack_jax[xarray]"``); nothing else here needs it.
+(``pip install "igtrack_jax[xarray]"``); nothing else here needs it. ``igtrack plot``
+(:data:`PLOT`) draws a run directory's figures.
 
 Examples:
   >>> run = load_run("out/run")                       # doctest: +SKIP
@@ -17,15 +18,18 @@ Examples:
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from igtrack_jax.app import formats
+from igtrack_jax.app.command import Command, h, int_flag, prepare_out_dir
 from igtrack_jax.app.inputs import ConfigError
 
 __all__ = ["RunData", "load_run", "read_trials_csv", "compile_run"]
@@ -215,3 +219,62 @@ def compile_run(scenario, params, config, *, seed: int = 0, horizon: int | None 
     args = jax.tree.map(jnp.asarray, args)
     _, compile_s, now = engine.compiled(simulate_batch_jit, args, config)
     return compile_s, now
+
+
+# --------------------------------------------------------------------------- igtrack plot
+
+
+def _arguments_plot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
+    p.add_argument("--out", metavar="DIR", help=h("where to write the figures", "RUN_DIR"))
+    p.add_argument("--trial", metavar="N", help=h("the trial drawn", 0))
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+
+
+def cmd_plot(args, t_start: float) -> int:
+    """``igtrack plot RUN_DIR``: read a run (:func:`igtrack_jax.app.runs.load_run`) and
+    write its figures (:func:`igtrack_jax.app.plots.run_figures`) as PNG and PDF."""
+    run = load_run(args.run_dir)
+    trial = int_flag(args.trial, "trial", 0, minimum=0, maximum=run.trials - 1)
+    out_dir = prepare_out_dir(args.out if args.out is not None else args.run_dir)
+    from igtrack_jax.app import plots  # matplotlib, only now
+
+    cfg = run.summary.get("config", {})
+    params = cfg.get("params", {})
+    figures = plots.run_figures(
+        run.arrays,
+        dt=run.dt,
+        trial=trial,
+        objective=str(cfg.get("objective", "")),
+        group=str(cfg.get("group", "")),
+        accel_max=params.get("accel_max"),
+        bank_max=params.get("bank_max"),
+    )
+    written = []
+    for stem, fig in figures.items():
+        written += plots.save_figure(fig, out_dir / stem)
+    if not args.quiet:
+        print(
+            f"igtrack plot: wrote {', '.join(p.name for p in written)} to {out_dir} "
+            f"in {time.perf_counter() - t_start:.1f} s"
+        )
+    return 0
+
+
+PLOT = Command(
+    name="plot",
+    help="draw a run's figures (PNG and PDF)",
+    description="Draw the figures of a run written by 'igtrack run': RMSE per step with its "
+    "95% band, one trial's trajectory with covariance ellipses, the actions over "
+    "time, and the position NEES with its chi-square 95% band; each as PNG and PDF.",
+    examples=[
+        "igtrack run --trials 50 --out out/run && igtrack plot out/run",
+        "igtrack plot out/run --trial 3 --out figures/",
+    ],
+    files=[
+        "OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, OUT/actions.{png,pdf}, "
+        "OUT/nees.{png,pdf}"
+    ],
+    arguments=_arguments_plot,
+    main=cmd_plot,
+)

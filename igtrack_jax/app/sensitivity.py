@@ -28,9 +28,9 @@ No curve is fitted: the curves join measured points.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
-import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -38,17 +38,27 @@ import numpy as np
 
 from igtrack_jax import grid as grid_mod
 from igtrack_jax import scenarios
-from igtrack_jax.app.checkpoint import UnitStore
+from igtrack_jax.app import inputs
+from igtrack_jax.app.checkpoint import Unit
+from igtrack_jax.app.command import (
+    STUDY_DEFAULTS,
+    Command,
+    check_resume,
+    count_flags,
+    given,
+    h,
+    prepare_out_dir,
+    report,
+    study_flags,
+)
 from igtrack_jax.app.common import (
     PAPER_OBJECTIVES,
-    _out_dir,
-    _progress,
-    _version,
     machine_info,
     paper_table2,
 )
 from igtrack_jax.app.compare import compare_cell
-from igtrack_jax.app.formats import json_dumps, write_files
+from igtrack_jax.app.formats import json_dumps
+from igtrack_jax.app.study import StudyRun
 from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, check_int, check_seed
 
@@ -233,9 +243,6 @@ def sensitivity(
             raise ValidationError(
                 "settings", f"unknown setting {n!r}; expected some of {list(by_name)}"
             )
-    out = _out_dir(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
     paper = paper_table2()["groups"]
     planner = planner or PlannerConfig()
     common = {
@@ -246,45 +253,46 @@ def sensitivity(
         "planner": planner.to_dict(),
         "objectives": list(PAPER_OBJECTIVES),
     }
-    store = UnitStore(
-        out,
+    run = StudyRun(
         "sensitivity",
+        out_dir,
         {**common, "settings": names, "groups": list(groups)},
-        _version(),
+        total=len(names),
+        quiet=quiet,
         resume=resume,
         overwrite=overwrite,
     )
+    out = run.out
     curves: dict[str, dict] = {g: {} for g in groups}
     calls = []
-    with _progress(len(names), "sensitivity", quiet) as bar:
+    with run:
         for name in names:
             s = by_name[name]
             gs = [g for g in s.groups if g in groups]
             if not gs:
-                bar.update(1)
+                run.advance()
                 continue
-            bar.set_postfix_str(name)
-            unit_settings = {**common, "setting": name, "values": list(s.values), "groups": gs}
-            unit = store.load(unit_settings)
-            if unit is None:
-                meta = _run_setting(
-                    s,
-                    gs,
-                    paper,
-                    planner,
-                    trials=trials,
-                    steps=steps,
-                    seed=seed,
-                    horizon=horizon,
-                    objectives=PAPER_OBJECTIVES,
-                )
-                store.save(unit_settings, {}, meta)
-            else:
-                meta = unit.meta
+            meta = run.unit(
+                {**common, "setting": name, "values": list(s.values), "groups": gs},
+                lambda bar: Unit(
+                    {},
+                    _run_setting(
+                        s,
+                        gs,
+                        paper,
+                        planner,
+                        trials=trials,
+                        steps=steps,
+                        seed=seed,
+                        horizon=horizon,
+                        objectives=PAPER_OBJECTIVES,
+                    ),
+                ),
+                label=name,
+            ).meta
             calls.append({"setting": name, "calls": meta["calls"]})
             for g, per_obj in meta["curves"].items():
                 curves[g][name] = per_obj
-            bar.update(1)
 
     summary: dict[str, dict] = {}
     for g in groups:
@@ -310,7 +318,7 @@ def sensitivity(
             summary[g][o] = rows
     result = {
         "study": "sensitivity",
-        "version": _version(),
+        "version": run.version,
         "settings": {
             "trials": trials,
             "steps": steps,
@@ -340,11 +348,7 @@ def sensitivity(
         "tornado": summary,
         "calls": calls,
     }
-    result["wall_time_s"] = time.perf_counter() - t_start
-    contents: dict[Path, Any] = {
-        out / "sensitivity.json": json_dumps(result),
-        out / "sensitivity.md": _markdown(result),
-    }
+    contents: dict[Path, Any] = {out / "sensitivity.md": _markdown(result)}
     from igtrack_jax.app import plots  # matplotlib, only for the figures
 
     labels = {s.field: s for s in SETTINGS}
@@ -360,9 +364,7 @@ def sensitivity(
                 },
             )
             contents.update(plots.figure_files(fig, out / f"sensitivity_{g}"))
-    write_files(contents)
-    store.finish()
-    return result
+    return run.finish(result, contents, "sensitivity.json")
 
 
 def _g(x: float) -> str:
@@ -431,3 +433,64 @@ def _markdown(r: dict[str, Any]) -> str:
             lines += ["", "(* matches the paper's cell)", ""]
         lines += [f"Figure: `sensitivity_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack sensitivity
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    study_flags(p, horizon=True)
+    p.add_argument(
+        "--settings",
+        metavar="NAME,...",
+        help=h(
+            "settings to vary",
+            "all: q_filter, p0_pos, p0_vel, bank_max, "
+            "accel_max, q_truth, uav_heading, circle_direction",
+        ),
+    )
+    p.add_argument("--groups", metavar="I,II,III,IV", help=h("groups", "I,II,III,IV"))
+
+
+def cmd_sensitivity(args, t_start: float) -> int:
+    """``igtrack sensitivity``: validate, then ``igtrack_jax.app.sensitivity.sensitivity``."""
+    counts = count_flags(args, STUDY_DEFAULTS)
+    groups = inputs.parse_group_list(given(args.groups, "I,II,III,IV"), "groups")
+    known = [s.field for s in SETTINGS]
+    settings = None
+    if args.settings is not None:
+        settings = inputs.parse_name_list(
+            args.settings, "settings", lambda v, f: inputs._check_name(v, f, known, "setting")
+        )
+    check_resume(args)
+    out_dir = prepare_out_dir(args.out)
+    sensitivity(
+        out_dir,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        settings=settings,
+        groups=tuple(groups),
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
+    report(out_dir, None, args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="sensitivity",
+    help="the settings the paper leaves open, one at a time",
+    description="Vary each setting the paper leaves open around the defaults (q_filter, the "
+    "P0 blocks, the action box, q_truth, the UAV's heading, the circle's "
+    "direction), for every group and both objectives; tornado ranking and curves.",
+    examples=[
+        "igtrack sensitivity --out out/sensitivity",
+        "igtrack sensitivity --settings q_filter,p0_vel --groups III --trials 50 --out out/s",
+    ],
+    files=["DIR/sensitivity.md, DIR/sensitivity.json, DIR/sensitivity_<group>.{png,pdf}"],
+    arguments=_arguments,
+    main=cmd_sensitivity,
+)

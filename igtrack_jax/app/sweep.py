@@ -33,8 +33,8 @@ planner returns its warm start: the UAV keeps its initial heading and speed
 
 from __future__ import annotations
 
+import argparse
 import json
-import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -42,22 +42,22 @@ import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
-from igtrack_jax.app.inputs import (
-    ConfigError,
-    check_group,
-    check_horizon,
-    check_int,
-    check_objective,
+from igtrack_jax.app import inputs
+from igtrack_jax.app.checkpoint import Unit
+from igtrack_jax.app.command import (
+    STUDY_DEFAULTS,
+    Command,
+    check_resume,
+    count_flags,
+    filter_flag,
+    given,
+    motion_names,
+    objective_names,
+    prepare_out_dir,
+    report,
+    study_flags,
 )
-from igtrack_jax.app.checkpoint import Unit, UnitStore
-from igtrack_jax.errors import check_distinct
-from igtrack_jax.motions import motion_name
-from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
-from igtrack_jax.app.inputs import params_dict
-from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.metrics import CONFIDENCE
-from igtrack_jax.params import Config
-
+from igtrack_jax.app.command import h as help_text
 from igtrack_jax.app.common import (
     _check_common,
     _ci,
@@ -65,13 +65,29 @@ from igtrack_jax.app.common import (
     _header,
     _m,
     _ms,
-    _out_dir,
     _planner_dict,
-    _progress,
     _sep,
-    _version,
     machine_info,
 )
+from igtrack_jax.app.formats import json_dumps, npz_bytes
+from igtrack_jax.app.inputs import (
+    ConfigError,
+    check_group,
+    check_horizon,
+    check_int,
+    check_objective,
+    params_dict,
+)
+from igtrack_jax.app.study import StudyRun
+from igtrack_jax.errors import check_distinct
+from igtrack_jax.finite import NonFiniteError
+from igtrack_jax.metrics import CONFIDENCE
+from igtrack_jax.motions import motion_name
+from igtrack_jax.params import Config
+
+#: The horizon study's default groups: the paper's linear and circular target.
+SWEEP_DEFAULT_GROUPS = "I,III"
+
 # --------------------------------------------------------------------------- sweep
 
 
@@ -162,8 +178,6 @@ def sweep(
     timing_trials = (
         trials if timing_trials is None else check_int(timing_trials, "timing_trials", minimum=1)
     )
-    out = _out_dir(out_dir)
-    t_start = time.perf_counter()
 
     G = len(hs)
     h_max = max(hs)
@@ -186,16 +200,22 @@ def sweep(
     }
     if motion is not None:
         common["motion"] = motion
-    store = UnitStore(
-        out, "sweep", {**common, "groups": gs}, _version(), resume=resume, overwrite=overwrite
+    run = StudyRun(
+        "sweep",
+        out_dir,
+        {**common, "groups": gs},
+        total=len(gs) * (1 + G),
+        quiet=quiet,
+        resume=resume,
+        overwrite=overwrite,
     )
-    with _progress(len(gs) * (1 + G), "sweep", quiet) as bar:
+    out = run.out
+    with run:
         for g in gs:
             scenario, params = scenarios.group_scenario(g, motion), scenarios.group_params(g)
-            unit_settings = {**common, "group": g, "params": params_dict(params)}
-            unit = store.load(unit_settings)
-            if unit is None:
-                unit = _sweep_group(
+            unit = run.unit(
+                {**common, "group": g, "params": params_dict(params)},
+                lambda bar: _sweep_group(
                     g,
                     scenario,
                     params,
@@ -207,10 +227,9 @@ def sweep(
                     steps,
                     seed,
                     bar,
-                )
-                store.save(unit_settings, unit.arrays, unit.meta)
-            else:
-                bar.update(1 + G)
+                ),
+                advance=1 + G,
+            )
             err = unit.arrays["error"]  # (G, N, K)
             dtype = dtype or _dtype_name(err)
             errors[g] = err
@@ -231,7 +250,7 @@ def sweep(
     ]
     result = {
         "study": "sweep",
-        "version": _version(),
+        "version": run.version,
         "settings": {
             "horizons": hs,
             "trials": trials,
@@ -272,11 +291,7 @@ def sweep(
         horizons=np.asarray(hs), **{f"error_{g}": e for g, e in errors.items()}
     )
     contents[out / "sweep.md"] = _sweep_markdown(result)
-    result["wall_time_s"] = time.perf_counter() - t_start
-    contents[out / "sweep.json"] = json_dumps(result)
-    write_files(contents)
-    store.finish()
-    return result
+    return run.finish(result, contents, "sweep.json")
 
 
 def _sweep_group(
@@ -415,3 +430,79 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             )
         lines += ["", f"Figure: `sweep_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack sweep --horizons
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--horizons",
+        metavar="1,2,...",
+        help=help_text("planning horizons (required)", "none", "steps"),
+    )
+    study_flags(p, horizon=False)
+    p.add_argument("--groups", metavar="I,III", help=help_text("groups", SWEEP_DEFAULT_GROUPS))
+    p.add_argument(
+        "--motion",
+        metavar="NAME",
+        help=help_text(f"target motion replacing each group's ({motion_names()})", "the group's"),
+    )
+    p.add_argument(
+        "--objective", metavar="NAME", help=help_text(f"objective ({objective_names()})", "ig")
+    )
+    filter_flag(p)
+
+
+def cmd_sweep(args, t_start: float) -> int:
+    """``igtrack sweep --horizons ...``: validate, then :func:`sweep`."""
+    if args.horizons is None:
+        raise ConfigError(
+            "--horizons",
+            "is required (the horizon study), or give --grid NAME=V1,V2,... (a grid sweep)",
+        )
+    horizons = inputs.parse_horizon_list(args.horizons, "horizons")
+    counts = count_flags(args, STUDY_DEFAULTS)
+    groups = inputs.parse_group_list(given(args.groups, SWEEP_DEFAULT_GROUPS), "groups")
+    if args.motion is not None and "," in args.motion:
+        raise ConfigError(
+            "--motion",
+            "the horizon study takes one motion; give several with --grid (a motion axis)",
+        )
+    motion = None if args.motion is None else inputs.check_motion(args.motion, "motion")
+    objective = inputs.check_objective(given(args.objective, "ig"), "objective")
+    check_resume(args)
+    inputs.check_memory(counts["trials"], counts["steps"], grid=len(horizons))
+    out_dir = prepare_out_dir(args.out)
+    sweep(
+        out_dir,
+        horizons=horizons,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        groups=groups,
+        objective=objective,
+        quiet=args.quiet,
+        filter=inputs.check_filter(given(args.filter, "cmkf"), "filter"),
+        resume=args.resume,
+        overwrite=args.overwrite,
+        motion=motion,
+    )
+    report(out_dir, "sweep.md", args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="sweep",
+    help="the horizon study (paper Figs. 7-8), or a grid sweep with --grid",
+    description="The horizon study: the accuracy of every horizon in one batched call per "
+    "group, the decision time from separate runs per horizon. With --grid NAME=V1,V2,... "
+    "the command is a grid sweep instead ('igtrack sweep --grid NAME=V1 --help').",
+    examples=[
+        "igtrack sweep --horizons 1,2,3,4,5,6,7,8,9,10 --out out/sweep",
+        "igtrack sweep --horizons 2,4,6 --groups II,IV --objective kf --out out/sweep-kf",
+    ],
+    files=["DIR/sweep.md, sweep.json, sweep_errors.npz, sweep_<group>.{png,pdf}"],
+    arguments=_arguments,
+    main=cmd_sweep,
+)

@@ -31,8 +31,8 @@ is our single-decision latency, the amortised one shows what batching buys.
 
 from __future__ import annotations
 
+import argparse
 import json
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -41,42 +41,55 @@ import jax
 import numpy as np
 
 from igtrack_jax import engine, metrics, scenarios
-from igtrack_jax.app.compare import MATCH_SE, compare_cell, count_matched
-from igtrack_jax.app.inputs import (
-    check_horizon,
+from igtrack_jax.app import inputs
+from igtrack_jax.app.checkpoint import Unit
+from igtrack_jax.app.command import (
+    STUDY_DEFAULTS,
+    Command,
+    check_resume,
+    count_flags,
+    filter_names,
+    given,
+    h,
+    objective_names,
+    planner_flag,
+    prepare_out_dir,
+    report,
+    study_flags,
 )
-from igtrack_jax.app.checkpoint import Unit, UnitStore
-from igtrack_jax.app.formats import json_dumps, npz_bytes, write_files
-from igtrack_jax.app.inputs import params_dict
-from igtrack_jax.finite import NonFiniteError
-from igtrack_jax.metrics import CONFIDENCE
-from igtrack_jax.params import (
-    Config,
-    PlannerConfig,
-    ValidationError as ConfigError,
-    validate_config,
-)
-
 from igtrack_jax.app.common import (
-    _check_common,
     FIGURE_TRIAL,
     LATENCY_CALLS,
     LATENCY_WARMUP,
     PAPER_OBJECTIVES,
+    _check_common,
     _ci,
     _dtype_name,
     _header,
     _m,
     _ms,
-    _out_dir,
     _planner_dict,
-    _progress,
     _single_decision_latency,
     _summary,
-    _version,
     machine_info,
     paper_table2,
 )
+from igtrack_jax.app.compare import MATCH_SE, compare_cell, count_matched
+from igtrack_jax.app.formats import json_dumps, npz_bytes
+from igtrack_jax.app.inputs import (
+    check_horizon,
+    params_dict,
+)
+from igtrack_jax.app.study import StudyRun
+from igtrack_jax.finite import NonFiniteError
+from igtrack_jax.metrics import CONFIDENCE
+from igtrack_jax.params import (
+    Config,
+    PlannerConfig,
+    validate_config,
+)
+from igtrack_jax.params import ValidationError as ConfigError
+
 # --------------------------------------------------------------------------- Table 2
 
 
@@ -150,10 +163,8 @@ def table2(
     for o in objectives:
         validate_config(Config(objective=o, filter=filter))
     planner_config = PlannerConfig.preset(planner, "planner")
-    out = _out_dir(out_dir)
     groups = list(scenarios.GROUPS)
     paper = paper_table2()["groups"]
-    t_start = time.perf_counter()
 
     cells: dict[str, dict[str, Any]] = {g: {} for g in groups}
     trajs: dict[tuple[str, str], dict[str, np.ndarray]] = {}
@@ -170,33 +181,30 @@ def table2(
         "planner": _planner_dict(base),
         "x64": bool(jax.config.jax_enable_x64),
     }
-    store = UnitStore(
-        out,
+    run = StudyRun(
         "table2",
+        out_dir,
         {**common, "groups": groups, "objectives": objectives},
-        _version(),
+        total=len(groups) * len(objectives),
+        quiet=quiet,
         resume=resume,
         overwrite=overwrite,
     )
-    with _progress(len(groups) * len(objectives), "table2", quiet) as bar:
+    out = run.out
+    with run:
         for g in groups:
             scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
             for obj in objectives:
-                bar.set_postfix_str(f"group {g} {obj}")
-                unit_settings = {
-                    **common,
-                    "group": g,
-                    "objective": obj,
-                    "params": params_dict(params),
-                }
-                unit = store.load(unit_settings)
-                if unit is None:
-                    unit = _table2_cell(g, obj, scenario, params, base, seed, horizon, paper[g])
-                    store.save(unit_settings, unit.arrays, unit.meta)
+                unit = run.unit(
+                    {**common, "group": g, "objective": obj, "params": params_dict(params)},
+                    lambda bar: _table2_cell(
+                        g, obj, scenario, params, base, seed, horizon, paper[g]
+                    ),
+                    label=f"group {g} {obj}",
+                )
                 cells[g][obj] = unit.meta
                 trajs[(g, obj)] = unit.arrays
                 dtype = dtype or _dtype_name(unit.arrays["error"])
-                bar.update(1)
 
     ratios = {}
     for g in groups if set(PAPER_OBJECTIVES) <= set(objectives) else ():
@@ -217,7 +225,7 @@ def table2(
     ]
     result = {
         "study": "table2",
-        "version": _version(),
+        "version": run.version,
         "settings": {
             "trials": trials,
             "steps": steps,
@@ -261,11 +269,7 @@ def table2(
         **{f"error_{g}_{o}": t["error"] for (g, o), t in trajs.items()}
     )
     contents[out / "table2.md"] = _table2_markdown(result)
-    result["wall_time_s"] = time.perf_counter() - t_start
-    contents[out / "table2.json"] = json_dumps(result)
-    write_files(contents)
-    store.finish()
-    return result
+    return run.finish(result, contents, "table2.json")
 
 
 def _nees(traj) -> dict[str, Any]:
@@ -468,3 +472,68 @@ def _table2_markdown(result: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack table2
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    study_flags(p, horizon=True)
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=h(f"objectives to compare ({objective_names()})", "ig,kf"),
+    )
+    p.add_argument(
+        "--filter", metavar="NAME", help=h(f"tracking filter ({filter_names()})", "cmkf")
+    )
+    planner_flag(p)
+
+
+def cmd_table2(args, t_start: float) -> int:
+    """``igtrack table2``: validate, then ``igtrack_jax.app.table2.table2``."""
+    counts = count_flags(args, STUDY_DEFAULTS)
+    objectives = inputs.parse_name_list(
+        given(args.objectives, "ig,kf"), "objectives", inputs.check_objective
+    )
+    filt = inputs.check_filter(given(args.filter, "cmkf"), "filter")
+    preset = inputs.check_planner_preset(given(args.planner, "default"))
+    check_resume(args)
+    inputs.check_memory(counts["trials"], counts["steps"])
+    out_dir = prepare_out_dir(args.out)
+    table2(
+        out_dir,
+        trials=counts["trials"],
+        steps=counts["steps"],
+        seed=counts["seed"],
+        horizon=counts["horizon"],
+        quiet=args.quiet,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        objectives=objectives,
+        filter=filt,
+        planner=preset,
+    )
+    report(out_dir, "table2.md", args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="table2",
+    help="the paper's Table 2: four groups, both objectives",
+    description="Reproduce the paper's Table 2 and Figs. 1-6: the four groups x the objectives "
+    "(default ig and kf), each a batched run, beside the paper's figures (mean +- "
+    "standard error of its ten rows, matched cells counted).",
+    examples=[
+        "igtrack table2 --out out/table2",
+        "igtrack table2 --trials 50 --objectives ig,kf,pcrlb --out out/t2",
+        "igtrack table2 --out out/table2 --resume   # after an interruption",
+    ],
+    files=[
+        "DIR/table2.md, DIR/table2.json, DIR/table2_errors.npz",
+        "DIR/trajectories_rectilinear, trajectories_circular, rmse_per_step, "
+        "decision_time (.png and .pdf)",
+    ],
+    arguments=_arguments,
+    main=cmd_table2,
+)

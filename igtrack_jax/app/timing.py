@@ -23,6 +23,7 @@ per decision are recorded too: the sequential ratio is the product of the two.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from typing import Any
@@ -31,9 +32,16 @@ import numpy as np
 
 from igtrack_jax import engine, scenarios
 from igtrack_jax.app import measure, reference
-from igtrack_jax.app.common import PAPER_OBJECTIVES, _out_dir, _progress, _version, machine_info
-from igtrack_jax.app.formats import json_dumps, write_files
-from igtrack_jax.params import Config, check_int, check_seed
+from igtrack_jax.app.command import (
+    Command,
+    h,
+    int_flag,
+    prepare_out_dir,
+    report,
+)
+from igtrack_jax.app.common import PAPER_OBJECTIVES, machine_info
+from igtrack_jax.app.study import StudyRun
+from igtrack_jax.params import MAX_SEED, PAPER_SEED, Config, check_int, check_seed
 
 GROUP = "I"
 HORIZON = 6
@@ -102,9 +110,9 @@ def timing(
     problems = check_int(problems, "problems", 2, SOURCE_TRIALS * SOURCE_STEPS)
     repeats = check_int(repeats, "repeats", 2, 1000)
     seed = check_seed(seed)
-    out = _out_dir(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
+    run = StudyRun(
+        "timing", out_dir, {}, total=repeats * len(PAPER_OBJECTIVES), quiet=quiet, units=False
+    )
     params = scenarios.group_params(GROUP)
     beliefs, idx = _problems(problems, seed)
     np_beliefs = [tuple(np.asarray(x) for x in b) for b in beliefs]
@@ -113,7 +121,7 @@ def timing(
     seq = {o: [] for o in PAPER_OBJECTIVES}
     nfev = {o: [] for o in PAPER_OBJECTIVES}
     jax_single = {o: [] for o in PAPER_OBJECTIVES}
-    with _progress(repeats * len(PAPER_OBJECTIVES), "timing", quiet) as bar:
+    with run:
         for r in range(repeats):
             for o in PAPER_OBJECTIVES if r % 2 == 0 else PAPER_OBJECTIVES[::-1]:
                 t0 = time.perf_counter()
@@ -141,13 +149,13 @@ def timing(
                     warmup=2,
                 )
                 jax_single[o].append(lat["median_s"])
-                bar.update(1)
+                run.advance()
     eval_cost = {o: _evaluation_cost(o, np_beliefs, params, repeats) for o in PAPER_OBJECTIVES}
     ratio_seq = [a / b for a, b in zip(seq["ig"], seq["kf"])]
     ratio_jax = [a / b for a, b in zip(jax_single["ig"], jax_single["kf"])]
     result = {
         "study": "timing",
-        "version": _version(),
+        "version": run.version,
         "settings": {
             "problems": problems,
             "repeats": repeats,
@@ -184,9 +192,7 @@ def timing(
             "paper": 0.5,
         },
     }
-    result["wall_time_s"] = time.perf_counter() - t_start
-    write_files({out / "timing.json": json_dumps(result), out / "timing.md": _markdown(result)})
-    return result
+    return run.finish(result, {run.out / "timing.md": _markdown(result)}, "timing.json")
 
 
 def _markdown(r: dict[str, Any]) -> str:
@@ -234,3 +240,41 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- igtrack timing
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--problems", metavar="N", help=h("decision problems", 30))
+    p.add_argument("--repeats", metavar="R", help=h("repeats of every measurement", 5))
+    p.add_argument("--seed", metavar="S", help=h("integer seed", 0))
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created)")
+
+
+def cmd_timing(args, t_start: float) -> int:
+    """``igtrack timing``: validate, then ``igtrack_jax.app.timing.timing``."""
+    problems = int_flag(args.problems, "problems", 30, minimum=2)
+    repeats = int_flag(args.repeats, "repeats", 5, minimum=2)
+    seed = int_flag(args.seed, "seed", PAPER_SEED, minimum=0, maximum=MAX_SEED)
+    out_dir = prepare_out_dir(args.out)
+    timing(out_dir, problems=problems, repeats=repeats, seed=seed, quiet=args.quiet)
+    report(out_dir, "timing.md", args.quiet, t_start)
+    return 0
+
+
+COMMAND = Command(
+    name="timing",
+    help="the paper's IG/KF timing claim, measured sequentially",
+    description="Measure the IG/KF decision-time ratio with a sequential single-start SciPy "
+    "SLSQP planner (objective values one at a time, like the paper's fmincon) "
+    "beside the JAX planner, on the same closed-loop problems, with repeats.",
+    examples=[
+        "igtrack timing --out out/timing",
+        "igtrack timing --problems 10 --repeats 3 --out out/t",
+    ],
+    files=["DIR/timing.md, DIR/timing.json"],
+    arguments=_arguments,
+    main=cmd_timing,
+)
