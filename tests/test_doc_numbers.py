@@ -1,0 +1,696 @@
+"""The numbers the docs quote from a committed study agree with that study's data.
+
+README.md's headline table, docs/results.md, docs/sensitivity.md, docs/objectives.md,
+docs/deviations.md and the sections of docs/performance.md about ``studies/bench``
+and ``studies/table2*`` quote numbers from the committed JSON files under
+``studies/`` (and, for paired differences, from ``table2_errors.npz``). Each quote is
+listed here as a template with ``{}`` where a number stands, found in the markdown
+(whitespace and line breaks do not matter) and compared with the value computed from
+the data.
+
+Rounding rule: a quoted number agrees with a value when it equals the value rounded to
+the digits it shows, ``|quoted - value| <= 0.5 * 10**-decimals`` (for ``8.07e+03`` the
+unit of the last digit is ``10**(3 - 2)``); thousands separators are ignored. Decision
+times are quoted in ms, shares in percent. Regenerating a study without updating the
+docs makes these tests fail. Tables are checked row by row: every row the data has
+must be in the table, with every number of the checked columns.
+
+Historical measurements in docs/performance.md (the earlier rounds, the ``v0.1``
+section) and the non-study examples in docs/objectives.md (section 5's 50-trial
+table, the worked examples, which tests/test_tutorial.py runs) are not committed
+studies and are not checked here.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUPS = ("I", "II", "III", "IV")
+Z95 = 1.959963984540054  # the normal quantile of metrics.mean_confidence_interval
+
+# A number: optional sign, digits with optional thousands separators, decimals and an
+# exponent; not part of a name (p0_vel, ig-4x4, m^2, pi/4).
+NUM = r"(?<![\w.^/])([+-]?\d{1,3}(?:,\d{3})+(?:\.\d+)?|[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?)(?![\w^])"
+
+
+# ---------------------------------------------------------------- the rounding rule
+
+
+def agrees(quoted: str, value: float) -> bool:
+    """True when ``quoted`` is ``value`` rounded to the digits ``quoted`` shows."""
+    m = re.fullmatch(r"([+-]?[\d,]+)(?:\.(\d+))?(?:e([+-]?\d+))?", quoted)
+    assert m, f"not a number: {quoted!r}"
+    decimals = len(m.group(2) or "")
+    exponent = int(m.group(3) or 0)
+    half = 0.5 * 10.0 ** (exponent - decimals)
+    q = float(quoted.replace(",", ""))
+    return math.isfinite(value) and abs(q - value) <= half * (1 + 1e-9) + 1e-12
+
+
+def test_agrees_is_the_stated_rounding():
+    assert agrees("1.82", 1.8175) and agrees("1.82", 1.8249)
+    assert not agrees("1.82", 1.8251) and not agrees("1.8", 1.86)
+    assert agrees("71.8", 71.7686) and not agrees("72.8", 71.7686)
+    assert agrees("2,893", 2893.4) and not agrees("2,893", 2894)
+    assert agrees("8.07e+03", 8071.0) and not agrees("8.07e+03", 8090.0)
+    assert agrees("-2.28", -2.284) and not agrees("+2.28", -2.284)
+    assert agrees("4", 4) and not agrees("4", 5)
+
+
+# ---------------------------------------------------------------- data
+
+
+@functools.cache
+def study(path: str) -> dict:
+    return json.loads((ROOT / "studies" / path).read_text())
+
+
+@functools.cache
+def errors(path: str) -> dict:
+    with np.load(ROOT / "studies" / path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def t2(g, o, path="table2/table2.json"):
+    return study(path)["cells"][g][o]
+
+
+def t2_mean(g, o, path="table2/table2.json"):
+    return t2(g, o, path)["avg_tracking_error_m"]["mean"]
+
+
+def paper(g, o):
+    return t2(g, o)["paper_comparison"]["paper"]
+
+
+def paired(g, a, b, path="table2/table2_errors.npz"):
+    """Mean and normal 95% interval of the per-trial difference a - b."""
+    z = errors(path)
+    d = z[f"error_{g}_{a}"].mean(axis=1) - z[f"error_{g}_{b}"].mean(axis=1)
+    half = Z95 * d.std(ddof=1) / math.sqrt(d.size)
+    return [d.mean(), d.mean() - half, d.mean() + half]
+
+
+def paper_z(g):
+    """z of the paper's own IG - KF difference (its rows' standard errors)."""
+    a, b = paper(g, "ig"), paper(g, "kf")
+    return (a["mean"] - b["mean"]) / math.hypot(a["se"], b["se"])
+
+
+def ms(seconds):
+    return 1e3 * seconds
+
+
+def single_ms(g, o):
+    return ms(t2(g, o)["single_decision_latency_s"]["median_s"])
+
+
+def nees(g, o):
+    return t2(g, o)["position_nees"]
+
+
+def cells():
+    return [(g, o) for g in GROUPS for o in ("ig", "kf")]
+
+
+def span(values):
+    return [min(values), max(values)]
+
+
+def sens_curve(g, setting, o):
+    return study("sensitivity/sensitivity.json")["curves"][g][setting][o]
+
+
+def sens_at(g, setting, o, value):
+    c = sens_curve(g, setting, o)
+    i = [abs(v - value) < 1e-9 for v in c["values"]].index(True)
+    return c["mean_error_m"][i]
+
+
+def sens_nees_at(g, setting, o, value):
+    c = sens_curve(g, setting, o)
+    i = [abs(v - value) < 1e-9 for v in c["values"]].index(True)
+    return c["mean_nees"][i]
+
+
+def tornado(g, o, setting):
+    rows = study("sensitivity/sensitivity.json")["tornado"][g][o]
+    return next(r for r in rows if r["setting"] == setting)
+
+
+def matches_per_setting_value():
+    """Matched cells (of the 8) at each one-at-a-time setting value."""
+    count: dict[tuple[str, float], int] = {}
+    for g, curves in study("sensitivity/sensitivity.json")["curves"].items():
+        for setting, per_objective in curves.items():
+            for c in per_objective.values():
+                for v, m in zip(c["values"], c["matched_paper"]):
+                    count[(setting, v)] = count.get((setting, v), 0) + int(m)
+    return count
+
+
+def obj_row(g, o, f="cmkf"):
+    rows = study("objectives/objectives.json")["rows"]
+    return next(r for r in rows if (r["group"], r["objective"], r["filter"]) == (g, o, f))
+
+
+def rmse_tail_mean(g, o, start=80):
+    return float(np.mean(t2(g, o)["rmse_per_step_m"][start:]))
+
+
+# ---------------------------------------------------------------- markdown
+
+
+@functools.cache
+def doc(name: str) -> str:
+    return (ROOT / name).read_text()
+
+
+@functools.cache
+def flat(name: str) -> str:
+    return " ".join(doc(name).split())
+
+
+def template_regex(template: str) -> str:
+    parts = " ".join(template.split()).split("{}")
+    return NUM.join(re.escape(p) for p in parts)
+
+
+def quoted_numbers(text: str, template: str) -> list[str]:
+    found = re.findall(template_regex(template), text)
+    assert found, f"no text matches {template!r}"
+    assert len(set(found)) == 1, f"{template!r} quoted differently: {found}"
+    first = found[0]
+    return list(first) if isinstance(first, tuple) else [first]
+
+
+def check_quote(name, template, values, text=None):
+    """The numbers at the template's {} in doc ``name`` (or in ``text``) agree with values."""
+    quoted = quoted_numbers(flat(name) if text is None else " ".join(text.split()), template)
+    values = [float(v) for v in values]
+    assert len(quoted) == len(values), (name, template, quoted, values)
+    bad = [(q, v) for q, v in zip(quoted, values) if not agrees(q, v)]
+    assert not bad, f"{name}: {template!r}: quoted vs data {bad}"
+
+
+def table_rows(name: str, header_start: str) -> list[list[str]]:
+    """The body rows of the markdown table whose header begins with header_start."""
+    lines = doc(name).splitlines()
+    starts = [i for i, line in enumerate(lines) if line.startswith(header_start)]
+    assert len(starts) == 1, f"{name}: {len(starts)} tables start with {header_start!r}"
+    rows = []
+    for line in lines[starts[0] + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+    return rows
+
+
+def numbers_in(cells_: list[str]) -> list[str]:
+    return [n for c in cells_ for n in re.findall(NUM, c.replace("**", ""))]
+
+
+def check_table(name, header_start, keys, expected, key_columns=2, columns=None):
+    """Each row keyed by its first key_columns cells (first word of each) must give
+    expected(key) for the numbers of the cells in ``columns`` (default: the rest)."""
+    rows = table_rows(name, header_start)
+    seen = []
+    for cells_ in rows:
+        key = tuple(c.split()[0].strip("`") for c in cells_[:key_columns])
+        if key not in keys:
+            continue
+        seen.append(key)
+        chosen = cells_[key_columns:] if columns is None else [cells_[i] for i in columns]
+        quoted = numbers_in(chosen)
+        values = [float(v) for v in expected(key)]
+        assert len(quoted) == len(values), (name, key, quoted, values)
+        bad = [(q, v) for q, v in zip(quoted, values) if not agrees(q, v)]
+        assert not bad, f"{name}: row {key}: quoted vs data {bad}"
+    assert sorted(seen) == sorted(keys), f"{name}: rows {sorted(set(keys) - set(seen))} missing"
+
+
+def test_check_quote_catches_a_changed_number():
+    """The checker itself: a quote off by one in its last digit, or missing, fails."""
+    text = "ours agrees (1.82 against\n 1.31 m)"
+    check_quote("x", "agrees ({} against {} m)", [1.8175, 1.305], text)
+    with pytest.raises(AssertionError):
+        check_quote("x", "agrees ({} against {} m)", [1.8175, 1.2949], text)
+    with pytest.raises(AssertionError):
+        check_quote("x", "disagrees ({} m)", [1.8], text)
+
+
+def test_check_table_needs_every_row(tmp_path, monkeypatch):
+    md = "| g | v |\n|---|---|\n| I | 1.5 |\n"
+    monkeypatch.setitem(globals(), "doc", lambda name: md)
+    check_table("x", "| g | v", [("I",)], lambda key: [1.5], key_columns=1)
+    with pytest.raises(AssertionError):
+        check_table("x", "| g | v", [("I",)], lambda key: [1.6], key_columns=1)
+    with pytest.raises(AssertionError):
+        check_table("x", "| g | v", [("I",), ("II",)], lambda key: [1.5], key_columns=1)
+
+
+# ---------------------------------------------------------------- quotes
+
+R = "docs/results.md"
+README = "README.md"
+SENS = "docs/sensitivity.md"
+OBJ = "docs/objectives.md"
+DEV = "docs/deviations.md"
+PERF = "docs/performance.md"
+
+
+def wall(path):
+    return study(path)["wall_time_s"]
+
+
+def t2_dt(o):
+    return [ms(t2(g, o)["decision_time_s"]) for g in GROUPS]
+
+
+def ratios(kind):
+    return [study("table2/table2.json")["ratios"][g][kind] for g in GROUPS]
+
+
+def paper_speed(kind):
+    out = []
+    for g, o in cells():
+        c = t2(g, o)
+        ours = (
+            c["decision_time_s"]
+            if kind == "batched"
+            else c["single_decision_latency_s"]["median_s"]
+        )
+        out.append(c["paper"]["decision_time_s"]["mean"] / ours)
+    return out
+
+
+def noise_ratio(hi, lo, who):
+    if who == "ours":
+        return [t2_mean(hi, o) / t2_mean(lo, o) for o in ("ig", "kf")]
+    return [paper(hi, o)["mean"] / paper(lo, o)["mean"] for o in ("ig", "kf")]
+
+
+TIMING = "timing/timing.json"
+
+QUOTES = [
+    # docs/results.md
+    (R, "studies/table2 # {} s", lambda: [wall("table2/table2.json")]),
+    (R, "studies/sweep # {} s", lambda: [wall("sweep/sweep.json")]),
+    (R, "studies/sensitivity # {} s", lambda: [wall("sensitivity/sensitivity.json")]),
+    (R, "studies/timing # {} s", lambda: [wall(TIMING)]),
+    (R, "studies/objectives # {} s,", lambda: [wall("objectives/objectives.json")]),
+    (R, "studies/bench # {} s", lambda: [wall("bench/bench.json")]),
+    (
+        R,
+        "**{} of {} cells match** (I IG, I KF, II IG, IV IG)",
+        lambda: [study("table2/table2.json")["paper_comparison"][k] for k in ("matched", "cells")],
+    ),
+    (
+        R,
+        "(II IG at z = {}, II KF at {}, IV KF at {})",
+        lambda: [
+            t2(g, o)["paper_comparison"]["z"] for g, o in (("II", "ig"), ("II", "kf"), ("IV", "kf"))
+        ],
+    ),
+    (
+        R,
+        "group I matches the paper for both objectives ({} / {} m against {} / {} m)",
+        lambda: [
+            t2_mean("I", "ig"),
+            t2_mean("I", "kf"),
+            paper("I", "ig")["mean"],
+            paper("I", "kf")["mean"],
+        ],
+    ),
+    (
+        R,
+        "the paper's filter gives {} / {} in group I (IG / KF), {} / {} in group II, {} / {} "
+        "in group III and {} / {} in group IV (medians {}-{} in groups II and IV)",
+        lambda: (
+            [nees(g, o)["mean"] for g, o in cells()]
+            + span([nees(g, o)["median"] for g in ("II", "IV") for o in ("ig", "kf")])
+        ),
+    ),
+    (
+        R,
+        "average is [{}, {}]); the paper's filter",
+        lambda: nees("I", "ig")["band95_of_trial_average"],
+    ),
+    (
+        R,
+        "ours agrees ({} against {} m, paired difference IG - KF over the shared trials {} m, "
+        "95% CI [{}, {}]; the paper's {} against {} m)",
+        lambda: (
+            [t2_mean("I", "ig"), t2_mean("I", "kf"), *paired("I", "ig", "kf")]
+            + [paper("I", "ig")["mean"], paper("I", "kf")["mean"]]
+        ),
+    ),
+    (
+        R,
+        "(I to II) multiplies the error by {} (IG) / {} (KF), the paper's by {} / {}",
+        lambda: noise_ratio("II", "I", "ours") + noise_ratio("II", "I", "paper"),
+    ),
+    (
+        R,
+        "III to IV multiplies our error by {} (IG) / {} (KF), the paper's by {} / {}",
+        lambda: noise_ratio("IV", "III", "ours") + noise_ratio("IV", "III", "paper"),
+    ),
+    (
+        R,
+        "over steps {}-{} the mean per-step RMSE is {} m for IG against {} m for KF",
+        lambda: [80, 99, rmse_tail_mean("II", "ig"), rmse_tail_mean("II", "kf")],
+    ),
+    (
+        R,
+        "for both objectives ({} / {} m against {} / {} m). A smaller",
+        lambda: [
+            t2_mean("III", "ig"),
+            t2_mean("III", "kf"),
+            paper("III", "ig")["mean"],
+            paper("III", "kf")["mean"],
+        ],
+    ),
+    (
+        R,
+        "at `q_filter = {}` both cells match ({} / {} m), but it opens others (group IV at {}: {} / {} m",
+        lambda: (
+            [0.3, sens_at("III", "q_filter", "ig", 0.3), sens_at("III", "q_filter", "kf", 0.3), 0.3]
+            + [sens_at("IV", "q_filter", o, 0.3) for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        R,
+        "Group II KF: {} m against {} ± {} m (z = {})",
+        lambda: (
+            [t2_mean("II", "kf"), paper("II", "kf")["mean"], paper("II", "kf")["se"]]
+            + [t2("II", "kf")["paper_comparison"]["z"]]
+        ),
+    ),
+    (
+        R,
+        "Group IV KF: {} m against {} ± {} m (z = {})",
+        lambda: (
+            [t2_mean("IV", "kf"), paper("IV", "kf")["mean"], paper("IV", "kf")["se"]]
+            + [t2("IV", "kf")["paper_comparison"]["z"]]
+        ),
+    ),
+    (
+        R,
+        "IG - KF (mean, 95% CI) is {} m [{}, {}] in group II, {} m [{}, {}] in group III and {} m [{}, {}] in group IV",
+        lambda: paired("II", "ig", "kf") + paired("III", "ig", "kf") + paired("IV", "ig", "kf"),
+    ),
+    (
+        R,
+        "({} against {} m; its IG mean is pulled up by one {} m row, z = {} between its own two cells)",
+        lambda: (
+            [paper("II", "kf")["mean"], paper("II", "ig")["mean"]]
+            + [max(t2("II", "ig")["paper"]["avg_tracking_error_m"]["rows"]), paper_z("II")]
+        ),
+    ),
+    (
+        R,
+        "{} against {} m in group III (z = {}) and {} against {} m in group IV (z = {})",
+        lambda: (
+            [paper("III", "ig")["mean"], paper("III", "kf")["mean"], paper_z("III")]
+            + [paper("IV", "ig")["mean"], paper("IV", "kf")["mean"], paper_z("IV")]
+        ),
+    ),
+    (
+        R,
+        "(8 x 200 trials x 100 steps) took {} s of wall time",
+        lambda: [wall("table2/table2.json")],
+    ),
+    (
+        R,
+        "*Single* is the median of {} warm calls",
+        lambda: [study("table2/table2.json")["settings"]["latency"]["calls"]],
+    ),
+    (
+        R,
+        "decision-time ratio ({}-{} per group)",
+        lambda: span([study("table2/table2.json")["ratios"][g]["paper"] for g in GROUPS]),
+    ),
+    (
+        R,
+        "the IG/KF ratio there is **{} ± {}** (mean ± sd over {} repeats, range {}-{}), the product of "
+        "the cost of one evaluation ({}:",
+        lambda: (
+            [study(TIMING)["ratio_ig_over_kf"]["sequential"][k] for k in ("mean", "sd")]
+            + [len(study(TIMING)["ratio_ig_over_kf"]["sequential"]["values"])]
+            + [study(TIMING)["ratio_ig_over_kf"]["sequential"][k] for k in ("min", "max")]
+            + [study(TIMING)["ratio_ig_over_kf"]["evaluation_cost"]]
+        ),
+    ),
+    (
+        R,
+        "the number of evaluations per decision ({})",
+        lambda: [study(TIMING)["ratio_ig_over_kf"]["evaluations_per_decision"]],
+    ),
+    (
+        R,
+        "the same {} closed-loop problems",
+        lambda: [len(study(TIMING)["problems_used"])],
+    ),
+    (
+        R,
+        "the ratio there is {} ± {} for single decisions in the timing study, and in the Table 2 run "
+        "{}-{} for single decisions and {}-{} batched (per group; the paper's own ratios are {}-{})",
+        lambda: (
+            [study(TIMING)["ratio_ig_over_kf"]["jax_single_decision"][k] for k in ("mean", "sd")]
+            + span(ratios("single_decision"))
+            + span(ratios("amortised"))
+            + span(ratios("paper"))
+        ),
+    ),
+    (
+        R,
+        "a batched decision here is {}-{} times faster than the paper's, a single warm decision {}-{} times",
+        lambda: span(paper_speed("batched")) + span(paper_speed("single")),
+    ),
+    (
+        R,
+        "(by {}% in group I and {}% in group IV) and than `kf` in groups II and IV, at {}-{} times `ig`'s decision time",
+        lambda: (
+            [
+                100 * (1 - obj_row(g, "ig-4x4")["mean_error_m"] / obj_row(g, "ig")["mean_error_m"])
+                for g in ("I", "IV")
+            ]
+            + span(
+                [
+                    obj_row(g, "ig-4x4")["decision_time_s"] / obj_row(g, "ig")["decision_time_s"]
+                    for g in GROUPS
+                ]
+            )
+        ),
+    ),
+    (
+        R,
+        "closer to the paper's {} m ({} m)",
+        lambda: [paper("III", "ig")["mean"], obj_row("III", "ig-4x4")["mean_error_m"]],
+    ),
+    (
+        R,
+        "so its `ig` and `kf` cells differ from Table 2's above by up to {} m",
+        lambda: [max(abs(obj_row(g, o)["mean_error_m"] - t2_mean(g, o)) for g, o in cells())],
+    ),
+    (
+        R,
+        "matches more than {} of the 8 cells ([sensitivity.md](sensitivity.md)). The gaps",
+        lambda: [max(matches_per_setting_value().values())],
+    ),
+    # README.md headline table
+    *[
+        (
+            README,
+            f"| {label} | {{}} / {{}} | {{}} ± {{}} / {{}} ± {{}} |",
+            (
+                lambda g=g: (
+                    [t2_mean(g, "ig"), t2_mean(g, "kf")]
+                    + [paper(g, o)[k] for o in ("ig", "kf") for k in ("mean", "se")]
+                )
+            ),
+        )
+        for g, label in (
+            ("I", "group I tracking error, IG / KF [m]"),
+            ("II", "group II, IG / KF [m]"),
+            ("III", "group III, IG / KF [m]"),
+            ("IV", "group IV, IG / KF [m]"),
+        )
+    ],
+    (
+        README,
+        "| cells within two combined standard errors of the paper (seed {}) | {} of {} |",
+        lambda: (
+            [study("table2/table2.json")["settings"]["seed"]]
+            + [study("table2/table2.json")["paper_comparison"][k] for k in ("matched", "cells")]
+        ),
+    ),
+    (
+        README,
+        "| filter's mean position NEES (consistent: {}), groups I / II / III / IV | {}-{} / {}-{} / {}-{} / {}-{} |",
+        lambda: [2] + [x for g in GROUPS for x in span([nees(g, o)["mean"] for o in ("ig", "kf")])],
+    ),
+    (
+        README,
+        "| decision time, IG (batched / single) | {}-{} ms / {}-{} ms | {}-{} ms (MATLAB) |",
+        lambda: (
+            span(t2_dt("ig"))
+            + span([single_ms(g, "ig") for g in GROUPS])
+            + span([ms(t2(g, "ig")["paper"]["decision_time_s"]["mean"]) for g in GROUPS])
+        ),
+    ),
+    (
+        README,
+        "| IG/KF decision-time ratio: sequential SLSQP like the paper's / JAX single / JAX batched "
+        "| {} ± {} / {}-{} / {}-{} | {}-{} |",
+        lambda: (
+            [study(TIMING)["ratio_ig_over_kf"]["sequential"][k] for k in ("mean", "sd")]
+            + span(ratios("single_decision"))
+            + span(ratios("amortised"))
+            + span(ratios("paper"))
+        ),
+    ),
+    (
+        README,
+        "| whole Table 2 (8 x 200 trials x 100 steps, compilation included) | {} s |",
+        lambda: [wall("table2/table2.json")],
+    ),
+    (
+        README,
+        "three cells lie near the threshold (z = {}, {}, {})",
+        lambda: [
+            t2(g, o)["paper_comparison"]["z"] for g, o in (("II", "ig"), ("II", "kf"), ("IV", "kf"))
+        ],
+    ),
+    (
+        README,
+        "the committed run took {} s on a 2-core CPU",
+        lambda: [wall("table2/table2.json")],
+    ),
+    (
+        README,
+        "no single value of any one setting matches more than {} of the 8 cells",
+        lambda: [max(matches_per_setting_value().values())],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "name,template,values",
+    QUOTES,
+    ids=[f"{Path(q[0]).stem}:{' '.join(q[1].split())[:48]}" for q in QUOTES],
+)
+def test_quoted_number_agrees_with_the_data(name, template, values):
+    check_quote(name, template, values())
+
+
+# ---------------------------------------------------------------- tables
+
+
+def test_results_table2_error_table():
+    def expected(key):
+        roman, obj = key
+        c = t2(roman, obj.lower())
+        pc = c["paper_comparison"]
+        a = c["avg_tracking_error_m"]
+        return [
+            a["mean"],
+            a["ci95_low"],
+            a["ci95_high"],
+            pc["ours"]["mean"],
+            pc["ours"]["se"],
+            pc["paper"]["mean"],
+            pc["paper"]["se"],
+            pc["z"],
+            pc["ours"]["sd"],
+            pc["paper"]["sd"],
+        ]
+
+    check_table(
+        R,
+        "| group | objective | ours [m], mean [95% CI]",
+        [(g, o.upper()) for g, o in cells()],
+        expected,
+    )
+    # the matched column
+    for cells_ in table_rows(R, "| group | objective | ours [m], mean [95% CI]"):
+        g, o = cells_[0].split()[0], cells_[1].lower()
+        assert (cells_[6] == "yes") == t2(g, o)["paper_comparison"]["matched"], cells_
+
+
+def test_results_decision_time_table():
+    def expected(key):
+        c = t2(key[0], key[1].lower())
+        p = c["paper"]["decision_time_s"]
+        return [ms(c["decision_time_s"]), single_ms(key[0], key[1].lower())] + [
+            ms(p[k]) for k in ("mean", "min", "max")
+        ]
+
+    check_table(
+        R,
+        "| group | objective | ours, batched [ms per decision]",
+        [(g, o.upper()) for g, o in cells()],
+        expected,
+    )
+
+
+def test_results_horizon_table():
+    sweep = study("sweep/sweep.json")["groups"]
+
+    def expected(key):
+        h = int(key[0])
+        a, b = (next(x for x in sweep[g]["horizons"] if x["horizon"] == h) for g in ("I", "III"))
+        return [h, a["avg_tracking_error_m"]["mean"], b["avg_tracking_error_m"]["mean"]] + [
+            ms(a["decision_time_s"]),
+            ms(b["decision_time_s"]),
+        ]
+
+    check_table(
+        R,
+        "| H | group I avg error [m]",
+        [(str(h),) for h in range(1, 11)],
+        expected,
+        key_columns=1,
+        columns=[0, 1, 2, 3],
+    )
+
+
+def test_results_horizon_prose():
+    sweep = study("sweep/sweep.json")["groups"]
+    h1 = {g: next(x for x in sweep[g]["horizons"] if x["horizon"] == 1) for g in ("I", "III")}
+    check_quote(
+        R,
+        "(final-step RMSE {} m in group I, {} m in group III)",
+        [h1["I"]["final_rmse_m"], h1["III"]["final_rmse_m"]],
+    )
+
+
+def test_results_ig4x4_table():
+    def expected(key):
+        g = key[0]
+        ig_, ig4, kf = (obj_row(g, o) for o in ("ig", "ig-4x4", "kf"))
+        return [
+            ig_["mean_error_m"],
+            ig_["ci95_low_m"],
+            ig_["ci95_high_m"],
+            ig4["mean_error_m"],
+            ig4["ci95_low_m"],
+            ig4["ci95_high_m"],
+            kf["mean_error_m"],
+            paper(g, "ig")["mean"],
+            paper(g, "kf")["mean"],
+            ms(ig_["decision_time_s"]),
+            ms(ig4["decision_time_s"]),
+        ]
+
+    check_table(
+        R, "| group | ig [m] (95% CI) | ig-4x4", [(g,) for g in GROUPS], expected, key_columns=1
+    )
