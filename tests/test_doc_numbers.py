@@ -694,3 +694,240 @@ def test_results_ig4x4_table():
     check_table(
         R, "| group | ig [m] (95% CI) | ig-4x4", [(g,) for g in GROUPS], expected, key_columns=1
     )
+
+
+# ---------------------------------------------------------------- docs/sensitivity.md
+
+SJ = "sensitivity/sensitivity.json"
+
+
+def sens_default(g, o):
+    """The study's default point (the p0_pos curve at its default, 1)."""
+    return sens_at(g, "p0_pos", o, 1.0)
+
+
+def sens_matched_default(g, o):
+    c = sens_curve(g, "p0_pos", o)
+    return c["matched_paper"][c["values"].index(1.0)]
+
+
+def sens_swept(field):
+    return next(x for x in study(SJ)["settings"]["swept"] if x["field"] == field)
+
+
+def sens_swings(settings, groups):
+    return [
+        tornado(g, o, s)["swing_m"]
+        for g in groups
+        for o in ("ig", "kf")
+        for s in settings
+        if s in sens_curve_names(g)
+    ]
+
+
+def sens_curve_names(g):
+    return list(study(SJ)["curves"][g])
+
+
+BANK = sens_swept("bank_max")["values"]
+
+SENS_QUOTES = [
+    (
+        "(8 settings, {} grid points, 2 objectives, {} million decisions) took {} s",
+        lambda: [
+            sum(len(x["values"]) * len(x["groups"]) for x in study(SJ)["settings"]["swept"]),
+            sum(c["decisions"] for s in study(SJ)["calls"] for c in s["calls"]) / 1e6,
+            wall(SJ),
+        ],
+    ),
+    (
+        "an exact Hessian every {} steps",
+        lambda: [study(SJ)["settings"]["planner"]["hessian_every"]],
+    ),
+    (
+        "differ from [`studies/table2`](../studies/table2/table2.md) by up to {} m (group IV IG: {} m here, {} m there)",
+        lambda: (
+            [max(abs(sens_default(g, o) - t2_mean(g, o)) for g, o in cells())]
+            + [sens_default("IV", "ig"), t2_mean("IV", "ig")]
+        ),
+    ),
+    (
+        "the group I error falls from {} to {} m (IG) and from {} to {} m (KF)",
+        lambda: [sens_at("I", "bank_max", o, v) for o in ("ig", "kf") for v in (BANK[0], BANK[-1])],
+    ),
+    (
+        "pi/6 loses the target ({}-{} m average error",
+        lambda: span(
+            [
+                sens_at(g, "bank_max", o, v)
+                for g in ("II", "IV")
+                for o in ("ig", "kf")
+                for v in BANK[:2]
+            ]
+        ),
+    ),
+    (
+        "(a swing of {} m at most, group IV IG)",
+        lambda: [max(tornado(g, o, "accel_max")["swing_m"] for g, o in cells())],
+    ),
+    (
+        "Group III's cells are the ones we miss by the most ({} / {} m against the paper's {} / {} m)",
+        lambda: [
+            sens_default("III", "ig"),
+            sens_default("III", "kf"),
+            paper("III", "ig")["mean"],
+            paper("III", "kf")["mean"],
+        ],
+    ),
+    (
+        "At `q_filter = 0.3` both group III cells match the paper ({} / {} m)",
+        lambda: [sens_at("III", "q_filter", o, 0.3) for o in ("ig", "kf")],
+    ),
+    (
+        "`q_filter = 0.3` gives {} / {} m against the paper's {} / {} m (mean NEES {} / {})",
+        lambda: (
+            [sens_at("IV", "q_filter", o, 0.3) for o in ("ig", "kf")]
+            + [paper("IV", o)["mean"] for o in ("ig", "kf")]
+            + [sens_nees_at("IV", "q_filter", o, 0.3) for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "III-to-IV ratio ({} / {})",
+        lambda: noise_ratio("IV", "III", "paper"),
+    ),
+    (
+        "at `q_filter = 1` the group IV error is {} / {} m against {} / {} m at 5, while group III changes "
+        "little ({} / {} m against {} / {} m, position NEES {} / {} against {} / {})",
+        lambda: (
+            [sens_at("IV", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")]
+            + [sens_at("III", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")]
+            + [sens_nees_at("III", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "With `P0 = I` (the default) group I matches the paper for both objectives ({} / {} m against {} / {} m)",
+        lambda: (
+            [sens_default("I", o) for o in ("ig", "kf")]
+            + [paper("I", o)["mean"] for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "moves group I KF to {}-{} m (no longer a match), and {}-{} m^2/s^2 move group IV KF from {} to {}-{} m, "
+        "while the IG cells change by at most {} m",
+        lambda: (
+            span([sens_at("I", "p0_vel", "kf", v) for v in (4.0, 25.0, 100.0)])
+            + [25, 100, sens_default("IV", "kf")]
+            + span([sens_at("IV", "p0_vel", "kf", v) for v in (25.0, 100.0)])
+            + [max(tornado(g, "ig", "p0_vel")["swing_m"] for g in GROUPS)]
+        ),
+    ),
+    (
+        "The position block moves no cell by more than {} m (group IV KF, {}-{} m); at 10 or 100 m^2 it brings "
+        "group IV KF within the paper's uncertainty ({} / {} m against {} ± {} m), and it moves group II KF "
+        "({}-{} m) without a match",
+        lambda: (
+            [max(tornado(g, o, "p0_pos")["swing_m"] for g, o in cells())]
+            + [tornado("IV", "kf", "p0_pos")[k] for k in ("min_m", "max_m")]
+            + [sens_at("IV", "p0_pos", "kf", v) for v in (10.0, 100.0)]
+            + [paper("IV", "kf")["mean"], paper("IV", "kf")["se"]]
+            + [tornado("II", "kf", "p0_pos")[k] for k in ("min_m", "max_m")]
+        ),
+    ),
+    (
+        "Ours is {} m, the paper's {} +- {} m",
+        lambda: [sens_default("II", "kf"), paper("II", "kf")["mean"], paper("II", "kf")["se"]],
+    ),
+    (
+        "takes group II IG from {} to {} m, out of its match",
+        lambda: [sens_default("II", "ig"), sens_at("II", "q_filter", "ig", 0.3)],
+    ),
+    (
+        "the high-noise groups by {}-{} m (swings; group IV's clockwise circle gives {} / {} m instead of {} / {} m); "
+        "the low-noise groups move by less than {} m",
+        lambda: (
+            span(sens_swings(("uav_heading", "circle_direction"), ("II", "IV")))
+            + [sens_at("IV", "circle_direction", o, v) for v in (-1.0, 1.0) for o in ("ig", "kf")]
+            + [0.45]
+        ),
+    ),
+    (
+        "no single value of any one setting matches more than {} of the 8 cells (`q_filter = 0.3`, `p0_pos` 10 or "
+        "100, `p0_vel = 4`; the defaults match {})",
+        lambda: [
+            max(matches_per_setting_value().values()),
+            matches_per_setting_value()[("p0_pos", 1.0)],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", SENS_QUOTES, ids=[" ".join(q[0].split())[:48] for q in SENS_QUOTES]
+)
+def test_sensitivity_quote_agrees_with_the_data(template, values):
+    check_quote(SENS, template, values())
+
+
+def test_sensitivity_claims_without_a_number():
+    """The claims of sensitivity.md that are sets or bounds rather than quoted numbers."""
+    assert max(sens_swings(("uav_heading", "circle_direction"), ("I", "III"))) < 0.45
+    assert tornado("II", "kf", "p0_pos")["matching_values"] == []
+    best = max(matches_per_setting_value().values())
+    at_best = {k for k, v in matches_per_setting_value().items() if v == best}
+    assert at_best == {("q_filter", 0.3), ("p0_pos", 10.0), ("p0_pos", 100.0), ("p0_vel", 4.0)}
+    # the default pi/4 is the only bank bound with any matched cell, and those are I IG, I KF, II IG, IV IG
+    matched = {(g, o) for g, o in cells() if sens_curve(g, "bank_max", o)["matched_paper"][2]}
+    assert matched == {("I", "ig"), ("I", "kf"), ("II", "ig"), ("IV", "ig")}
+    for g, o in cells():
+        flags = sens_curve(g, "bank_max", o)["matched_paper"]
+        assert not any(f for i, f in enumerate(flags) if i != 2)
+    assert tornado("IV", "ig", "q_filter")["matching_values"] == [5.0, 10.0, 20.0]
+    assert tornado("IV", "kf", "q_filter")["matching_values"] == [2.0]
+    assert tornado("III", "ig", "q_filter")["matching_values"] == [0.3]
+    assert tornado("III", "kf", "q_filter")["matching_values"] == [0.3]
+    # the only setting that brings group III in: nothing but q_filter matches there
+    for o in ("ig", "kf"):
+        for r in study(SJ)["tornado"]["III"][o]:
+            assert r["matching_values"] == ([0.3] if r["setting"] == "q_filter" else []), r
+
+
+def test_sensitivity_tornado_table():
+    """Each rank: the setting and its swing, IG / KF (the KF name left out when equal)."""
+    rows = table_rows(SENS, "| rank | group I |")
+    assert [int(r[0]) for r in rows] == list(range(1, 8))
+    for r in rows:
+        rank = int(r[0])
+        for g, cell in zip(GROUPS, r[1:]):
+            m = re.fullmatch(r"(\w+) ([\d.]+) / (?:(\w+) )?([\d.]+)", cell)
+            assert m, cell
+            ig_, kf_ = (study(SJ)["tornado"][g][o][rank - 1] for o in ("ig", "kf"))
+            assert m.group(1) == ig_["setting"] and (m.group(3) or m.group(1)) == kf_["setting"], (
+                g,
+                rank,
+                cell,
+            )
+            assert agrees(m.group(2), ig_["swing_m"]) and agrees(m.group(4), kf_["swing_m"]), (
+                g,
+                rank,
+                cell,
+            )
+
+
+def test_sensitivity_gap_table():
+    """Ours at the study's defaults vs the paper, matched, and the matching values listed."""
+    rows = table_rows(SENS, "| cell | ours at the defaults vs paper [m]")
+    assert len(rows) == 8
+    for r in rows:
+        g, o = r[0].split()
+        o = o.lower()
+        a, b = numbers_in([r[1]])
+        assert agrees(a, sens_default(g, o)) and agrees(b, paper(g, o)["mean"]), r
+        assert (r[2] == "yes") == sens_matched_default(g, o), r
+        if r[2] == "no":
+            listed = {x.split()[0] for x in r[3].split(", ")}
+            wanted = {
+                s["setting"].replace("uav_heading", "heading")
+                for s in study(SJ)["tornado"][g][o]
+                if s["matching_values"]
+            }
+            assert listed == wanted, (r, wanted)
