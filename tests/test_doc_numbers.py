@@ -931,3 +931,145 @@ def test_sensitivity_gap_table():
                 if s["matching_values"]
             }
             assert listed == wanted, (r, wanted)
+
+
+# ---------------------------------------------------------------- docs/objectives.md
+
+OJ = "objectives/objectives.json"
+OBJECTIVES = ("ig", "ig-4x4", "ig-logdet", "kf", "pcrlb")
+OBJ_ERR = "objectives/cmkf/table2_errors.npz"
+
+
+def test_objectives_study_table():
+    def expected(key):
+        g, o = key
+        c, e = obj_row(g, o, "cmkf"), obj_row(g, o, "ekf")
+        out = []
+        for r in (c, e):
+            out += [
+                r["mean_error_m"],
+                r["ci95_low_m"],
+                r["ci95_high_m"],
+                r["mean_nees"],
+                r["median_nees"],
+            ]
+        return out + [ms(c["decision_time_s"]), ms(c["single_decision_s"])]
+
+    keys = [(g, o) for g in GROUPS for o in OBJECTIVES]
+    check_table(OBJ, "| group | objective | cmkf: error [m] (95% CI)", keys, expected)
+
+
+OBJ_QUOTES = [
+    ("292 s for all {} cells", lambda: [len(study(OJ)["rows"])]),
+    (
+        "steps, H = 6, seed 0, with the paper's filter (`cmkf`) and the radar-aware EKF (`ekf`); {} s",
+        lambda: [wall(OJ)],
+    ),
+    ("the 95% band of a 200-trial average is [{}, {}]", lambda: obj_row("I", "ig")["nees_band95"]),
+    (
+        "polish ({} exact Newton steps)",
+        lambda: [study(OJ)["settings"]["planner"]["newton_iterations"]],
+    ),
+    (
+        "differ from [`studies/table2`](../studies/table2/table2.md) by up to {} m.",
+        lambda: [max(abs(obj_row(g, o)["mean_error_m"] - t2_mean(g, o)) for g, o in cells())],
+    ),
+    (
+        "the most accurate objective in groups II ({} m against {} / {} m) and IV ({} m against {} / {} m), "
+        "equal to `kf` in group I ({} m), {}% behind it in group III ({} against {} m), but at {}-{} times",
+        lambda: (
+            [obj_row(g, o)["mean_error_m"] for g in ("II", "IV") for o in ("ig-4x4", "ig", "kf")]
+            + [obj_row("I", "ig-4x4")["mean_error_m"]]
+            + [
+                100
+                * (
+                    obj_row("III", "ig-4x4")["mean_error_m"] / obj_row("III", "kf")["mean_error_m"]
+                    - 1
+                )
+            ]
+            + [obj_row("III", o)["mean_error_m"] for o in ("ig-4x4", "kf")]
+            + span(
+                [
+                    obj_row(g, "ig-4x4")["decision_time_s"] / obj_row(g, "ig")["decision_time_s"]
+                    for g in GROUPS
+                ]
+            )
+        ),
+    ),
+    (
+        "`ig-4x4` minus `kf` is {} m [{}, {}] in group I (a tie), {} m [{}, {}] in group II and {} m [{}, {}] in group IV",
+        lambda: [x for g in ("I", "II", "IV") for x in paired(g, "ig-4x4", "kf", OBJ_ERR)],
+    ),
+    (
+        "`ig-logdet` has the shortest single decision ({}-{} ms); in group IV it is more accurate than `ig` "
+        "({} against {} m) and ties with `kf` ({} m; paired difference {} m [{}, {}])",
+        lambda: (
+            span([ms(obj_row(g, "ig-logdet")["single_decision_s"]) for g in GROUPS])
+            + [obj_row("IV", o)["mean_error_m"] for o in ("ig-logdet", "ig", "kf")]
+            + paired("IV", "ig-logdet", "kf", OBJ_ERR)
+        ),
+    ),
+    (
+        "`pcrlb` is as accurate as `kf` within {}% and {}-{} times slower in batched decisions",
+        lambda: (
+            [
+                100
+                * max(
+                    obj_row(g, "pcrlb")["mean_error_m"] / obj_row(g, "kf")["mean_error_m"] - 1
+                    for g in GROUPS
+                )
+            ]
+            + span(
+                [
+                    obj_row(g, "pcrlb")["decision_time_s"] / obj_row(g, "kf")["decision_time_s"]
+                    for g in GROUPS
+                ]
+            )
+        ),
+    ),
+    (
+        "`cmkf` is overconfident everywhere ({} / {} / {} / {})",
+        lambda: [obj_row(g, "ig")["mean_nees"] for g in GROUPS],
+    ),
+    (
+        "inside the band in group III only ({} / {}); in groups I ({} / {}) and II ({} / {}) it is below the band, "
+        "a conservative filter whose covariance overstates the error, and in group IV it is far above it ({} / {})",
+        lambda: [
+            obj_row(g, o, "ekf")["mean_nees"]
+            for g in ("III", "I", "II", "IV")
+            for o in ("kf", "pcrlb")
+        ],
+    ),
+    (
+        "group II {} / {} m against {} m (`kf` with `cmkf`), group IV {} m (`kf`) and {} m (`pcrlb`) against {} m",
+        lambda: (
+            [obj_row("II", o, "ekf")["mean_error_m"] for o in ("kf", "pcrlb")]
+            + [obj_row("II", "kf")["mean_error_m"]]
+            + [obj_row("IV", o, "ekf")["mean_error_m"] for o in ("kf", "pcrlb")]
+            + [obj_row("IV", "kf")["mean_error_m"]]
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", OBJ_QUOTES, ids=[" ".join(q[0].split())[:48] for q in OBJ_QUOTES]
+)
+def test_objectives_quote_agrees_with_the_data(template, values):
+    check_quote(OBJ, template, values())
+
+
+def test_objectives_claims_without_a_number():
+    """In band / below band / shortest: the sets the prose of objectives.md names."""
+    lo, hi = obj_row("I", "ig")["nees_band95"]
+    for o in ("kf", "pcrlb"):
+        assert obj_row("III", o, "ekf")["nees_mean_in_band"]
+        for g in ("I", "II"):
+            assert obj_row(g, o, "ekf")["mean_nees"] < lo
+        assert obj_row("IV", o, "ekf")["mean_nees"] > hi
+    assert all(obj_row(g, "ig")["mean_nees"] > hi for g in GROUPS)
+    for g in GROUPS:
+        single = {o: obj_row(g, o)["single_decision_s"] for o in OBJECTIVES}
+        assert min(single, key=single.get) == "ig-logdet", g
+    assert study(OJ)["targets"]["objective"]["met_by"] == []
+    assert study(OJ)["targets"]["filter"]["met_by"] == []
