@@ -1073,3 +1073,46 @@ def test_objectives_claims_without_a_number():
         assert min(single, key=single.get) == "ig-logdet", g
     assert study(OJ)["targets"]["objective"]["met_by"] == []
     assert study(OJ)["targets"]["filter"]["met_by"] == []
+
+
+# ---------------------------------------------------------------- docs/deviations.md
+
+DEV_QUOTES = [
+    (
+        "at $q = 1$ the group IV filter lags and the average error is {} m (IG) / {} m (KF) against {} / {} m at $q = 5$",
+        lambda: [sens_at("IV", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")],
+    ),
+    (
+        "at $q = 1$ it gives {} / {} m against {} / {} m at $q = 5$ (position NEES {} / {} against {} / {})",
+        lambda: (
+            [sens_at("III", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")]
+            + [sens_nees_at("III", "q_filter", o, v) for v in (1.0, 5.0) for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "$q = 0.3$ matches both group III cells ({} / {} m, the paper's {} / {}) but takes group IV to {} / {} m",
+        lambda: (
+            [sens_at("III", "q_filter", o, 0.3) for o in ("ig", "kf")]
+            + [paper("III", o)["mean"] for o in ("ig", "kf")]
+            + [sens_at("IV", "q_filter", o, 0.3) for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "group I under KF comes to {} m, like the paper's {} m",
+        lambda: [t2_mean("I", "kf"), paper("I", "kf")["mean"]],
+    ),
+    (
+        "the position block moves group I by at most {} m (elsewhere by up to {} m, group IV KF;",
+        lambda: (
+            [max(tornado("I", o, "p0_pos")["swing_m"] for o in ("ig", "kf"))]
+            + [max(tornado(g, o, "p0_pos")["swing_m"] for g, o in cells())]
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", DEV_QUOTES, ids=[" ".join(q[0].split())[:48] for q in DEV_QUOTES]
+)
+def test_deviations_quote_agrees_with_the_data(template, values):
+    check_quote(DEV, template, values())
