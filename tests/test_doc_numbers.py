@@ -37,8 +37,11 @@ GROUPS = ("I", "II", "III", "IV")
 Z95 = 1.959963984540054  # the normal quantile of metrics.mean_confidence_interval
 
 # A number: optional sign, digits with optional thousands separators, decimals and an
-# exponent; not part of a name (p0_vel, ig-4x4, m^2, pi/4).
-NUM = r"(?<![\w.^/])([+-]?\d{1,3}(?:,\d{3})+(?:\.\d+)?|[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?)(?![\w^])"
+# exponent; not part of a name (p0_vel, m^2, pi/4); a factor's "x" (3.91x) may follow.
+NUM = (
+    r"(?<![\w.^/])([+-]?\d{1,3}(?:,\d{3})+(?:\.\d+)?|[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?)"
+    r"(?![a-wyzA-Z_\d^])"
+)
 
 
 # ---------------------------------------------------------------- the rounding rule
@@ -1116,3 +1119,145 @@ DEV_QUOTES = [
 )
 def test_deviations_quote_agrees_with_the_data(template, values):
     check_quote(DEV, template, values())
+
+
+# ---------------------------------------------------------------- docs/performance.md
+
+BJ = "bench/bench.json"
+V01 = "table2_v0.1/table2.json"
+
+
+def bench(*keys):
+    x = study(BJ)
+    for k in keys:
+        x = x[k]
+    return x
+
+
+def test_performance_default_vs_v01_table():
+    def expected(key):
+        g, o = key
+        out = []
+        for path in ("table2/table2.json", V01):
+            a = t2(g, o, path)["avg_tracking_error_m"]
+            out += [a["mean"], a["ci95_low"], a["ci95_high"]]
+        return out
+
+    check_table(PERF, "| group | objective | default planner [m] (95% CI)", cells(), expected)
+    # "Every mean of the default lies inside the v0.1 interval"
+    for g, o in cells():
+        a, b = t2(g, o)["avg_tracking_error_m"], t2(g, o, V01)["avg_tracking_error_m"]
+        assert b["ci95_low"] <= a["mean"] <= b["ci95_high"], (g, o)
+
+
+def share(o, who):
+    return 100 * bench("versus_baseline", o, who, "share_within_1pct")
+
+
+PERF_QUOTES = [
+    (
+        "runtime thread ({} s and {} s, their JSONs'",
+        lambda: [wall("table2/table2.json"), wall(V01)],
+    ),
+    ("## This release, measured (`studies/bench`, full mode, {} s)", lambda: [wall(BJ)]),
+    (
+        "It ran at load average {}-{} on the 2-core",
+        lambda: span(
+            bench("machine", "load_average_at_start")[:1] + bench("machine", "load_average")[:1]
+        ),
+    ),
+    (
+        "`v0.1` made {} IG decisions/s, against 6,354",
+        lambda: [bench("versus_baseline", "ig", "v0.1", "decisions_per_s")],
+    ),
+    (
+        "| default vs `v0.1`, same process, alternating runs: decisions/s (section 0) | **{}** vs {} | **{}** vs {} |",
+        lambda: [
+            bench("versus_baseline", o, w, "decisions_per_s")
+            for o in ("ig", "kf")
+            for w in ("default", "v0.1")
+        ],
+    ),
+    (
+        "| default vs `v0.1`: wall / CPU-time ratio (section 0) | **{}x / {}x** | **{}x / {}x** |",
+        lambda: [
+            bench("versus_baseline", o, k)
+            for o in ("ig", "kf")
+            for k in ("speedup_wall", "speedup_cpu")
+        ],
+    ),
+    (
+        "| batched engine, {} x {}, group I, decisions/s (section 1, one warm run) | {} | {} |",
+        lambda: (
+            [bench("sizes", "trials"), bench("sizes", "steps")]
+            + [bench("engine", o, "decisions_per_s") for o in ("ig", "kf")]
+        ),
+    ),
+    (
+        "| within 1% of SLSQP on {} closed-loop problems: default / `v0.1` | **{}% / {}%** | {}% / {}% |",
+        lambda: (
+            [bench("sizes", "reference_problems")]
+            + [share(o, w) for o in ("ig", "kf") for w in ("default", "v0.1")]
+        ),
+    ),
+    (
+        "| single warm decision, median | {} ms | {} ms |",
+        lambda: [ms(bench("latency", o, "median_s")) for o in ("ig", "kf")],
+    ),
+    (
+        "| JAX vs SciPy SLSQP on the same problems | {}x, mean J {} vs {} | {}x, equal mean J |",
+        lambda: [
+            bench("reference", "ig", "speed_ratio"),
+            bench("reference", "ig", "jax", "mean_value"),
+            bench("reference", "ig", "scipy", "mean_value"),
+            bench("reference", "kf", "speed_ratio"),
+        ],
+    ),
+    (
+        "Its IG run, {}, came at a slow moment: the same program made {} decisions/s as the median of section 0's five",
+        lambda: [
+            bench("engine", "ig", "decisions_per_s"),
+            bench("versus_baseline", "ig", "default", "decisions_per_s"),
+        ],
+    ),
+    (
+        "The IG ratio target of 2.3x: {}x in wall time and in CPU time",
+        lambda: [bench("versus_baseline", "ig", "speedup_wall")],
+    ),
+    (
+        "(section 0, one device): {} and {},",
+        lambda: [bench("versus_baseline", o, "default", "decisions_per_s") for o in ("ig", "kf")],
+    ),
+    (
+        "an equal share within 1% on the bench's {} problems ({} and {}, {} and {})",
+        lambda: (
+            [bench("sizes", "reference_problems")]
+            + [share(o, w) for o in ("ig", "kf") for w in ("default", "v0.1")]
+        ),
+    ),
+    (
+        "The slowest compilation is {} s (target 15 s; the IG closed loop itself {} s). The trial exponent is {} and "
+        "the horizon exponent {}",
+        lambda: [
+            max(bench("engine", o, "compile_time_s") for o in ("ig", "kf")),
+            bench("engine", "ig", "compile_time_s"),
+            bench("scaling", "trials", "exponent"),
+            bench("scaling", "horizon", "exponent"),
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", PERF_QUOTES, ids=[" ".join(q[0].split())[:48] for q in PERF_QUOTES]
+)
+def test_performance_quote_agrees_with_the_data(template, values):
+    check_quote(PERF, template, values())
+
+
+def test_performance_targets_as_the_bench_records_them():
+    """ "What is met" / "What is not met" name the bench's own verdicts."""
+    met = {t["key"]: t["met"] for t in bench("targets")}
+    assert met["speedup_vs_baseline"] and met["default_decisions_per_s"]
+    assert not met["compile_time"] and not met["scaling_exponents"]
+    assert len(bench("versus_baseline", "ig", "default", "wall_s")) == 5  # "section 0's five runs"
