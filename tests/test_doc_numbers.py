@@ -306,6 +306,26 @@ TIMING = "timing/timing.json"
 QUOTES = [
     # docs/results.md
     (R, "studies/table2 # {} s", lambda: [wall("table2/table2.json")]),
+    (
+        R,
+        "(N = {} trials, K = {} steps, seed {}, float64",
+        lambda: [study("table2/table2.json")["settings"][k] for k in ("trials", "steps", "seed")],
+    ),
+    (
+        R,
+        "a shared {}-core x86_64 Linux VM with jax",
+        lambda: [study("table2/table2.json")["machine"]["cpu_count"]],
+    ),
+    (
+        R,
+        "over its N K = {} decisions",
+        lambda: [t2("I", "ig")["decisions"]],
+    ),
+    (
+        R,
+        "variance of {}-{} m^2/s^2 gives {}-{} m)",
+        lambda: [4, 100] + span([sens_at("I", "p0_vel", "kf", v) for v in (4.0, 25.0, 100.0)]),
+    ),
     (R, "studies/sweep # {} s", lambda: [wall("sweep/sweep.json")]),
     (R, "studies/sensitivity # {} s", lambda: [wall("sensitivity/sensitivity.json")]),
     (R, "studies/timing # {} s", lambda: [wall(TIMING)]),
@@ -596,6 +616,11 @@ def test_quoted_number_agrees_with_the_data(name, template, values):
 
 
 # ---------------------------------------------------------------- tables
+
+
+def test_results_names_the_jax_version_of_the_runs():
+    version = study("table2/table2.json")["machine"]["jax_version"]
+    assert f"Linux VM with jax {version} on the CPU" in flat(R)
 
 
 def test_results_table2_error_table():
