@@ -197,17 +197,19 @@ def saved_units(out_dir) -> int:
     return sum(1 for p in units.glob("*.json") if p.name != MANIFEST)
 
 
-def _first_difference(saved: Any, wanted: Any, path: str = "") -> tuple[str, Any, Any] | None:
+def _differences(saved: Any, wanted: Any, path: str = "") -> list[tuple[str, Any, Any]]:
+    """Every leaf where two manifests differ: ``(dotted field, saved, wanted)``, keys in
+    sorted order, depth first (a key on one side only differs as ``"<absent>"``)."""
     if isinstance(saved, dict) and isinstance(wanted, dict):
+        out: list[tuple[str, Any, Any]] = []
         for k in sorted(set(saved) | set(wanted), key=str):
             sub = f"{path}.{k}" if path else str(k)
             if k not in saved or k not in wanted:
-                return sub, saved.get(k, "<absent>"), wanted.get(k, "<absent>")
-            diff = _first_difference(saved[k], wanted[k], sub)
-            if diff is not None:
-                return diff
-        return None
-    return None if saved == wanted else (path or "settings", saved, wanted)
+                out.append((sub, saved.get(k, "<absent>"), wanted.get(k, "<absent>")))
+            else:
+                out += _differences(saved[k], wanted[k], sub)
+        return out
+    return [] if saved == wanted else [(path or "settings", saved, wanted)]
 
 
 class UnitStore:
@@ -223,7 +225,8 @@ class UnitStore:
 
     Raises:
       ValidationError: ``out`` when ``.units/`` exists and neither flag is given,
-        ``resume`` when both are, or the first differing setting on resume.
+        ``resume`` when both are, or the first differing setting on resume (the
+        message lists every differing setting).
     """
 
     def __init__(
@@ -273,14 +276,20 @@ class UnitStore:
                 raise ValueError
         except (OSError, ValueError, RecursionError):
             return  # unreadable: nothing to compare; units are checked by key anyway
-        diff = _first_difference(saved, manifest)
-        if diff is not None:
-            field, old, new = diff
+        diffs = _differences(saved, manifest)
+        if diffs:
+            # the first differing field names the error; the message lists every one
+            (field, old, new), rest = diffs[0], diffs[1:]
             field = field.removeprefix("settings.")
+            also = "".join(
+                f"; {f.removeprefix('settings.')} has {json.dumps(o)}, requested {json.dumps(n)}"
+                for f, o, n in rest
+            )
+            count = f" ({len(diffs)} settings differ)" if rest else ""
             raise ValidationError(
                 field,
-                f"the saved run in {str(self.dir)!r} has "
-                f"{json.dumps(old)}, requested {json.dumps(new)}; "
+                f"the saved run in {str(self.dir)!r}{count} has "
+                f"{json.dumps(old)}, requested {json.dumps(new)}{also}; "
                 "resume with the saved settings or use --overwrite",
             )
 

@@ -34,6 +34,7 @@ The precedence of a run is defaults < TOML file < command-line flags
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import tomllib
 from importlib import resources
@@ -133,6 +134,30 @@ PROBLEM_REQUIRED = ("objective", "horizon", "uav_state", "target_mean", "target_
 #: (``str(err) == f"{field}: {message}"``), so a rule broken in the core and a
 #: value that is not even a number read the same way.
 ConfigError = ValidationError
+
+
+def nearest_name(name: str, choices) -> str | None:
+    """The valid name closest to a misspelt one (``difflib``), or ``None`` if none is close."""
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
+def _unknown_keys_error(unknown: list[tuple[str, str, Any]], where: str) -> ConfigError:
+    """One error naming every unknown key at once, each with its nearest valid name.
+
+    ``unknown`` holds ``(field, key, valid names)``; the error's field is the unknown
+    fields joined by ``", "`` (the one field when there is only one).
+    """
+    parts = []
+    for field, key, choices in unknown:
+        near = nearest_name(key, choices)
+        hint = (
+            f"did you mean {_join(field.rpartition('.')[0], near)!r}?" if near else "no close match"
+        )
+        parts.append(f"{field!r} ({hint})")
+    fields = ", ".join(field for field, _, _ in unknown)
+    noun = "key" if len(unknown) == 1 else f"{len(unknown)} keys"
+    return ConfigError(fields, f"unknown {noun} in {where}: {', '.join(parts)}")
 
 
 def _join(prefix: str, name: str) -> str:
@@ -255,7 +280,11 @@ def check_params(
     for name, value in overrides.items():
         path = _join(field, str(name))
         if name not in PARAM_FIELDS:
-            raise ConfigError(path, f"unknown parameter; expected one of {list(PARAM_FIELDS)}")
+            near = nearest_name(name, PARAM_FIELDS)
+            hint = f"did you mean {_join(field, near)!r}? " if near else ""
+            raise ConfigError(
+                path, f"unknown parameter; {hint}expected one of {list(PARAM_FIELDS)}"
+            )
         out[name] = check_number(value, path)
     base = group_params("I") if base is None else base
     merged = base._replace(**{k: np.float64(v) for k, v in out.items()})
@@ -554,10 +583,14 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
         raise ConfigError(name, "invalid TOML: nested too deeply") from None
     except ValueError as e:  # e.g. an integer with more digits than Python converts
         raise ConfigError(name, f"invalid TOML: {' '.join(str(e).split())[:120]}") from None
+    unknown = [(str(k), str(k), RUN_KEYS) for k in data if k not in RUN_KEYS]
+    for table, valid in (("params", PARAM_FIELDS), ("planner", PLANNER_KEYS)):
+        if isinstance(data.get(table), dict):
+            unknown += [(f"{table}.{k}", str(k), valid) for k in data[table] if k not in valid]
+    if unknown:  # every unknown key at once, before any value is checked
+        raise _unknown_keys_error(unknown, name)
     out: dict[str, Any] = {}
     for key, value in data.items():
-        if key not in RUN_KEYS:
-            raise ConfigError(key, f"unknown key in {name}; expected some of {list(RUN_KEYS)}")
         if key == "params":
             if not isinstance(value, dict):
                 raise ConfigError("params", f"must be a table ([params]), got {_show(value)}")
@@ -577,10 +610,8 @@ def parse_run_toml(text: str, source: str | Path = "<config>") -> dict[str, Any]
                     planner[pk] = check_int(pv, field)
                 elif pk == "learning_rate":
                     planner[pk] = check_number(pv, field)
-                else:
-                    raise ConfigError(
-                        field, f"unknown key in {name}; expected some of {list(PLANNER_KEYS)}"
-                    )
+                else:  # pragma: no cover - unknown keys are reported above
+                    raise _unknown_keys_error([(field, pk, PLANNER_KEYS)], name)
             try:  # the planner's rules (PlannerConfig's own)
                 _run_planner(**planner)
             except ValidationError as err:
@@ -612,8 +643,22 @@ def resolve_config_path(name: str | Path) -> Path:
 
 def load_run_toml(path: str | Path) -> dict[str, Any]:
     """Read and validate a run config file (see :func:`parse_run_toml`); a packaged
-    config may be named instead of a path (:func:`resolve_config_path`)."""
+    config may be named instead of a path (:func:`resolve_config_path`).
+
+    Raises:
+      ConfigError: naming ``path``; when it is neither a file nor a packaged config's
+        name, the message lists the packaged names (and the nearest one).
+    """
     resolved = resolve_config_path(path)
+    if not resolved.exists() and not resolved.is_symlink():
+        names = list(packaged_configs())
+        near = nearest_name(Path(path).name.removesuffix(".toml"), names)
+        hint = f"did you mean {near!r}? " if near else ""
+        raise ConfigError(
+            str(path),
+            f"no such file, and not a packaged config; {hint}"
+            f"packaged configs: {', '.join(names)} (`igtrack configs` lists them)",
+        )
     return parse_run_toml(read_text(resolved, str(path)), path)
 
 
