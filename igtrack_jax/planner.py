@@ -472,23 +472,70 @@ def decide(
     through_planner=True)``).
     """
     loss = planning_loss(config.objective)
-    newton_iterations = resolved_newton_iterations(config)
+
+    def belief_loss(actions, data, horizon, params):
+        m, P, s = data
+        return loss(actions, m, P, s, horizon, params)
+
+    return search(
+        belief_loss,
+        (mean, cov, uav_state),
+        warm,
+        horizon,
+        params,
+        config.planner,
+        resolved_newton_iterations(config),
+        differentiable=differentiable,
+    )
+
+
+def search(
+    loss,
+    data,
+    warm,
+    horizon,
+    params: Params,
+    planner: PlannerConfig,
+    newton_iterations: int,
+    *,
+    differentiable: bool = False,
+) -> PlanResult:
+    """The planner's search for any loss on the action box (pure): the body of :func:`decide`.
+
+    Args:
+      loss: ``loss(actions (H_max, 2), data, horizon, params) -> (loss, J)``, the
+        value minimised and the reported value (:func:`~igtrack_jax.objectives.planning_loss`
+        gives it for a registered single-target objective).
+      data: a pytree of the arrays the loss reads besides the actions (the belief and
+        the UAV state: ``(mean (4,), cov (4, 4), uav_state (4,))`` for :func:`decide`,
+        the beliefs of several targets for :mod:`igtrack_jax.multitarget`); it is cast
+        to ``planner.dtype`` for the search like ``params``.
+      warm: warm-start actions (H_max, 2) [m/s^2, rad].
+      horizon: active horizon (traced integer).
+      params: model parameters (the action box is ``accel_max``, ``bank_max``).
+      planner: the search settings.
+      newton_iterations: Newton polish iterations (static).
+      differentiable: differentiate through the search (see :func:`decide`).
+
+    Returns:
+      :class:`PlanResult`.
+    """
     scale = action_scale(params)
 
     def loss_exact(x):
-        return loss(x * scale[None, :], mean, cov, uav_state, horizon, params)
+        return loss(x * scale[None, :], data, horizon, params)
 
-    pc = config.planner
+    pc = planner
     dt = jnp.dtype(pc.dtype)
     cast = lambda t: jax.tree.map(lambda a: jnp.asarray(a).astype(dt), t)  # noqa: E731
-    search_inputs = (mean, cov, uav_state, params)
+    search_inputs = (data, params)
     if not differentiable:  # the search is not differentiated: do not even trace its tangents
         search_inputs = jax.lax.stop_gradient(search_inputs)
-    mean_s, cov_s, uav_s, params_s = cast(search_inputs)
+    data_s, params_s = cast(search_inputs)
     scale_s = action_scale(params_s)
 
     def loss_x(x):
-        return loss(x * scale_s[None, :], mean_s, cov_s, uav_s, horizon, params_s)
+        return loss(x * scale_s[None, :], data_s, horizon, params_s)
 
     optimizer = make_optimizer(pc) if not differentiable else make_safe_optimizer(pc, dt)
     x0s = starts(warm, params, pc.bank_starts)
