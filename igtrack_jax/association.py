@@ -183,7 +183,8 @@ def log_partition(assign: Array, miss: Array, clutter: Array) -> Array:
         opts = jnp.concatenate([(F + c)[:, None], take], axis=1)
         return jax.nn.logsumexp(opts, axis=1), None
 
-    F, _ = jax.lax.scan(step, F0, (assign.T, clutter))
+    # unrolled: XLA:CPU runs a loop of a few dozen small trips slower than straight-line code
+    F, _ = jax.lax.scan(step, F0, (assign.T, clutter), unroll=True)
     missed = jnp.sum(jnp.where(member, 0.0, miss[None, :]), axis=1)
     return jax.nn.logsumexp(F + missed)
 
