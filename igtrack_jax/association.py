@@ -151,7 +151,8 @@ def gnn_weights(w: Weights) -> Array:
     c_meas = jnp.where(w.gated, -(w.assign - w.clutter[None, :]), FORBIDDEN)
     eye = jnp.eye(K, dtype=bool)
     c_miss = jnp.where(eye, -w.miss[:, None], FORBIDDEN)
-    rows, cols = optax.assignment.hungarian_algorithm(jnp.concatenate([c_meas, c_miss], axis=1))
+    cost = jax.lax.stop_gradient(jnp.concatenate([c_meas, c_miss], axis=1))  # 0/1 result
+    rows, cols = optax.assignment.hungarian_algorithm(cost)
     col = jnp.zeros((K,), jnp.int32).at[rows].set(cols.astype(jnp.int32))
     took = (col < M) & jnp.take_along_axis(w.gated, jnp.minimum(col, M - 1)[:, None], 1)[:, 0]
     choice = jnp.where(took, col + 1, 0)

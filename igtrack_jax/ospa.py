@@ -24,6 +24,7 @@ apart, so an estimate more than 20 m off counts as lost rather than as a large e
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import optax
 
@@ -74,7 +75,8 @@ def assignment_cost(
     both = xm[:, None] & ym[None, :]
     one = xm[:, None] ^ ym[None, :]
     cost = jnp.where(both, d, jnp.where(one, penalty, 0.0))
-    rows, cols = optax.assignment.hungarian_algorithm(cost)
+    # the assignment is piecewise constant: only the chosen costs carry a derivative
+    rows, cols = optax.assignment.hungarian_algorithm(jax.lax.stop_gradient(cost))
     return jnp.sum(cost[rows, cols])
 
 

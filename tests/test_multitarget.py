@@ -10,6 +10,8 @@ arithmetic is the same, so they agree exactly).
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -23,6 +25,7 @@ from igtrack_jax.multitarget import (
     lost_track_rate,
     multitarget_step_fields,
     run_multitarget,
+    simulate_multitarget_trial,
 )
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.scenarios import group_params, group_scenario
@@ -126,3 +129,33 @@ def test_config_rules(kwargs, field):
     with pytest.raises(ValidationError) as e:
         MultiConfig(**kwargs)
     assert e.value.field == field
+
+
+@pytest.mark.parametrize("association", ["gnn", "jpda"])
+def test_closed_loop_derivatives_are_finite(association):
+    """The derivative of a tiny loop's GOSPA and errors by the radar noise, with missed
+    detections and clutter (the planner's decisions held fixed, as in the single loop)."""
+    config = MultiConfig(
+        association=association,
+        max_horizon=2,
+        trials=1,
+        steps=3,
+        planner=PlannerConfig(iterations=2, screen_iterations=1),
+        max_clutter=2,
+    )
+    scenario, params = group_layout("I", 2), group_params("I")
+    sensor = as_sensor(pd=0.8, clutter_rate=2.0, clutter_radius=60.0)
+
+    def total(sigma_phi):
+        traj = simulate_multitarget_trial(
+            jax.random.key(2),
+            scenario,
+            params._replace(sigma_phi=sigma_phi),
+            sensor,
+            jnp.asarray(2),
+            config,
+        )
+        return jnp.sum(traj.gospa) + jnp.sum(traj.error)
+
+    value, g = jax.value_and_grad(total)(params.sigma_phi)
+    assert np.isfinite(float(value)) and np.isfinite(float(g))
