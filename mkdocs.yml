@@ -15,6 +15,7 @@ nav:
   - File formats: formats.md
   - Architecture: architecture.md
   - Theory: theory.md
+  - Several targets: multitarget.md
   - Adding an objective: adding_an_objective.md
   - Deviations: deviations.md
   - Results: results.md

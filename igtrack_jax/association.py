@@ -101,11 +101,15 @@ def log_weights(
     """The association's log weights (module docstring).
 
     Args:
-      means: predicted track means (K, 4); covs: their covariances (K, 4, 4).
-      measurements: ``(r_m, b_m)`` per slot (M, 2); mask: slots holding one (M,).
+      means: predicted track means (K, 4) [m, m/s].
+      covs: their covariances (K, 4, 4).
+      measurements: ``(r_m, b_m)`` per slot (M, 2) [m, rad].
+      mask: which slots hold a measurement (M,) bool.
       uav_pos: UAV ground position (2,) [m].
-      params: model parameters; pd: detection probability; density: clutter density
-        [1/m^2]; gate_probability: ``P_G`` (static).
+      params: model parameters.
+      pd: detection probability.
+      density: clutter density [1/m^2].
+      gate_probability: ``P_G`` (static).
     """
     z, R = jax.vmap(convert, in_axes=(0, None, None))(measurements, uav_pos, params)
 
@@ -279,9 +283,12 @@ def mixture_update(
 
     Args:
       update: ``update(mean, cov, measurement, uav_pos, params) -> (mean, cov)``.
-      mean: predicted mean (4,); cov: predicted covariance (4, 4).
-      beta: weights (M + 1,), column 0 the miss.
-      measurements: (M, 2); uav_pos: (2,); params: model parameters.
+      mean: predicted mean (4,) [m, m/s].
+      cov: predicted covariance (4, 4).
+      beta: weights (M + 1,), entry 0 the miss.
+      measurements: ``(r_m, b_m)`` per slot (M, 2) [m, rad].
+      uav_pos: UAV ground position (2,) [m].
+      params: model parameters.
 
     Returns:
       The posterior ``(mean (4,), cov (4, 4))``.

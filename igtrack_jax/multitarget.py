@@ -55,6 +55,7 @@ from igtrack_jax.clutter import (
 )
 from igtrack_jax.dynamics import uav_step
 from igtrack_jax.errors import (
+    MAX_HORIZON,
     ValidationError,
     _show,
     check_horizon_within,
@@ -90,7 +91,8 @@ class MultiConfig:
       association: a registered association (``"gnn"``, ``"jpda"``).
       filter: a registered filter (:data:`~igtrack_jax.kalman.FILTERS`).
       max_horizon: static plan length; the active horizon is traced.
-      trials: Monte Carlo trials ``N``; steps: closed-loop steps.
+      trials: Monte Carlo trials ``N``.
+      steps: closed-loop steps.
       planner: the planner's settings.
       max_clutter: false-alarm slots per scan (``>= 0``); a scan with more drops the
         rest and is flagged (``clutter_capped``).
@@ -116,7 +118,7 @@ class MultiConfig:
     ospa_order: float = OSPA_ORDER
 
     def __post_init__(self):
-        check_int(self.max_horizon, "max_horizon", 1)
+        check_int(self.max_horizon, "max_horizon", 1, MAX_HORIZON)
         check_int(self.trials, "trials", 1)
         check_int(self.steps, "steps", 1)
         check_int(self.max_clutter, "max_clutter", 0, 10_000)

@@ -57,10 +57,13 @@ def assignment_cost(
     """``min_pi`` of the padded assignment cost (see the module docstring).
 
     Args:
-      X: points (m_max, D); Y: points (n_max, D) [m].
-      x_mask, y_mask: which slots hold points, (m_max,), (n_max,) bool.
+      X: points (m_max, D) [m].
+      Y: points (n_max, D) [m].
+      x_mask: which slots of ``X`` hold points, (m_max,) bool.
+      y_mask: which slots of ``Y`` hold points, (n_max,) bool.
       penalty: cost of a real point left unassigned (``c^p`` for OSPA, ``c^p / 2`` for GOSPA).
-      c: cut-off [m]; p: order.
+      c: cut-off [m].
+      p: order.
 
     Returns:
       The minimum total cost [m^p].
@@ -91,8 +94,12 @@ def ospa(
     """OSPA distance of two masked point sets [m] (module docstring); 0 if both are empty.
 
     Args:
-      X: (m_max, D); Y: (n_max, D); x_mask, y_mask: bool masks (default all points).
-      c: cut-off [m]; p: order.
+      X: points (m_max, D) [m].
+      Y: points (n_max, D) [m].
+      x_mask: which slots of ``X`` hold points, (m_max,) bool (default: all).
+      y_mask: which slots of ``Y`` hold points, (n_max,) bool (default: all).
+      c: cut-off [m].
+      p: order.
     """
     x_mask = jnp.ones(X.shape[:1], bool) if x_mask is None else x_mask
     y_mask = jnp.ones(Y.shape[:1], bool) if y_mask is None else y_mask
