@@ -23,6 +23,9 @@ Main entry points:
   :func:`get_motion` (target motions; :func:`with_motion` selects one).
 * :func:`simulate_trial` -- the one closed loop, with a policy argument
   (:func:`planner_policy` by default, :func:`fixed_actions`, or your own).
+* :func:`run_multitarget` -- several targets with missed detections, clutter and data
+  association (:class:`MultiConfig`, :func:`group_layout`, :func:`as_sensor`;
+  docs/multitarget.md).
 """
 
 from importlib import import_module
@@ -98,6 +101,20 @@ _LAZY = {
     "Trajectory": "trajectory",
     "validate_config": "validation",
     "validate_scenario": "validation",
+    "MultiScenario": "targets",
+    "default_layout": "targets",
+    "group_layout": "targets",
+    "Sensor": "clutter",
+    "as_sensor": "clutter",
+    "ASSOCIATIONS": "association",
+    "get_association": "association",
+    "register_association": "association",
+    "MULTI_OBJECTIVES": "mt_objectives",
+    "get_multi_objective": "mt_objectives",
+    "register_multi_objective": "mt_objectives",
+    "MultiConfig": "multitarget",
+    "MultiTrajectory": "multitarget",
+    "run_multitarget": "multitarget",
 }
 
 try:
@@ -200,5 +217,20 @@ __all__ = [
     "register_motion",
     "get_motion",
     "motion_index",
+    # several targets (docs/multitarget.md)
+    "run_multitarget",
+    "MultiConfig",
+    "MultiTrajectory",
+    "MultiScenario",
+    "default_layout",
+    "group_layout",
+    "Sensor",
+    "as_sensor",
+    "ASSOCIATIONS",
+    "register_association",
+    "get_association",
+    "MULTI_OBJECTIVES",
+    "register_multi_objective",
+    "get_multi_objective",
     "__version__",
 ]
