@@ -159,3 +159,11 @@ def test_closed_loop_derivatives_are_finite(association):
 
     value, g = jax.value_and_grad(total)(params.sigma_phi)
     assert np.isfinite(float(value)) and np.isfinite(float(g))
+
+
+def test_lost_track_rate_counts_the_last_step():
+    error = np.zeros((2, 3, 2))
+    error[0, -1, 1] = 25.0  # lost at the end
+    error[1, 1, 0] = 90.0  # lost on the way, recovered
+    assert lost_track_rate(error) == 0.25
+    assert lost_track_rate(error, threshold=30.0) == 0.0
