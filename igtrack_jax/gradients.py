@@ -16,12 +16,17 @@ function in ``tests/test_gradients.py`` (see ``docs/objectives.md``):
   :func:`replay` along the recorded actions, whose finite differences are its
   oracle (finite differences of the closed loop itself would re-plan and
   measure a different quantity).
-* :func:`closed_loop_gradient` with ``through_planner=True`` -- the derivative of
-  the closed loop *including* the planner's reaction, by differentiating the
-  unrolled search (Adam with a safe square root, the Newton polish, the argmin
-  selection as piecewise constant). Meaningful only over short loops (the
-  receding-horizon loop is chaotic; see ``docs/objectives.md`` for the measured
-  horizon of validity).
+* :func:`closed_loop_gradient` with ``through_planner=True`` -- *the
+  closed-loop gradient*: the derivative of the closed loop *including* the
+  planner's reaction to ``params`` (it differs from the fixed-flight one by the
+  term through the re-planned actions). By default (``planner_gradient=
+  "implicit"``) each decision's actions are differentiated by the implicit
+  function theorem at the optimum the planner found (``planner._implicit_choice``,
+  docs/theory.md, "Implicit derivative of a decision"); ``"unrolled"``
+  differentiates the search's iterations instead (Adam with a safe square root,
+  the Newton polish, the argmin selection as piecewise constant). Meaningful
+  only over short loops (the receding-horizon loop is chaotic; see
+  ``docs/objectives.md`` for the measured horizon of validity).
 
 Everything here is pure JAX and imports only core modules.
 """
@@ -35,7 +40,7 @@ import jax.numpy as jnp
 
 from igtrack_jax.objectives import get_objective
 from igtrack_jax.params import Config, Params, Scenario
-from igtrack_jax.planner import action_scale, plan
+from igtrack_jax.planner import PLANNER_GRADIENTS, action_scale, plan
 from igtrack_jax.simulate import fixed_actions, simulate_batch_jit, simulate_trial
 from igtrack_jax.trajectory import Trajectory
 
@@ -172,15 +177,17 @@ def closed_loop(
     horizon: Array,
     config: Config,
     *,
-    differentiable: bool = False,
+    differentiable: bool | str = False,
 ):
     """One trial of the closed loop returning ``(errors (K,), actions (K, 2))``.
 
-    It is :func:`igtrack_jax.simulate.simulate_trial` keeping the errors and the
-    actions: with ``differentiable=False`` exactly what it computes (tested bit for bit);
-    with ``differentiable=True`` the planner's search is differentiated
-    (``decide(..., differentiable=True)``) so that ``jax.grad`` sees the
-    planner's reaction to ``params`` through the actions.
+    It is :func:`igtrack_jax.simulate.simulate_trial` keeping the errors (K,) [m]
+    and the applied actions (K, 2): with ``differentiable=False`` exactly what it
+    computes (tested bit for bit). Otherwise the decisions' actions carry a
+    derivative, so that ``jax.grad`` sees the planner's reaction to ``params``:
+    ``True`` or ``"implicit"`` the implicit one (the same forward values bit for
+    bit), ``"unrolled"`` the search's iterations differentiated
+    (:func:`igtrack_jax.planner.decide`).
     """
     return simulate_trial(
         key,
@@ -224,9 +231,9 @@ def _fixed_flight(metric, keys, scenario, params, actions, config):
     return metric(replay_batch(keys, scenario, params, actions, config).error)
 
 
-def _through_planner(metric, keys, scenario, params, horizon, config):
+def _through_planner(metric, keys, scenario, params, horizon, config, planner_gradient):
     err, _ = jax.vmap(
-        lambda k: closed_loop(k, scenario, params, horizon, config, differentiable=True)
+        lambda k: closed_loop(k, scenario, params, horizon, config, differentiable=planner_gradient)
     )(keys)
     return metric(err)
 
@@ -235,7 +242,8 @@ _fixed_jit = jax.jit(
     jax.value_and_grad(_fixed_flight, argnums=3), static_argnames=("metric", "config")
 )
 _through_jit = jax.jit(
-    jax.value_and_grad(_through_planner, argnums=3), static_argnames=("metric", "config")
+    jax.value_and_grad(_through_planner, argnums=3),
+    static_argnames=("metric", "config", "planner_gradient"),
 )
 _replay_metric_jit = jax.jit(_fixed_flight, static_argnames=("metric", "config"))
 
@@ -255,6 +263,7 @@ def closed_loop_gradient(
     *,
     through_planner: bool = False,
     actions: Array | None = None,
+    planner_gradient: str = "implicit",
 ) -> tuple[Array, Params]:
     """Value and ``Params`` gradient of a closed-loop metric.
 
@@ -269,10 +278,15 @@ def closed_loop_gradient(
       through_planner: ``False`` (default): the fixed-flight derivative, with the
         planner's action sequence held fixed (computed once by the closed
         loop at ``params``, then :func:`replay` is differentiated). ``True``:
-        differentiate through the planner's unrolled search as well (short loops
-        only; ``actions`` must then be ``None``).
+        the closed-loop gradient, with the planner's reaction (short loops only;
+        ``actions`` must then be ``None``).
       actions: optional recorded actions (N, K, 2) to hold fixed instead of
         re-running the closed loop.
+      planner_gradient: with ``through_planner=True``, how each decision is
+        differentiated: ``"implicit"`` (default; the implicit function theorem at
+        the optimum found, reverse mode, the forward loop bit for bit that of
+        ``simulate_batch_jit``) or ``"unrolled"`` (the search's iterations; far
+        longer to compile, see docs/theory.md).
 
     Returns:
       ``(metric value, Params of d metric / d p)``. The value is the closed loop's
@@ -286,7 +300,11 @@ def closed_loop_gradient(
     if through_planner:
         if actions is not None:
             raise ValueError("actions: not used with through_planner=True")
-        return _through_jit(metric, keys, scenario, params, horizon, config)
+        if planner_gradient not in PLANNER_GRADIENTS:
+            raise ValueError(
+                f"planner_gradient: expected one of {PLANNER_GRADIENTS}, got {planner_gradient!r}"
+            )
+        return _through_jit(metric, keys, scenario, params, horizon, config, planner_gradient)
     if actions is None:
         actions = closed_loop_actions(keys, scenario, params, horizon, config)
     return _fixed_jit(metric, keys, scenario, params, jnp.asarray(actions), config)

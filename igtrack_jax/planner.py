@@ -20,6 +20,7 @@ the reported value is the reported value ``J``.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -440,6 +441,39 @@ def resolved_newton_iterations(config: Config) -> int:
     return int(config.planner.newton_iterations)
 
 
+#: The derivatives of a decision's actions that ``decide(..., differentiable=...)``
+#: offers (:func:`planner_gradient_mode`): ``"implicit"`` (the implicit function
+#: theorem at the optimum found, :func:`_implicit_choice`) and ``"unrolled"``
+#: (reverse mode through the search's iterations).
+PLANNER_GRADIENTS = ("implicit", "unrolled")
+
+
+def planner_gradient_mode(differentiable) -> str | None:
+    """The derivative ``decide(..., differentiable=...)`` gives its actions.
+
+    Args:
+      differentiable: ``False`` (none: the actions carry no gradient), ``True``
+        (the default derivative, ``"implicit"``), or a name in
+        :data:`PLANNER_GRADIENTS`.
+
+    Returns:
+      ``None``, ``"implicit"`` or ``"unrolled"``.
+
+    Raises:
+      ValueError: for anything else.
+    """
+    if differentiable is False or differentiable is None:
+        return None
+    if differentiable is True:
+        return "implicit"
+    if isinstance(differentiable, str) and differentiable in PLANNER_GRADIENTS:
+        return differentiable
+    raise ValueError(
+        f"differentiable: expected False, True or one of {PLANNER_GRADIENTS}, "
+        f"got {differentiable!r}"
+    )
+
+
 def decide(
     mean,
     cov,
@@ -449,7 +483,7 @@ def decide(
     params: Params,
     config: Config,
     *,
-    differentiable: bool = False,
+    differentiable: bool | str = False,
 ) -> PlanResult:
     """One decision (pure; ``vmap`` it for many, :func:`decide_jit` compiles it). See :func:`plan`.
 
@@ -464,12 +498,41 @@ def decide(
     result is never worse than a start and a constant objective (``H = 1``)
     returns the warm start (docs/theory.md). ``value`` is the exact ``J``.
 
-    Derivatives (see :func:`_decision`): by default ``actions`` carry no
-    gradient and ``jax.grad`` of ``value`` is the envelope gradient (the
-    objective's derivative at the chosen actions held fixed). With the static
-    ``differentiable=True`` the search itself is differentiated (Adam with a
-    safe square root; used by ``gradients.closed_loop_gradient(...,
-    through_planner=True)``).
+    Derivatives (static ``differentiable``, :func:`planner_gradient_mode`):
+
+    * ``False`` (default): ``actions`` carry no gradient and ``jax.grad`` of
+      ``value`` is the envelope gradient (the objective's derivative at the
+      chosen actions held fixed, :func:`_decision`);
+    * ``True`` or ``"implicit"``: the forward computation is exactly the
+      default one (the same operations, bit for bit), and the chosen
+      normalised actions get the derivative of the optimum by the implicit
+      function theorem (:func:`_implicit_choice`, docs/theory.md): reverse mode
+      only (a ``jax.custom_vjp``), no iteration is differentiated;
+    * ``"unrolled"``: the search itself is differentiated (Adam with a safe
+      square root, the polish without the batch-minor layout), reverse or
+      forward mode; its forward values may differ from the default ones in the
+      last bits (:func:`make_safe_optimizer`).
+
+    ``gradients.closed_loop_gradient(..., through_planner=True)`` uses these.
+    """
+    mode = planner_gradient_mode(differentiable)
+    if mode == "implicit":
+        return _decide_implicit(mean, cov, uav_state, warm, horizon, params, config)
+    cands, cand_J, k, n_starts, scale, loss_exact = _search(
+        mean, cov, uav_state, warm, horizon, params, config, differentiable=mode is not None
+    )
+    return _decision(cands, cand_J, k, n_starts, scale, loss_exact, mode is not None)
+
+
+def _search(mean, cov, uav_state, warm, horizon, params: Params, config: Config, differentiable):
+    """The search of :func:`decide`: the candidates and the exact choice among them.
+
+    Returns:
+      ``(cands, cand_J, k, n_starts, scale, loss_exact)``: the candidates
+      ``(2 n_starts, H_max, 2)`` (normalised; the starts first, then each start's
+      refinement, in the input dtype), their exact values ``J`` ``(2 n_starts,)``,
+      the index ``k`` of the winner, the number of starts, the action scale (2,)
+      and the exact loss ``x -> (loss, J)`` of normalised actions.
     """
     loss = planning_loss(config.objective)
     newton_iterations = resolved_newton_iterations(config)
@@ -535,7 +598,7 @@ def decide(
         cand_loss, cand_J = jax.vmap(loss_exact)(cands)
     cand_loss = jnp.where(jnp.isnan(cand_loss), jnp.inf, cand_loss)
     k = jnp.argmin(cand_loss)  # first minimiser
-    return _decision(cands, cand_J, k, x0s.shape[0], scale, loss_exact, differentiable)
+    return cands, cand_J, k, x0s.shape[0], scale, loss_exact
 
 
 def make_safe_optimizer(pc: PlannerConfig, dtype) -> optax.GradientTransformation:
@@ -580,6 +643,183 @@ def _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable) -> 
     if not differentiable:
         actions, start_values = jax.lax.stop_gradient((actions, start_values))
     return PlanResult(actions, value, start_values)
+
+
+# ------------------------------------------------------------- implicit derivative
+
+#: Relative eigenvalue cutoff of the implicit derivative's Hessian solve
+#: (:func:`ift_solve`): curvatures below ``IFT_RCOND`` times the largest entry of
+#: the free block count as flat (float64 rounding of the Hessian is ~1e-15 of it).
+IFT_RCOND = 1e-10
+
+
+def decision_sets(x: Array, g: Array, B: Array, x0: Array) -> tuple[Array, Array, Array, Array]:
+    """The coordinates of a decision, for its implicit derivative.
+
+    Args:
+      x: the chosen normalised actions, flattened (n,).
+      g: the loss gradient there (n,).
+      B: the loss Hessian there (n, n).
+      x0: the start the winner came from, as the search saw it (n,).
+
+    Returns:
+      Boolean masks ``(unmoved, flat, active, free)`` (n,), a partition. A
+      coordinate is *flat* where the loss does not depend on it locally
+      (gradient and Hessian row exactly zero): the inert last action, the
+      masked rows past the horizon, an acceleration that only pushes the
+      predicted speed past ``v_max``. Flat at its start value it is *unmoved*
+      (the search never moved it); flat elsewhere it lies on a plateau of
+      optima (``flat``). *active*: at a bound with the gradient not pointing
+      into the box (``x = -1, g >= 0`` or ``x = 1, g <= 0``). *free*: the
+      others, where the optimum is stationary, ``g = 0``.
+    """
+    flat = (g == 0.0) & jnp.all(B == 0.0, axis=1)
+    unmoved = flat & (x == x0)
+    active = ~flat & (((x <= -1.0) & (g >= 0.0)) | ((x >= 1.0) & (g <= 0.0)))
+    return unmoved, flat & ~unmoved, active, ~(flat | active)
+
+
+def ift_solve(B: Array, b: Array, free: Array, rcond: float = IFT_RCOND) -> Array:
+    """``w = B_FF^+ b_F`` on the free coordinates ``F``, zero elsewhere, always finite.
+
+    ``B`` is symmetrised and its free block decomposed, ``B_FF = Q diag(l) Q^T``
+    (``jnp.linalg.eigh``); only the eigen-directions of positive curvature,
+    ``l > rcond * max |B_FF|``, are inverted: along a flat (singular) or a
+    negative-curvature (indefinite) direction the implicit function theorem
+    gives no bounded or no meaningful derivative, and the decision is held
+    fixed there (the derivative of a locally constant choice). A non-finite
+    ``B`` or ``b`` gives ``w = 0``.
+
+    Args:
+      B: the Hessian (n, n); b: the right-hand side (n,); free: the mask (n,);
+      rcond: the relative cutoff.
+
+    Returns:
+      ``w`` (n,).
+    """
+    ok = jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(b))
+    both = free[:, None] & free[None, :]
+    Bf = jnp.where(both & ok, 0.5 * (B + B.T), 0.0)
+    s = jnp.max(jnp.abs(Bf))
+    s = jnp.where(s > 0.0, s, 1.0)
+    n = b.shape[0]
+    # the fixed coordinates get the eigenvalue s (kept, but their right-hand side is 0)
+    M = Bf + jnp.where(jnp.eye(n, dtype=bool) & ~free[None, :], s, 0.0)
+    lam, Q = jnp.linalg.eigh(M)
+    bf = jnp.where(free & ok, b, 0.0)
+    keep = lam > rcond * s
+    c = jnp.where(keep, (Q.T @ bf) / jnp.where(keep, lam, 1.0), 0.0)
+    w = jnp.where(free, Q @ c, 0.0)
+    return jnp.where(jnp.all(jnp.isfinite(w)) & ok, w, 0.0)
+
+
+def _loss_theta(config: Config):
+    """``(x, horizon, theta) -> loss`` of normalised actions ``x`` (H_max, 2),
+    ``theta = (mean, cov, uav_state, params)``: the planner's exact loss."""
+    loss = planning_loss(config.objective)
+
+    def fn(x, horizon, theta):
+        mean, cov, uav_state, params = theta
+        return loss(x * action_scale(params)[None, :], mean, cov, uav_state, horizon, params)[0]
+
+    return fn
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _implicit_choice(config: Config, mean, cov, uav_state, warm, horizon, params):
+    """The winning candidate of the search, with the implicit derivative.
+
+    Forward: :func:`_search` exactly as :func:`decide` runs it by default
+    (no tangent is traced through it). Returns ``(x, cand_J, k)``: the chosen
+    normalised actions (H_max, 2), the candidates' exact values and the index of
+    the winner (these two carry no derivative).
+
+    Reverse (:func:`_implicit_choice_bwd`), at the chosen ``x`` with
+    ``theta = (mean, cov, uav_state, params)`` and the loss ``L(x, theta)``:
+    on the free coordinates ``F`` (:func:`decision_sets`) the stationarity
+    condition ``g_F(x, theta) = 0`` gives, by the implicit function theorem,
+    ``dx_F = -B_FF^{-1} (d g_F / d theta) dtheta`` (:func:`ift_solve`), so a
+    cotangent ``c`` of ``x`` pulls back to ``-d/dtheta (w . g(x, theta))`` with
+    ``w = B_FF^{-1} c_F``; active coordinates stay at their bound and flat ones
+    on their plateau (zero derivative); unmoved ones, and the whole of ``x``
+    when a start wins unrefined, are the start's value and get its derivative
+    (through ``warm`` and the box of ``params``; the constant bank starts have
+    none). Every cotangent returned is finite (a non-finite entry becomes 0).
+    """
+    cands, cand_J, k, _, _, _ = _search(
+        mean, cov, uav_state, warm, horizon, params, config, differentiable=False
+    )
+    return cands[k], cand_J, k
+
+
+def _implicit_choice_fwd(config, mean, cov, uav_state, warm, horizon, params):
+    x, cand_J, k = _implicit_choice(config, mean, cov, uav_state, warm, horizon, params)
+    return (x, cand_J, k), (x, k, mean, cov, uav_state, warm, horizon, params)
+
+
+def _implicit_choice_bwd(config, res, cts):
+    x, k, mean, cov, uav_state, warm, horizon, params = res
+    ct = cts[0]
+    theta = (mean, cov, uav_state, params)
+    loss_fn = _loss_theta(config)
+    shape = x.shape
+    flat = lambda z: loss_fn(z.reshape(shape), horizon, theta)  # noqa: E731
+    z = x.ravel()
+    g = jax.grad(flat)(z)
+    B = jax.hessian(flat)(z)
+    n_starts = 1 + len(config.planner.bank_starts)
+    is_start = k < n_starts
+    j = jnp.where(is_start, k, k - n_starts)
+    x0 = starts(warm, params, config.planner.bank_starts)[j]
+    x0 = x0.astype(jnp.dtype(config.planner.dtype)).astype(x.dtype)  # as the search saw it
+    unmoved, _, _, free = decision_sets(z, g, B, x0.ravel())
+    c = ct.ravel()
+    w = ift_solve(B, jnp.where(is_start, 0.0, c), free)
+    # -d/dtheta (w . g(x, theta)) at x held fixed
+    grad_x = jax.grad(loss_fn, argnums=0)
+    _, pull = jax.vjp(lambda th: grad_x(x, horizon, th), theta)
+    (d_theta,) = pull(-w.reshape(shape))
+    # the start's own derivative: everything if a start won, else the unmoved coordinates
+    c_start = jnp.where(is_start | unmoved, c, 0.0).reshape(shape)
+    _, pull_start = jax.vjp(
+        lambda wm, p: starts(wm, p, config.planner.bank_starts)[j], warm, params
+    )
+    d_warm, d_params_start = pull_start(c_start)
+    d_mean, d_cov, d_uav, d_params = d_theta
+    d_params = jax.tree.map(jnp.add, d_params, d_params_start)
+    finite = lambda t: jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), t)  # noqa: E731
+    return (*finite((d_mean, d_cov, d_uav, d_warm)), None, finite(d_params))
+
+
+_implicit_choice.defvjp(_implicit_choice_fwd, _implicit_choice_bwd)
+
+
+def _decide_implicit(mean, cov, uav_state, warm, horizon, params, config) -> PlanResult:
+    """:func:`decide` with the implicit derivative (``differentiable="implicit"``).
+
+    The forward values are those of the default :func:`decide` bit for bit: the
+    actions are ``x * scale`` of the same ``x``, and the value and the start
+    values add an exact zero (``J - stop_gradient(J)``) to the search's own
+    numbers, as in :func:`_decision`, so that their derivatives are those of
+    ``J`` at the (implicitly differentiated) actions and at the starts.
+    """
+    x, cand_J, k = _implicit_choice(config, mean, cov, uav_state, warm, horizon, params)
+    cand_J = jax.lax.stop_gradient(cand_J)
+    scale = action_scale(params)
+    loss = planning_loss(config.objective)
+
+    def exact_J(xx):
+        return loss(xx * scale[None, :], mean, cov, uav_state, horizon, params)[1]
+
+    def exact_zero(J):
+        delta = J - jax.lax.stop_gradient(J)
+        return jnp.where(delta == 0.0, delta, 0.0)  # a non-finite J leaves the value as is
+
+    n_starts = 1 + len(config.planner.bank_starts)
+    value = cand_J[k] + exact_zero(exact_J(x))
+    x0s = starts(warm, params, config.planner.bank_starts)
+    start_values = cand_J[:n_starts] + exact_zero(jax.vmap(exact_J)(x0s))
+    return PlanResult(x * scale[None, :], value, start_values)
 
 
 #: Jitted :func:`decide` (``config`` static).
