@@ -196,12 +196,15 @@ def test_plain_closed_loop_gradient_is_the_fixed_flight_gradient(recorded):
 
 @pytest.mark.slow
 def test_through_planner_gradient_matches_closed_loop_differences():
-    """through_planner=True on a 5-step loop (group I, kf planner, 2 trials): the
-    differentiable loop's forward equals simulate_batch_jit exactly, and its gradient w.r.t.
+    """through_planner=True, planner_gradient="unrolled" on a 5-step loop (group I, kf
+    planner, 2 trials): the differentiable loop's forward equals simulate_batch_jit
+    exactly, and its gradient w.r.t.
     altitude and sigma_r equals central differences of the re-planning closed loop
     (simulate_batch_jit), step 1e-6 |p|, rtol 1e-6 (measured ~1e-8; over 50 steps the loop
     is chaotic and the derivative is local to steps below ~1e-8 |p|, see
-    docs/objectives.md)."""
+    docs/objectives.md). The kf planner's 14 Adam steps stop short of the optimum, so
+    this is the unrolled derivative's check; the implicit one's is
+    tests/test_implicit_gradient.py."""
     # a float64 search: differentiating through the default float32 search gives
     # derivatives of float32 accuracy (docs/objectives.md)
     config = Config(objective="kf", trials=2, steps=5, planner=PlannerConfig(dtype="float64"))
@@ -209,13 +212,17 @@ def test_through_planner_gradient_matches_closed_loop_differences():
     sc, p = group_scenario("I"), group_params("I")
     loop = jax.jit(
         jax.vmap(
-            lambda k, pp: G.closed_loop(k, sc, pp, jnp.asarray(6), config, differentiable=True)[0],
+            lambda k, pp: G.closed_loop(
+                k, sc, pp, jnp.asarray(6), config, differentiable="unrolled"
+            )[0],
             in_axes=(0, None),
         )
     )
     ref = simulate_batch_jit(keys, sc, p, jnp.asarray(6), config)
     assert np.array_equal(loop(keys, p), ref.error)
-    val, g = G.closed_loop_gradient("mean_error", keys, sc, p, 6, config, through_planner=True)
+    val, g = G.closed_loop_gradient(
+        "mean_error", keys, sc, p, 6, config, through_planner=True, planner_gradient="unrolled"
+    )
     f = jax.jit(lambda pp: jnp.mean(simulate_batch_jit(keys, sc, pp, jnp.asarray(6), config).error))
     assert float(val) == pytest.approx(float(f(p)), rel=1e-10)
     for leaf in ("altitude", "sigma_r"):
