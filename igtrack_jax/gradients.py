@@ -53,8 +53,8 @@ Array = jnp.ndarray
 def _fixed_action_value(params, actions, mean, cov, uav_state, horizon, objective):
     fn = get_objective(objective).fn
     scale = action_scale(params)
-    x = jax.lax.stop_gradient(actions / scale)  # the decision, in normalised units, held fixed
-    return fn(x * scale, mean, cov, uav_state, horizon, params)
+    x = jax.lax.stop_gradient(actions / scale[None, :])  # the decision, normalised, held fixed
+    return fn(x * scale[None, :], mean, cov, uav_state, horizon, params)
 
 
 _fixed_action_grad_jit = jax.jit(

@@ -16,6 +16,12 @@ in the box ``[-1, 1]^(H_max x 2)``. Three stages, all with static iteration coun
 
 The loss is the monotone transform of :func:`~igtrack_jax.objectives.planning_loss`;
 the reported value is the reported value ``J``.
+
+A decision's actions carry a derivative on request (``decide(...,
+differentiable=...)``): by the implicit function theorem at the chosen optimum
+(:func:`_implicit_choice`, a ``jax.custom_vjp`` around the unchanged search; the
+default) or through the unrolled iterations (docs/theory.md, "Implicit
+derivative of a decision").
 """
 
 from __future__ import annotations
@@ -691,11 +697,13 @@ def ift_solve(B: Array, b: Array, free: Array, rcond: float = IFT_RCOND) -> Arra
     ``B`` or ``b`` gives ``w = 0``.
 
     Args:
-      B: the Hessian (n, n); b: the right-hand side (n,); free: the mask (n,);
-      rcond: the relative cutoff.
+      B: the Hessian of the loss at the decision (n, n).
+      b: the right-hand side (n,), a cotangent of the normalised actions.
+      free: the mask of the free coordinates (n,).
+      rcond: the relative eigenvalue cutoff.
 
     Returns:
-      ``w`` (n,).
+      ``w`` (n,), finite.
     """
     ok = jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(b))
     both = free[:, None] & free[None, :]

@@ -79,7 +79,9 @@ def _check_value_gradient(objective, group="II"):
         )
     )
     fn = get_objective(objective).fn
-    J_fixed = jax.jit(lambda p, x, m, c, u: fn(x * action_scale(p), m, c, u, jnp.asarray(6), p))
+    J_fixed = jax.jit(
+        lambda p, x, m, c, u: fn(x * action_scale(p)[None, :], m, c, u, jnp.asarray(6), p)
+    )
     worst = 0.0
     for mean, cdiag, uav in GEOMETRIES:
         cov = jnp.diag(cdiag)
@@ -89,7 +91,7 @@ def _check_value_gradient(objective, group="II"):
         V, g2 = G.value_and_gradient(mean, cov, uav, params, config=config)
         res = plan(mean, cov, uav, params, config=config)
         assert float(V) == float(res.value)
-        x = res.actions / action_scale(params)
+        x = res.actions / action_scale(params)[None, :]
         for leaf in params._fields:
             # the same derivative from two compiled programs (and x* recovered as
             # actions / scale): rounding only, ~1e-15, ~4e-12 for ig-4x4
