@@ -287,7 +287,8 @@ def test_closed_loop_implicit_four_groups(group):
     unrolled derivative. In groups I-III the two agree to 1e-6 relative (measured:
     equal; the decisions' first actions sit at bounds or on plateaus, so only the box
     moves them). In group IV the unrolled derivative is off the differences by up to
-    30% (measured: sigma_phi 2.51 unrolled, 1.94 implicit and differences) and the
+    144% (measured: bank_max -0.0162 unrolled, -0.0066 implicit and differences;
+    sigma_phi 2.51 against 1.94) and the
     implicit one is the closer (worst over the leaves)."""
     config = Config(objective="ig", trials=2, steps=5, planner=CONVERGED)
     worst, grads = _check_closed_loop(group, config, ("implicit", "unrolled"), 1e-3)
