@@ -246,6 +246,30 @@ def test_start_up_handler_exits_with_one_line(sig, status):
     )
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_during_the_interpreters_teardown_is_ignored(sig):
+    """A signal while the interpreter frees its modules, after the last exit handler, is
+    ignored: the command has finished, the process exits with its status, no line."""
+
+    got, out, err = _script(
+        """
+        import sys, time
+
+        class SlowTeardown:  # freed with the module, after the exit handlers
+            def __del__(self):
+                print("READY", flush=True)
+                time.sleep(1.5)
+
+        sig.install_early("igtrack", ["run", "--out", "x"])
+        sys.modules["__main__"].slow = SlowTeardown()
+        sys.exit(0)
+    """,
+        signals_at=[0.3],
+        sig=sig,
+    )
+    assert (got, out, err) == (0, "", "")
+
+
 # --------------------------------------------------------------------------- the executable's exit
 
 
@@ -551,6 +575,26 @@ def test_interrupted_table2_resumes_to_the_uninterrupted_files(env, tmp_path, ta
     assert _same_results(TABLE2, out_dir, table2_reference)
 
 
+def test_a_signal_as_the_command_exits_never_kills_it(env, tmp_path):
+    """A signal just after ``igtrack run`` printed its last line, while the process
+    flushes, runs its exit handlers and frees JAX's programs (most of a second), where
+    Python puts back the default action of handled signals: the process exits with 130
+    and the line, or (in the interpreter's teardown) with 0; never killed by the signal
+    (a negative status, no line)."""
+    argv = [a for a in RUN if a != "--quiet"]
+    _finish(argv, env, tmp_path / "warm")  # the programs compiled and cached
+    for i, delay in enumerate((0.0, 0.15, 0.3, 0.5)):
+        proc = _igtrack(argv, env, tmp_path / f"o{i}")
+        for line in proc.stdout:
+            if "average tracking error" in line:
+                break
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode in (0, 130), (delay, proc.returncode, err)
+        assert len(err.splitlines()) == (1 if proc.returncode else 0), err
+
+
 # --------------------------------------------------------------------------- stress (slow)
 
 
@@ -600,6 +644,7 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                         status=status,
                         lines=len(lines),
                         exit_after=exit_after,
+                        late=at >= 0.5 * duration,
                         traceback="Traceback" in err or "Exception ignored" in err,
                         same=_same_results(argv, out_dir, ref),
                         err=err,
@@ -619,7 +664,10 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
     assert len(rows) >= 12
     for r in rows:
         want = (128 + signal.Signals[r["signal"]]) if r["sent"] else 0
-        assert r["status"] == want and r["lines"] == (1 if r["sent"] else 0), r
+        # in the last moments the command may have finished: the interpreter's teardown
+        # ignores the signal, and the process exits 0 with no line
+        finished = r["late"] and r["status"] == 0 and r["lines"] == 0
+        assert finished or (r["status"] == want and r["lines"] == (1 if r["sent"] else 0)), r
         assert not r["traceback"] and r["same"], r
         # a signal waits at most for one compilation to return, never for the command
         assert r["exit_after"] is None or r["exit_after"] < 60, r

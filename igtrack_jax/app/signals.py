@@ -49,6 +49,7 @@ or computation still running in another thread uses (``docs/reliability.md``).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import gc
 import os
@@ -115,6 +116,7 @@ class _State:
         self.reset()
         self.prog = "igtrack"
         self.argv: list[str] = []
+        self.teardown_registered = False
 
     def reset(self) -> None:
         self.signum: int | None = None  # the first signal
@@ -173,13 +175,37 @@ def _early_handler(signum, frame):
 
 def install_early(prog: str = "igtrack", argv: Sequence[str] | None = None) -> None:
     """Install the start-up handler (main thread only): a SIGINT or SIGTERM prints the
-    line and ends the process at once. The console entry point calls this first."""
+    line and ends the process at once. The console entry point calls this first.
+
+    It also registers, once, the exit handler :func:`_ignore_during_teardown`, which
+    runs after every exit handler registered later (JAX's among them)."""
     if threading.current_thread() is not threading.main_thread():
         return
     _S.prog = prog
     _S.argv = list(sys.argv[1:] if argv is None else argv)
     for s in SIGNALS:
         signal.signal(s, _early_handler)
+    if not _S.teardown_registered:
+        atexit.register(_ignore_during_teardown)
+        _S.teardown_registered = True
+
+
+def _ignore_during_teardown() -> None:
+    """The last exit handler: from here on the interpreter frees its modules and objects
+    (JAX's compiled programs among them, most of a second) and then puts back the
+    default action of every signal that has a Python handler, so a signal in that
+    window would kill the process with no line and a status of -2. The command has
+    finished and its files are complete, so SIGINT and SIGTERM are ignored until the
+    process has exited (with the command's status); Python keeps an ignored signal
+    ignored. A signal before this point still ends the process with its status and
+    the line."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for s in SIGNALS:
+        try:
+            signal.signal(s, signal.SIG_IGN)
+        except (OSError, ValueError):
+            pass
 
 
 def set_line(maker: Callable[[Interrupted], str] | None) -> None:
