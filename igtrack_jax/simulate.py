@@ -62,14 +62,16 @@ class Decision(NamedTuple):
 Policy = Callable[[PolicyInput], Decision]
 
 
-def planner_policy(config: Config, *, differentiable: bool = False) -> Policy:
+def planner_policy(config: Config, *, differentiable: bool | str = False) -> Policy:
     """The receding-horizon planner of ``config`` as a policy (the default).
 
     Args:
       config: static settings (objective, planner).
-      differentiable: differentiate through the planner's search
-        (``decide(..., differentiable=True)``, :mod:`igtrack_jax.gradients`); the
-        default computes the same decisions without that.
+      differentiable: make the decision differentiable (passed to
+        :func:`~igtrack_jax.planner.decide`: ``True`` or ``"implicit"`` for the
+        implicit derivative at the optimum found, ``"unrolled"`` for the derivative of
+        the unrolled search; :mod:`igtrack_jax.gradients`); the default computes the
+        same decisions without a derivative.
     """
 
     def policy(inp: PolicyInput) -> Decision:
@@ -126,7 +128,7 @@ def simulate_trial(
     horizon: Array,
     config: Config,
     record=None,
-    differentiable: bool = False,
+    differentiable: bool | str = False,
     policy: Policy | None = None,
 ) -> Trajectory:
     """One Monte Carlo trial of ``config.steps`` steps (docs/theory.md): the one closed
@@ -144,8 +146,8 @@ def simulate_trial(
         numbers per step (``igtrack_jax.grid``'s metrics-only mode) leaves the other
         per-step arrays unstacked, so the memory of a long batch is that of the kept
         numbers.
-      differentiable: for the default policy, differentiate through the planner's
-        search (:func:`planner_policy`).
+      differentiable: for the default policy, the decision's derivative
+        (:func:`planner_policy`: ``False``, ``True``/``"implicit"``, ``"unrolled"``).
       policy: what decides the action (:data:`Policy`): by default the planner of
         ``config`` (:func:`planner_policy`); :func:`fixed_actions` for a given
         sequence; or any pure function of a :class:`PolicyInput`.
