@@ -546,7 +546,7 @@ def _search(mean, cov, uav_state, warm, horizon, params: Params, config: Config,
         m, P, s = data
         return loss(actions, m, P, s, horizon, params)
 
-    return search(
+    return search_candidates(
         belief_loss,
         (mean, cov, uav_state),
         warm,
@@ -571,6 +571,38 @@ def search(
 ) -> PlanResult:
     """The planner's search for any loss on the action box (pure): the body of :func:`decide`.
 
+    The arguments are those of :func:`search_candidates`; the result is the
+    :class:`PlanResult` of the exact winner among the candidates (:func:`_decision`:
+    the envelope gradient of its value by default, the unrolled search's derivative
+    with ``differentiable=True``).
+    """
+    cands, cand_J, k, n_starts, scale, loss_exact = search_candidates(
+        loss,
+        data,
+        warm,
+        horizon,
+        params,
+        planner,
+        newton_iterations,
+        differentiable=differentiable,
+    )
+    return _decision(cands, cand_J, k, n_starts, scale, loss_exact, differentiable)
+
+
+def search_candidates(
+    loss,
+    data,
+    warm,
+    horizon,
+    params: Params,
+    planner: PlannerConfig,
+    newton_iterations: int,
+    *,
+    differentiable: bool = False,
+):
+    """The planner's search for any loss on the action box (pure): every start, its
+    refinement, and the exact choice among them (:func:`search` makes the decision).
+
     Args:
       loss: ``loss(actions (H_max, 2), data, horizon, params) -> (loss, J)``, the
         value minimised and the reported value (:func:`~igtrack_jax.objectives.planning_loss`
@@ -587,7 +619,11 @@ def search(
       differentiable: differentiate through the search (see :func:`decide`).
 
     Returns:
-      :class:`PlanResult`.
+      ``(cands, cand_J, k, n_starts, scale, loss_exact)``: the candidates
+      ``(2 n_starts, H_max, 2)`` (normalised; the starts first, then each start's
+      refinement, in the input dtype), their exact values ``J`` ``(2 n_starts,)``, the
+      index ``k`` of the winner, the number of starts, the action scale (2,) and the
+      exact loss ``x -> (loss, J)`` of normalised actions.
     """
     scale = action_scale(params)
 
