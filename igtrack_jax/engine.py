@@ -17,6 +17,10 @@ lowered: the command line's program store (:mod:`igtrack_jax.app.exe_cache`) ans
 with a ``jax.export`` program another process saved. Files, keys and serialisation are
 the application's; the core only asks.
 
+The first call of :func:`run`, :func:`run_grid` or :func:`solve_problems` in a process
+with float64 disabled warns once (:func:`warn_if_float32`): JAX then computes, and the
+package returns, float32.
+
 The batched planning service (:func:`solve_problems`: many decisions, one compiled call
 per objective and horizon) lives here too, on top of the planner.
 """
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
@@ -71,6 +76,33 @@ def cache_size() -> int:
     return len(_COMPILED)
 
 
+#: The message of :func:`warn_if_float32`.
+FLOAT32_WARNING = (
+    "igtrack_jax is running with float64 disabled (jax_enable_x64 is False): results "
+    "are computed and returned in float32, which the package's reference results and "
+    "tolerances do not assume. Enable float64 before any JAX computation: "
+    "jax.config.update('jax_enable_x64', True) at the top of the script, or the "
+    "environment variable JAX_ENABLE_X64=1 (the igtrack command line does this itself)."
+)
+
+_FLOAT32_WARNED = False
+
+
+def warn_if_float32(stacklevel: int = 3) -> bool:
+    """Warn (a ``UserWarning``, :data:`FLOAT32_WARNING`) the first time it is called in a
+    process where ``jax_enable_x64`` is off; silent afterwards and with float64 on.
+
+    Returns whether it warned now. ``stacklevel`` points the warning at the caller of
+    the public entry point that calls this.
+    """
+    global _FLOAT32_WARNED
+    if _FLOAT32_WARNED or jax.config.jax_enable_x64:
+        return False
+    _FLOAT32_WARNED = True
+    warnings.warn(FLOAT32_WARNING, UserWarning, stacklevel=stacklevel)
+    return True
+
+
 def _remember(key, value) -> None:
     _COMPILED[key] = value
     _COMPILED.move_to_end(key)
@@ -83,9 +115,13 @@ class RunOutput(NamedTuple):
 
     ``decision_time_s`` is the closed loop's wall time divided by the number of
     decisions (it includes the filter and simulation, a few percent of the work).
-    ``compile_time_s`` is the compile time of the executable that ran;
-    ``compiled_now`` is False when it came from the cache (same shapes and
-    config earlier in this process), so no compilation happened in this call.
+    ``compile_time_s`` is the time spent tracing, lowering and compiling the
+    executable that ran (0 when it was loaded from the program store instead);
+    ``load_time_s`` is the time spent loading it from the program store
+    (:func:`set_compile_hook`; 0 when it was compiled), and ``loaded_from_cache`` says
+    which of the two happened. ``compiled_now`` is False when no program was built in
+    this call: it came from the in-process cache (same shapes and config earlier in
+    this process; the timings are then those of the first call) or from the store.
     """
 
     trajectory: Trajectory
@@ -93,6 +129,8 @@ class RunOutput(NamedTuple):
     run_time_s: float
     decisions: int
     compiled_now: bool = True
+    load_time_s: float = 0.0
+    loaded_from_cache: bool = False
 
     @property
     def decision_time_s(self) -> float:
@@ -131,22 +169,44 @@ def set_compile_hook(hook) -> object:
     return old
 
 
-def compiled(fn, args, config: Config | None = None):
-    """AOT-compile the jitted ``fn`` for ``args`` (and the static ``config=config``
-    keyword, unless ``None``).
+class Program(NamedTuple):
+    """An executable from :func:`program` and how it was obtained [s].
 
-    Returns ``(executable, compile_s, compiled_now)``; a second call with the
-    same function, shapes and config returns the cached executable, its
-    original compile time and ``compiled_now = False``. With a hook installed
-    (:func:`set_compile_hook`, e.g. the command line's program store), the hook is asked
-    first; a program it loads reports ``compiled_now = False`` and its load time as
-    ``compile_s``.
+    Attributes:
+      executable: the compiled program.
+      compile_time_s: time spent tracing, lowering and compiling it (0 when it was
+        loaded from the program store).
+      load_time_s: time spent loading it from the program store (0 when it was
+        compiled). The store's programs still pass through XLA's compiler, which
+        JAX's persistent compilation cache (on wherever the store is) normally
+        answers from disk.
+      compiled_now: whether it was traced and compiled in this call.
+      loaded_from_cache: whether it was loaded from the program store (in this call
+        or, for an in-process cache hit, when it first entered the process).
+    """
+
+    executable: Any
+    compile_time_s: float
+    load_time_s: float
+    compiled_now: bool
+    loaded_from_cache: bool
+
+
+def program(fn, args, config: Config | None = None) -> Program:
+    """AOT-compile the jitted ``fn`` for ``args`` (and the static ``config=config``
+    keyword, unless ``None``), or load it: a :class:`Program`.
+
+    A second call with the same function, shapes and config returns the cached
+    executable with its original timings and ``compiled_now = False``. With a hook
+    installed (:func:`set_compile_hook`, e.g. the command line's program store), the
+    hook is asked first; a program it loads reports its load time as ``load_time_s``,
+    a compile time of 0 and ``loaded_from_cache = True``.
     """
     key = _signature(fn, args, config)
     if key in _COMPILED:
         _COMPILED.move_to_end(key)
-        exe, dt = _COMPILED[key]
-        return exe, dt, False
+        found = _COMPILED[key]
+        return found._replace(compiled_now=False)
     t0 = time.perf_counter()
     exe, now = None, True
     found = _HOOK(fn, args, config) if _HOOK is not None else None
@@ -156,8 +216,20 @@ def compiled(fn, args, config: Config | None = None):
         lowered = fn.lower(*args) if config is None else fn.lower(*args, config=config)
         exe = lowered.compile()
     dt = time.perf_counter() - t0
-    _remember(key, (exe, dt))
-    return exe, dt, now
+    out = Program(exe, dt if now else 0.0, 0.0 if now else dt, now, not now)
+    _remember(key, out)
+    return out
+
+
+def compiled(fn, args, config: Config | None = None):
+    """:func:`program` as ``(executable, compile_s, compiled_now)``.
+
+    ``compile_s`` is the time spent tracing, lowering and compiling (its original
+    value for an in-process cache hit, 0 for a program loaded from the store:
+    :func:`program` gives the load time).
+    """
+    p = program(fn, args, config)
+    return p.executable, p.compile_time_s, p.compiled_now
 
 
 def compile_concurrently(jobs) -> float:
@@ -213,11 +285,14 @@ def _as_arrays(tree):
 
 
 class Timing(NamedTuple):
-    """Timings of one :func:`call_compiled` [s]."""
+    """Timings of one :func:`call_compiled` [s] (the first and the last two fields as
+    in :class:`Program`)."""
 
     compile_time_s: float
     run_time_s: float
     compiled_now: bool
+    load_time_s: float = 0.0
+    loaded_from_cache: bool = False
 
 
 def call_compiled(fn, args, config: Config | None = None):
@@ -230,17 +305,26 @@ def call_compiled(fn, args, config: Config | None = None):
       ``(out, Timing)``; ``out`` is the (blocked-on) output of the executable.
     """
     args = _as_arrays(args)
-    exe, compile_s, now = compiled(fn, args, config)
+    p = program(fn, args, config)
     t0 = time.perf_counter()
-    out = jax.block_until_ready(exe(*args))
-    return out, Timing(compile_s, time.perf_counter() - t0, now)
+    out = jax.block_until_ready(p.executable(*args))
+    run_s = time.perf_counter() - t0
+    return out, Timing(p.compile_time_s, run_s, p.compiled_now, p.load_time_s, p.loaded_from_cache)
 
 
 def _run(fn, args, config, decisions, context: str) -> RunOutput:
     out, t = call_compiled(fn, args, config)
     traj = jax.tree.map(np.asarray, out)
     check_finite(traj, context)  # loud: a NaN or inf never leaves the engine
-    return RunOutput(traj, t.compile_time_s, t.run_time_s, decisions, t.compiled_now)
+    return RunOutput(
+        traj,
+        t.compile_time_s,
+        t.run_time_s,
+        decisions,
+        t.compiled_now,
+        t.load_time_s,
+        t.loaded_from_cache,
+    )
 
 
 def _leading(tree) -> int:
@@ -274,6 +358,7 @@ def run(
       NonFiniteError: (a ``FloatingPointError``) if the trajectory holds a NaN
         or an infinity, naming the first trial, step and field.
     """
+    warn_if_float32()
     validate_config(config)
     validate_scenario(scenario)
     validate_params(params)
@@ -303,6 +388,7 @@ def run_grid(
       NonFiniteError: if the trajectory holds a NaN or an infinity (the grid
         point, trial, step and field of the first one).
     """
+    warn_if_float32()
     validate_config(config)
     validate_scenario(scenarios)
     validate_params(params)
@@ -389,6 +475,7 @@ def solve_problems(problems, *, planner: PlannerConfig = PlannerConfig()) -> Pla
     Raises:
       ValidationError: naming ``problems[i].<field>``.
     """
+    warn_if_float32()
     problems = list(problems)
     if not problems:
         raise ValidationError("problems", "must not be empty")
