@@ -434,7 +434,7 @@ def sweep_figure(
     avg_error: np.ndarray,
     avg_error_low: np.ndarray,
     avg_error_high: np.ndarray,
-    decision_time_s: np.ndarray,
+    decision_time_s: np.ndarray | None,
     dt: float,
     title: str,
     rmse_low: np.ndarray | None = None,
@@ -454,7 +454,8 @@ def sweep_figure(
       avg_error: ``(G,)`` average tracking error [m].
       avg_error_low: ``(G,)`` lower end of its 95% interval [m].
       avg_error_high: ``(G,)`` upper end of its 95% interval [m].
-      decision_time_s: ``(G,)`` decision time per step [s].
+      decision_time_s: ``(G,)`` decision time per step [s], or ``None`` when the
+        timing runs were skipped (the third panel then says so, with no data).
       dt: the step time ``T`` [s].
       title: the figure title.
       rmse_low: optional ``(G, K)`` lower end of the RMSE band [m].
@@ -469,7 +470,7 @@ def sweep_figure(
     rmse = np.asarray(rmse)
     avg_error = np.asarray(avg_error, dtype=float)
     low, high = np.asarray(avg_error_low, dtype=float), np.asarray(avg_error_high, dtype=float)
-    times = np.asarray(decision_time_s, dtype=float)
+    times = None if decision_time_s is None else np.asarray(decision_time_s, dtype=float)
     degenerate = horizons == 1
     trend = ~degenerate
     fig = Figure(figsize=(10.5, 3.5), dpi=DPI, layout="constrained")
@@ -587,6 +588,24 @@ def sweep_figure(
     ax_e.set_ylabel("average tracking error [m]")
     panel_title(ax_e, 1, "average tracking error")
 
+    panel_title(ax_t, 2, "computation time")
+    fig.suptitle(title, fontsize=11)
+    if times is None:  # the timing runs were skipped: an empty panel that says so
+        ax_t.set_xticks(horizons)
+        ax_t.set_xlim(horizons.min() - 0.5, horizons.max() + 0.5)
+        ax_t.set_yticks([])
+        ax_t.set_xlabel("planning horizon H [steps]")
+        ax_t.text(
+            0.5,
+            0.5,
+            "decision time not measured\n(timing runs skipped: --no-timing)",
+            transform=ax_t.transAxes,
+            ha="center",
+            va="center",
+            fontsize=9,
+            color="0.35",
+        )
+        return fig
     eng = EngFormatter(unit="s", places=2)
     trend_panel(
         ax_t,
@@ -603,8 +622,6 @@ def sweep_figure(
     ax_t.set_yscale("log")
     seconds_axis(ax_t.yaxis)
     ax_t.set_ylabel("decision time per step (log scale)")
-    panel_title(ax_t, 2, "computation time")
-    fig.suptitle(title, fontsize=11)
     return fig
 
 

@@ -25,6 +25,12 @@ the last bits (about 1e-13 m at the first step), and the chaotic closed loop
 amplifies that in a few trials: single paths may differ by metres while the
 averages agree within their confidence intervals.
 
+The timing runs compile one program per horizon (``Config(max_horizon=h)`` is static),
+most of the study's compile time at small sizes. ``timing=False`` (``igtrack sweep
+--no-timing``) skips them: the accuracy is the same batched call, bit for bit, and the
+decision times, their compile and run times and the self-check are ``null``, with a
+note saying so.
+
 Note (docs/theory.md, planning objectives): ``H = 1`` is degenerate. The first predicted offset
 depends on no action, so a one-step plan has a constant objective and the
 planner returns its warm start: the UAV keeps its initial heading and speed
@@ -120,6 +126,7 @@ def sweep(
     overwrite: bool = False,
     filter: str = "cmkf",
     motion: str | None = None,
+    timing: bool = True,
 ) -> dict[str, Any]:
     """The horizon study (paper Figs. 7-8) into ``out_dir``.
 
@@ -128,21 +135,25 @@ def sweep(
 
     Per group: one compiled batched call of all horizons and trials for the
     accuracy (see the module docstring), then one timed run per horizon with
-    ``Config(max_horizon=h)`` for the decision time. Writes atomically into
+    ``Config(max_horizon=h)`` for the decision time (unless ``timing`` is False).
+    Writes atomically into
     ``out_dir`` (created if missing):
 
     * ``sweep.json`` -- the returned dict: ``settings``, ``machine``, ``notes``,
       ``groups[group]`` with ``batched`` (compile/run time of the one call),
       ``horizons``: a list of {``horizon``, ``avg_tracking_error_m`` {mean,
       ci95_low, ci95_high}, ``final_rmse_m``, ``rmse_per_step_m`` (K,),
-      ``decision_time_s``, ``compile_time_s``, ``run_time_s``, ``timing_trials``},
-      and ``batched_vs_separate_max_abs_error_diff_m`` (or null), ``files``;
+      ``decision_time_s``, ``compile_time_s``, ``load_time_s``,
+      ``loaded_from_cache``, ``run_time_s``, ``timing_trials``} (the timing fields
+      null when ``timing`` is False), and ``batched_vs_separate_max_abs_error_diff_m``
+      (or null), ``files``;
     * ``sweep.md`` -- a table per group;
     * ``sweep_errors.npz`` -- ``horizons`` (G,), ``error_<group>`` (G, N, K) [m]
       from the batched call;
     * ``sweep_<group>.png`` and ``.pdf`` per group: RMSE per step for each
       horizon, average error and decision time vs horizon, with the
-      degenerate ``H = 1`` drawn apart.
+      degenerate ``H = 1`` drawn apart (no decision times without ``timing``: the
+      panel says so).
 
     Args:
       out_dir: output directory.
@@ -157,6 +168,9 @@ def sweep(
       resume: reuse the valid saved groups of an interrupted run with the same
         settings (recompute missing or corrupt ones).
       overwrite: discard the saved groups of an earlier unfinished run.
+      timing: run the timed runs (one program compiled per horizon, most of the
+        compile time of a small study); False skips them, and ``timing_trials``
+        is then unused (recorded as null).
 
     Each finished group (its batched call and its timed runs) is saved in
     ``out_dir/.units/`` as it completes (:mod:`igtrack_jax.app.checkpoint`); the
@@ -178,6 +192,10 @@ def sweep(
     timing_trials = (
         trials if timing_trials is None else check_int(timing_trials, "timing_trials", minimum=1)
     )
+    if not isinstance(timing, bool):
+        raise ConfigError("timing", f"must be True or False, got {timing!r}")
+    if not timing:
+        timing_trials = None
 
     G = len(hs)
     h_max = max(hs)
@@ -194,6 +212,7 @@ def sweep(
         "seed": seed,
         "objective": objective,
         "filter": filter,
+        "timing": timing,
         "timing_trials": timing_trials,
         "planner": _planner_dict(batched_config),
         "x64": bool(jax.config.jax_enable_x64),
@@ -204,7 +223,7 @@ def sweep(
         "sweep",
         out_dir,
         {**common, "groups": gs},
-        total=len(gs) * (1 + G),
+        total=len(gs) * (1 + G if timing else 1),
         quiet=quiet,
         resume=resume,
         overwrite=overwrite,
@@ -227,8 +246,9 @@ def sweep(
                     steps,
                     seed,
                     bar,
+                    timing,
                 ),
-                advance=1 + G,
+                advance=1 + G if timing else 1,
             )
             err = unit.arrays["error"]  # (G, N, K)
             dtype = dtype or _dtype_name(err)
@@ -241,9 +261,16 @@ def sweep(
         "warm start and the UAV flies straight at its initial speed and heading. "
         "An H-step plan steers H - 1 reward terms.",
         f"Accuracy: one compiled batched call per group over all horizons "
-        f"(max_horizon = {h_max}, traced horizon with a mask). Decision time: a separate "
-        f"run per horizon with max_horizon = H ({timing_trials} trials), compilation "
-        "excluded and listed apart.",
+        f"(max_horizon = {h_max}, traced horizon with a mask). "
+        + (
+            f"Decision time: a separate run per horizon with max_horizon = H "
+            f"({timing_trials} trials), compilation excluded and listed apart."
+            if timing
+            else "Decision time: not measured. The timing runs (one program compiled per "
+            "horizon) were skipped (timing=False, igtrack sweep --no-timing): the "
+            "decision, compile and run times per horizon are null; the batched call's "
+            "own times are listed."
+        ),
     ]
     files = ["sweep.json", "sweep.md", "sweep_errors.npz"] + [
         f"sweep_{g}.{ext}" for g in gs for ext in ("png", "pdf")
@@ -258,6 +285,7 @@ def sweep(
             "seed": seed,
             "groups": gs,
             "objective": objective,
+            "timing": timing,
             "timing_trials": timing_trials,
             "dtype": dtype,
             "planner": _planner_dict(batched_config),
@@ -281,7 +309,7 @@ def sweep(
             avg_error=np.asarray([r["avg_tracking_error_m"]["mean"] for r in rows]),
             avg_error_low=np.asarray([r["avg_tracking_error_m"]["ci95_low"] for r in rows]),
             avg_error_high=np.asarray([r["avg_tracking_error_m"]["ci95_high"] for r in rows]),
-            decision_time_s=np.asarray([r["decision_time_s"] for r in rows]),
+            decision_time_s=np.asarray([r["decision_time_s"] for r in rows]) if timing else None,
             dt=dt,
             title=f"Group {g} ({results[g]['motion']} target), objective {objective.upper()}: "
             "effect of the planning horizon",
@@ -306,10 +334,11 @@ def _sweep_group(
     steps: int,
     seed: int,
     bar,
+    timing: bool = True,
 ) -> Unit:
     """One group of the sweep as a saved unit: the batched call over all horizons
-    (arrays: ``error`` (G, N, K)) and one timed run per horizon (meta: the group's
-    JSON)."""
+    (arrays: ``error`` (G, N, K)) and, with ``timing``, one timed run per horizon
+    (meta: the group's JSON)."""
     G = len(hs)
     bar.set_postfix_str(f"group {g}, all horizons (batched)")
     try:
@@ -331,6 +360,22 @@ def _sweep_group(
     rows = []
     diffs = []
     for i, h in enumerate(hs):
+        row = {
+            "separate_run_avg_tracking_error_m": None,
+            "horizon": h,
+            "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
+            "final_rmse_m": float(rmse[i, -1]),
+            "rmse_per_step_m": rmse[i].tolist(),
+            "decision_time_s": None,
+            "compile_time_s": None,
+            "load_time_s": None,
+            "loaded_from_cache": None,
+            "run_time_s": None,
+            "timing_trials": None,
+        }
+        rows.append(row)
+        if not timing:
+            continue
         bar.set_postfix_str(f"group {g}, timing H={h}")
         try:
             timed = engine.run(
@@ -349,22 +394,18 @@ def _sweep_group(
             raise NonFiniteError(
                 e.where, f"sweep group {g}, objective {objective}, H = {h} (timed run)"
             ) from None
-        separate = None
         if timing_trials == trials:
             diffs.append(float(np.max(np.abs(timed.trajectory.error - err[i]))))
-            separate = _ci(metrics.per_trial_error(timed.trajectory.error))
-        rows.append(
-            {
-                "separate_run_avg_tracking_error_m": separate,
-                "horizon": h,
-                "avg_tracking_error_m": _ci(metrics.per_trial_error(err[i])),
-                "final_rmse_m": float(rmse[i, -1]),
-                "rmse_per_step_m": rmse[i].tolist(),
-                "decision_time_s": timed.decision_time_s,
-                "compile_time_s": timed.compile_time_s,
-                "run_time_s": timed.run_time_s,
-                "timing_trials": timing_trials,
-            }
+            row["separate_run_avg_tracking_error_m"] = _ci(
+                metrics.per_trial_error(timed.trajectory.error)
+            )
+        row.update(
+            decision_time_s=timed.decision_time_s,
+            compile_time_s=timed.compile_time_s,
+            load_time_s=timed.load_time_s,
+            loaded_from_cache=timed.loaded_from_cache,
+            run_time_s=timed.run_time_s,
+            timing_trials=timing_trials,
         )
         bar.update(1)
     meta = {
@@ -373,6 +414,8 @@ def _sweep_group(
         "batched": {
             "max_horizon": max(hs),
             "compile_time_s": res.compile_time_s,
+            "load_time_s": res.load_time_s,
+            "loaded_from_cache": res.loaded_from_cache,
             "run_time_s": res.run_time_s,
             "decisions": res.decisions,
             "decision_time_s": res.decision_time_s,
@@ -384,14 +427,38 @@ def _sweep_group(
     return Unit({"error": err}, json.loads(json_dumps(meta)))
 
 
+def _compile_text(entry: dict[str, Any]) -> str:
+    """``compile X s``, or the load time of a program loaded from the program store."""
+    if entry.get("loaded_from_cache"):
+        return f"no compile (loaded from the program store in {entry['load_time_s']:.1f} s)"
+    return f"compile {entry['compile_time_s']:.1f} s"
+
+
+def _dash(value, fmt) -> str:
+    return "-" if value is None else fmt(value)
+
+
+def _compile_cell(row: dict[str, Any]) -> str:
+    if row["compile_time_s"] is None:
+        return "-"
+    if row.get("loaded_from_cache"):
+        return f"0 (loaded, {row['load_time_s']:.1f})"
+    return f"{row['compile_time_s']:.1f}"
+
+
 def _sweep_markdown(result: dict[str, Any]) -> str:
     s = result["settings"]
+    timed = (
+        f"timed runs: {s['timing_trials']} trials"
+        if s.get("timing", True)
+        else "timed runs: none (skipped, --no-timing)"
+    )
     lines = _header(
         "Horizon study (paper Figs. 7-8)",
         result,
         extra=[
             f"- objective: {s['objective'].upper()}; horizons: "
-            f"{', '.join(map(str, s['horizons']))}; timed runs: {s['timing_trials']} trials"
+            f"{', '.join(map(str, s['horizons']))}; {timed}"
         ],
     )
     lines += [f"Note: {n}" for n in result["notes"]]
@@ -403,7 +470,7 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             f"## Group {g} ({r['motion']} target)",
             "",
             f"Batched accuracy call (all horizons, max_horizon = {b['max_horizon']}): "
-            f"compile {b['compile_time_s']:.1f} s, run {b['run_time_s']:.2f} s"
+            f"{_compile_text(b)}, run {b['run_time_s']:.2f} s"
             + (
                 f"; largest single |error| difference from the separate runs (same keys): "
                 f"{diff:.2g} m (vectorisation rounding amplified by the closed loop; see the "
@@ -426,7 +493,7 @@ def _sweep_markdown(result: dict[str, Any]) -> str:
             lines.append(
                 f"| {row['horizon']}{flag} | {_m(e['mean'])} [{_m(e['ci95_low'])}, "
                 f"{_m(e['ci95_high'])}] | {_sep(row)} | {_m(row['final_rmse_m'])} "
-                f"| {_ms(row['decision_time_s'])} | {row['compile_time_s']:.1f} |"
+                f"| {_dash(row['decision_time_s'], _ms)} | {_compile_cell(row)} |"
             )
         lines += ["", f"Figure: `sweep_{g}.png` (and `.pdf`).", ""]
     return "\n".join(lines)
@@ -452,6 +519,13 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         "--objective", metavar="NAME", help=help_text(f"objective ({objective_names()})", "ig")
     )
     filter_flag(p)
+    p.add_argument(
+        "--no-timing",
+        action="store_true",
+        help="skip the timing runs (the decision time per horizon): they compile one "
+        "closed-loop program per horizon, most of the study's compile time; the accuracy "
+        "is unchanged, the decision times are left empty (null)",
+    )
 
 
 def cmd_sweep(args, t_start: float) -> int:
@@ -487,6 +561,7 @@ def cmd_sweep(args, t_start: float) -> int:
         resume=args.resume,
         overwrite=args.overwrite,
         motion=motion,
+        timing=not args.no_timing,
     )
     report(out_dir, "sweep.md", args.quiet, t_start)
     return 0
@@ -496,11 +571,13 @@ COMMAND = Command(
     name="sweep",
     help="the horizon study (paper Figs. 7-8), or a grid sweep with --grid",
     description="The horizon study: the accuracy of every horizon in one batched call per "
-    "group, the decision time from separate runs per horizon. With --grid NAME=V1,V2,... "
+    "group, the decision time from separate runs per horizon (one program compiled per "
+    "horizon; --no-timing skips them). With --grid NAME=V1,V2,... "
     "the command is a grid sweep instead ('igtrack sweep --grid NAME=V1 --help').",
     examples=[
         "igtrack sweep --horizons 1,2,3,4,5,6,7,8,9,10 --out out/sweep",
         "igtrack sweep --horizons 2,4,6 --groups II,IV --objective kf --out out/sweep-kf",
+        "igtrack sweep --horizons 1,2,3,4,5,6 --no-timing --out out/sweep-accuracy",
     ],
     files=["DIR/sweep.md, sweep.json, sweep_errors.npz, sweep_<group>.{png,pdf}"],
     arguments=_arguments,
