@@ -12,7 +12,11 @@ each program that :func:`igtrack_jax.engine.compiled` builds as a serialised
 millisecond) instead of tracing and lowering, and compiles it through
 ``jax.jit(exported.call)``, which the persistent cache answers with the
 executable the first process compiled from the same module. The outputs are
-bit-identical to those of the traced program (tested).
+bit-identical to those of the traced program (tested). Such a program reports the time
+it took to load as its load time (:class:`igtrack_jax.engine.Program`'s
+``load_time_s``, ``loaded_from_cache``; in a run, the same fields of
+:class:`igtrack_jax.engine.RunOutput`) and a compile time of 0: no tracing or lowering
+was done, and XLA's step is normally a read from the persistent cache.
 
 Files: ``DIR/<key>.jaxexport`` (``Exported.serialize()``'s bytes), written
 atomically. A file that cannot be read or deserialised is ignored and replaced
