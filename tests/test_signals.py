@@ -598,6 +598,10 @@ def test_a_signal_as_the_command_exits_never_kills_it(env, tmp_path):
 # --------------------------------------------------------------------------- stress (slow)
 
 
+#: Each stress command's last file: present (and no saved unit left) once it finished.
+FINAL = {"table2": "table2.json", "grid": "sweep.json", "run": "summary.json"}
+
+
 class _Busy:
     """Two processes that keep the CPUs busy while the block runs."""
 
@@ -634,6 +638,7 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                 status, err, sent = _interrupt(argv, env, out_dir, at=at, sig=sig)
                 exit_after = _interrupt.exit_after
                 lines = err.splitlines()
+                done = (out_dir / FINAL[name]).is_file() and not (out_dir / ".units").exists()
                 _finish([*argv, "--resume"], env, out_dir)
                 rows.append(
                     dict(
@@ -644,7 +649,7 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
                         status=status,
                         lines=len(lines),
                         exit_after=exit_after,
-                        late=at >= 0.5 * duration,
+                        finished=done,
                         traceback="Traceback" in err or "Exception ignored" in err,
                         same=_same_results(argv, out_dir, ref),
                         err=err,
@@ -664,9 +669,10 @@ def test_interrupts_at_any_moment_under_load(env, tmp_path, capsys):
     assert len(rows) >= 12
     for r in rows:
         want = (128 + signal.Signals[r["signal"]]) if r["sent"] else 0
-        # in the last moments the command may have finished: the interpreter's teardown
+        # in the last moments the command may have finished (its files complete, no unit
+        # left): the interpreter's teardown, under a second after the last exit handler,
         # ignores the signal, and the process exits 0 with no line
-        finished = r["late"] and r["status"] == 0 and r["lines"] == 0
+        finished = r["finished"] and r["status"] == 0 and r["lines"] == 0 and r["exit_after"] < 1.5
         assert finished or (r["status"] == want and r["lines"] == (1 if r["sent"] else 0)), r
         assert not r["traceback"] and r["same"], r
         # a signal waits at most for one compilation to return, never for the command
