@@ -44,6 +44,9 @@ TINY = TINY_RUN
 SUMMARY_KEYS = {
     "config",
     "avg_tracking_error_m",
+    "avg_tracking_error_ci95_low_m",
+    "avg_tracking_error_ci95_high_m",
+    "confidence",
     "rmse_per_step_m",
     "decision_time_s",
     "compile_time_s",

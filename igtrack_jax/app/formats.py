@@ -45,6 +45,7 @@ __all__ = [
     "position_nees",
     "trials_table",
     "trials_csv",
+    "error_interval",
     "run_summary",
     "run_files",
     "plan_output",
@@ -307,13 +308,35 @@ def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
     return planner
 
 
+def error_interval(trial_mean_error: np.ndarray) -> dict[str, float]:
+    """The confidence interval of the average tracking error over trials: the keys
+    ``avg_tracking_error_ci95_low_m`` and ``avg_tracking_error_ci95_high_m`` [m]
+    (:func:`igtrack_jax.metrics.mean_confidence_interval` of the per-trial
+    time-averaged errors, at :data:`igtrack_jax.metrics.CONFIDENCE`) and
+    ``confidence`` (that level).
+
+    Args:
+      trial_mean_error: ``mean_k error[n, k]`` per trial, (N,) [m]
+        (:func:`igtrack_jax.metrics.per_trial_error`).
+    """
+    from igtrack_jax import metrics
+
+    _, low, high = metrics.mean_confidence_interval(trial_mean_error, metrics.CONFIDENCE)
+    return dict(
+        avg_tracking_error_ci95_low_m=float(low),
+        avg_tracking_error_ci95_high_m=float(high),
+        confidence=metrics.CONFIDENCE,
+    )
+
+
 def run_summary(
     result, settings: Mapping[str, Any], version: str, *, wall_time_s: float
 ) -> dict[str, Any]:
     """``summary.json`` of a run.
 
-    Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``,
-    ``rmse_per_step_m`` (K,), ``decision_time_s``, ``compile_time_s``,
+    Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``, its interval
+    over trials (:func:`error_interval`: ``avg_tracking_error_ci95_low_m``,
+    ``avg_tracking_error_ci95_high_m``, ``confidence``), ``rmse_per_step_m`` (K,), ``decision_time_s``, ``compile_time_s``,
     ``wall_time_s``, ``version``, ``jax_version``, ``machine``
     (:func:`igtrack_jax.app.measure.machine_info`), ``planner`` (the full planner
     settings, resolved), ``files`` and ``arrays`` (:func:`result_schema`).
@@ -336,6 +359,7 @@ def run_summary(
     return dict(
         config=dict(settings),
         avg_tracking_error_m=float(metrics.avg_tracking_error(error)),
+        **error_interval(metrics.per_trial_error(error)),
         rmse_per_step_m=[float(x) for x in metrics.rmse_per_step(error)],
         decision_time_s=float(result.decision_time_s),
         compile_time_s=float(result.compile_time_s),

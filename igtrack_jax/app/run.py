@@ -77,6 +77,14 @@ def _arguments_run(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _interval_text(ci: dict) -> str:
+    """``[low, high] (95% CI)`` of :func:`igtrack_jax.app.formats.error_interval`."""
+    return (
+        f"[{ci['avg_tracking_error_ci95_low_m']:.3f}, {ci['avg_tracking_error_ci95_high_m']:.3f}]"
+        f" ({100 * ci['confidence']:g}% CI)"
+    )
+
+
 def cmd_run(args, t_start: float) -> int:
     """``igtrack run``: resolve the config, run the batch, write summary.json,
     results.npz and trials.csv. On a terminal (and without ``--quiet``) it says
@@ -137,6 +145,7 @@ def cmd_run(args, t_start: float) -> int:
         formats.write_files(files)
     summary_path, npz_path = out_dir / formats.SUMMARY_FILE, out_dir / formats.RESULTS_FILE
     avg = float(metrics.avg_tracking_error(result.trajectory.error))
+    ci = formats.error_interval(metrics.per_trial_error(result.trajectory.error))
     if not args.quiet:
         dps = 1.0 / result.decision_time_s if result.decision_time_s > 0 else float("inf")
         print(
@@ -148,7 +157,7 @@ def cmd_run(args, t_start: float) -> int:
         )
         print(f"  wrote {summary_path}, {npz_path} and {out_dir / formats.TRIALS_FILE}")
         print(
-            f"  average tracking error {avg:.3f} m; {dps:,.0f} decisions/s "
+            f"  average tracking error {avg:.3f} m {_interval_text(ci)}; {dps:,.0f} decisions/s "
             f"({1e3 * result.decision_time_s:.3f} ms each); compile {result.compile_time_s:.1f} s; "
             f"wall {time.perf_counter() - t_start:.1f} s"
         )
@@ -208,7 +217,8 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
         )
         print(f"  wrote {', '.join(str(p) for p in files)}")
         print(
-            f"  average tracking error {res.avg_tracking_error_m:.3f} m; "
+            f"  average tracking error {res.avg_tracking_error_m:.3f} m "
+            f"{_interval_text(formats.error_interval(res.trial_mean_error_m))}; "
             f"{1e3 * res.decision_time_s:.3f} ms per decision; compile "
             f"{res.compile_time_s:.1f} s; wall {time.perf_counter() - t_start:.1f} s"
         )
