@@ -36,7 +36,7 @@ from igtrack_jax.app import formats as io
 from igtrack_jax.objectives import OBJECTIVES
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.planner import plan
-from igtrack_jax import engine
+from igtrack_jax import engine, metrics
 from igtrack_jax.scenarios import group_params, group_scenario
 
 P0 = [[100.0, 0, 0, 0], [0, 100.0, 0, 0], [0, 0, 25.0, 0], [0, 0, 0, 25.0]]
@@ -252,6 +252,10 @@ def test_run_end_to_end(tmp_path, capsys):
         atol=1e-12,
     )
     assert summary["avg_tracking_error_m"] == pytest.approx(float(e.mean()), rel=1e-12)
+    _, low, high = metrics.mean_confidence_interval(e.mean(axis=1))
+    assert summary["avg_tracking_error_ci95_low_m"] == pytest.approx(low, rel=1e-12)
+    assert summary["avg_tracking_error_ci95_high_m"] == pytest.approx(high, rel=1e-12)
+    assert f"[{low:.3f}, {high:.3f}] (95% CI)" in out
     np.testing.assert_allclose(summary["rmse_per_step_m"], np.sqrt((e**2).mean(axis=0)), rtol=1e-12)
     assert summary["decision_time_s"] > 0 and summary["compile_time_s"] >= 0
     assert summary["wall_time_s"] >= summary["compile_time_s"]

@@ -247,8 +247,10 @@ def test_cli_grid_sweep_files(tmp_path, capsys, swept):
     assert sorted(p.name for p in out_dir.iterdir()) == [
         "sweep.csv",
         "sweep.json",
+        "sweep.md",
         "sweep.npz",
         "sweep.png",
+        "sweep_paired.csv",
     ]
     doc = json.loads((out_dir / "sweep.json").read_text())
     assert doc["names"] == ["objective", "filter", "group", "sigma_r", "p0_scale", "horizon"]

@@ -661,7 +661,14 @@ GRID = [
     "2",
     "--quiet",
 ]
-GRID_FILES = ["sweep.csv", "sweep.json", "sweep.npz", "sweep.png"]
+GRID_FILES = [
+    "sweep.csv",
+    "sweep.json",
+    "sweep.md",
+    "sweep.npz",
+    "sweep.png",
+    "sweep_paired.csv",
+]
 
 
 def _count_saves(monkeypatch):

@@ -11,13 +11,24 @@
   processes), ``names`` (the coordinate columns) and ``rows``: one per grid point and
   objective, its coordinates then ``mean_error_m``, ``ci95_low_m``, ``ci95_high_m``
   (95% normal interval over trials of the per-trial time-averaged error),
-  ``final_rmse_m``, ``mean_nees`` (position NEES), ``decision_time_s``;
+  ``final_rmse_m``, ``mean_nees`` (position NEES), ``decision_time_s``, ``warning``
+  (``""``, or a note that the point's filter diverged: mean NEES above
+  :data:`DIVERGED_NEES`); ``paired`` (the rows of ``sweep_paired.csv``) and
+  ``diverged_nees`` (the threshold);
 * ``sweep.csv``: the same rows (header line, one line per row);
 * ``sweep.npz``: ``coord_<name>`` (P,) per coordinate, the scalar metrics (P,),
   ``rmse_per_step_m`` and ``nees_per_step`` (P, K), ``trial_mean_error_m``,
   ``trial_final_error_m``, ``trial_mean_nees`` (P, N) and, unless ``--metrics-only``,
   the trajectory arrays of ``results.npz`` with a leading grid axis (P, N, K, ...);
-* ``sweep.png``: mean error with its 95% interval against each swept field.
+* ``sweep.png``: mean error with its 95% interval against each swept field;
+* ``sweep_paired.csv``: at each grid point, the paired difference of the mean error
+  between every two of its objective and filter runs (they share the trial keys), with
+  its 95% interval and the better run or ``tie`` (:func:`paired_differences`);
+* ``sweep.md``: the points ranked by mean error, diverged filters flagged, and the
+  paired table (:func:`sweep_markdown`).
+
+The command prints one line per point, and one warning line when some point's filter
+diverged (:func:`divergence_line`).
 
 In several processes only process 0 writes.
 
@@ -69,6 +80,16 @@ from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, ValidationError
 
 SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.npz", "sweep.png"
+SWEEP_PAIRED, SWEEP_MD = "sweep_paired.csv", "sweep.md"
+
+#: A point's filter is flagged as diverged when its mean position NEES (over trials
+#: and steps) exceeds this, or is not finite. A consistent filter gives 2; the
+#: committed studies' filters that track, conservative or overconfident, stay below
+#: about 250, while a filter that has lost the target reaches 1e4 to 1e11.
+DIVERGED_NEES = 1e3
+
+#: The coordinates that tell the compared runs of one grid point apart.
+_COMPARED = ("objective", "filter")
 
 #: ``igtrack run --metrics-only``'s archive (instead of ``results.npz``).
 SUMMARIES_FILE = "summaries.npz"
@@ -288,20 +309,193 @@ def chunked_run(
     return res, list(files)
 
 
-def _csv_text(rows: list[dict]) -> str:
+def _csv_text(rows: list[dict], fieldnames: list[str] | None = None) -> str:
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    fields = list(rows[0]) if fieldnames is None else fieldnames
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     for r in rows:
         writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
     return buf.getvalue()
 
 
+def _show(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def diverged(mean_nees) -> np.ndarray:
+    """Whether each mean position NEES marks a diverged filter: above
+    :data:`DIVERGED_NEES`, or not finite; (P,) -> (P,) bool."""
+    x = np.asarray(mean_nees, dtype=float)
+    return ~np.isfinite(x) | (x > DIVERGED_NEES)
+
+
+def sweep_rows(res: grid_mod.SweepResult) -> list[dict]:
+    """The rows of ``sweep.json`` and ``sweep.csv``: :meth:`SweepResult.rows`, then
+    ``warning``: ``""``, or ``"filter diverged (mean NEES ... > 1e+03)"`` for a point
+    whose filter :func:`diverged`."""
+    flags = diverged(res.mean_nees)
+    return [
+        {
+            **r,
+            "warning": (
+                f"filter diverged (mean NEES {r['mean_nees']:.3g} > {DIVERGED_NEES:g})"
+                if flag
+                else ""
+            ),
+        }
+        for r, flag in zip(res.rows(), flags)
+    ]
+
+
+def _point_names(res: grid_mod.SweepResult) -> list[str]:
+    """The coordinates of a grid point (the names but the objective and the filter)."""
+    return [n for n in res.names if n not in _COMPARED]
+
+
+def paired_differences(res: grid_mod.SweepResult) -> list[dict]:
+    """Paired differences of the mean error between the objectives and filters at each
+    grid point (the rows of ``sweep_paired.csv``).
+
+    Every (objective, filter) run of a grid point uses the same trial keys, so trial
+    ``n`` of one run and trial ``n`` of another share the target's path and the noise:
+    the per-trial difference ``d_n = e_a[n] - e_b[n]`` of the time-averaged errors is
+    paired. Its mean and interval are :func:`igtrack_jax.metrics.mean_confidence_interval`
+    of ``d`` at :data:`igtrack_jax.metrics.CONFIDENCE`, the rule of every interval of the
+    package.
+
+    Returns:
+      One dict per grid point (in the sweep's order) and unordered pair ``a``, ``b`` of
+      its runs (``a`` before ``b`` in the sweep's order of objectives, then filters): the
+      point's coordinates, ``objective_a``, ``filter_a``, ``objective_b``, ``filter_b``,
+      ``mean_diff_m`` (``mean_n d_n``: negative when ``a`` tracks better) [m],
+      ``ci95_low_m``, ``ci95_high_m`` [m], ``better`` (the better run when the interval
+      excludes 0: its objective when both share the filter, its filter when both share
+      the objective, ``objective/filter`` otherwise; ``"tie"`` when the interval holds 0)
+      and ``trials``.
+    """
+    from igtrack_jax import metrics
+
+    names = _point_names(res)
+    points: dict[tuple, list[int]] = {}
+    for i, c in enumerate(res.coords):
+        points.setdefault(tuple(c[n] for n in names), []).append(i)
+    out = []
+    for key, idx in points.items():
+        for j, a in enumerate(idx):
+            for b in idx[j + 1 :]:
+                ca, cb = res.coords[a], res.coords[b]
+                d = np.asarray(res.trial_mean_error_m[a]) - np.asarray(res.trial_mean_error_m[b])
+                mean, low, high = metrics.mean_confidence_interval(d, metrics.CONFIDENCE)
+                if low <= 0.0 <= high:
+                    better = "tie"
+                else:
+                    win = ca if mean < 0 else cb
+                    if ca["filter"] == cb["filter"]:
+                        better = win["objective"]
+                    elif ca["objective"] == cb["objective"]:
+                        better = win["filter"]
+                    else:
+                        better = f"{win['objective']}/{win['filter']}"
+                out.append(
+                    {
+                        **dict(zip(names, key)),
+                        "objective_a": ca["objective"],
+                        "filter_a": ca["filter"],
+                        "objective_b": cb["objective"],
+                        "filter_b": cb["filter"],
+                        "mean_diff_m": float(mean),
+                        "ci95_low_m": float(low),
+                        "ci95_high_m": float(high),
+                        "better": better,
+                        "trials": int(d.size),
+                    }
+                )
+    return out
+
+
+def divergence_line(rows: list[dict], names) -> str | None:
+    """The terminal's one line on the points whose filter diverged (``None`` if none)."""
+    bad = [r for r in rows if r["warning"]]
+    if not bad:
+        return None
+    where = "; ".join(", ".join(f"{n}={_show(r[n])}" for n in names) for r in bad)
+    return (
+        f"warning: the filter diverged (mean position NEES > {DIVERGED_NEES:g}) at "
+        f"{len(bad)} of {len(rows)} points: {where}"
+    )
+
+
+def _cell(v, fmt: str = ".4g") -> str:
+    return format(v, fmt) if isinstance(v, float) else str(v)
+
+
+def sweep_markdown(res: grid_mod.SweepResult, rows: list[dict], paired: list[dict]) -> str:
+    """``sweep.md``: the settings, the points ranked by mean error (best first, diverged
+    filters flagged) and the paired differences at each grid point."""
+    s = res.settings
+    names = list(res.names)
+    point = _point_names(res)
+    level = f"{100 * s.get('confidence', 0.95):g}%"
+    runs = sorted({(c["objective"], c["filter"]) for c in res.coords}, key=str)
+    lines = [
+        "# Grid sweep",
+        "",
+        f"{len(rows)} points ({len({tuple(c[n] for n in point) for c in res.coords})} grid "
+        f"points x {len(runs)} objective/filter runs) x {s['trials']} trials x "
+        f"{s['steps']} steps, seed {s['seed']}; every run of a grid point uses the same "
+        "trial keys.",
+        "",
+        "## Points ranked by mean error",
+        "",
+        f"Error: mean over trials of the time-averaged tracking error with its {level} "
+        f"normal interval [m]. NEES: mean position NEES (2 for a consistent filter); "
+        f"above {DIVERGED_NEES:g} the filter is flagged as diverged.",
+        "",
+        "| rank | " + " | ".join(names) + " | error [m] (CI) | final RMSE [m] | NEES | warning |",
+        "|---" * (len(names) + 5) + "|",
+    ]
+    order = sorted(range(len(rows)), key=lambda i: (rows[i]["mean_error_m"], i))
+    for rank, i in enumerate(order, 1):
+        r = rows[i]
+        lines.append(
+            f"| {rank} | "
+            + " | ".join(_cell(r[n], "g") for n in names)
+            + f" | {r['mean_error_m']:.4g} ({r['ci95_low_m']:.4g}, {r['ci95_high_m']:.4g})"
+            f" | {r['final_rmse_m']:.4g} | {r['mean_nees']:.3g} | {r['warning'] or '-'} |"
+        )
+    lines += ["", "## Paired differences", ""]
+    if not paired:
+        lines.append("One objective and one filter: nothing to compare.")
+    else:
+        lines += [
+            "a - b: mean over trials of the per-trial difference of the time-averaged "
+            f"errors (same trial keys), with its {level} normal interval [m]; negative: "
+            "a tracks better. *better*: the better run when the interval excludes 0, "
+            "otherwise *tie*.",
+            "",
+            "| " + " | ".join(point) + " | a | b | a - b [m] (CI) | better |",
+            "|---" * (len(point) + 4) + "|",
+        ]
+        for p in paired:
+            lines.append(
+                "| "
+                + " | ".join(_cell(p[n], "g") for n in point)
+                + f" | {p['objective_a']}/{p['filter_a']} | {p['objective_b']}/{p['filter_b']}"
+                f" | {p['mean_diff_m']:+.3g} ({p['ci95_low_m']:+.3g}, {p['ci95_high_m']:+.3g})"
+                f" | {p['better']} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def sweep_files(
     out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *, wall_time_s: float
 ) -> dict[Path, bytes | str]:
-    """The serialised ``sweep.json``, ``sweep.csv``, ``sweep.npz`` and ``sweep.png``."""
-    rows = res.rows()
+    """The serialised ``sweep.json``, ``sweep.csv``, ``sweep.npz``, ``sweep.png``,
+    ``sweep_paired.csv`` (:func:`paired_differences`) and ``sweep.md``
+    (:func:`sweep_markdown`)."""
+    rows = sweep_rows(res)
+    paired = paired_differences(res)
     doc = {
         "study": "grid_sweep",
         "version": _version(),
@@ -316,8 +510,10 @@ def sweep_files(
         "calls": list(res.calls),
         "names": list(res.names),
         "rows": rows,
+        "paired": paired,
+        "diverged_nees": DIVERGED_NEES,
         "wall_time_s": wall_time_s,
-        "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG],
+        "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG, SWEEP_PAIRED, SWEEP_MD],
     }
     arrays: dict[str, Any] = {
         f"coord_{n}": np.asarray([c[n] for c in res.coords]) for n in res.names
@@ -338,7 +534,24 @@ def sweep_files(
         out / SWEEP_CSV: _csv_text(rows),
         out / SWEEP_NPZ: formats.npz_bytes(**arrays),
         out / SWEEP_PNG: sweep_figure_bytes(res, grid),
+        out / SWEEP_PAIRED: _csv_text(paired, fieldnames=_paired_columns(res)),
+        out / SWEEP_MD: sweep_markdown(res, rows, paired),
     }
+
+
+def _paired_columns(res: grid_mod.SweepResult) -> list[str]:
+    """The header of ``sweep_paired.csv`` (written even when there is no pair)."""
+    return _point_names(res) + [
+        "objective_a",
+        "filter_a",
+        "objective_b",
+        "filter_b",
+        "mean_diff_m",
+        "ci95_low_m",
+        "ci95_high_m",
+        "better",
+        "trials",
+    ]
 
 
 def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
@@ -396,12 +609,14 @@ def metrics_run_files(
     out: Path, res: grid_mod.ChunkedRun, settings: dict, version: str, *, wall_time_s: float
 ) -> dict[Path, bytes | str]:
     """``igtrack run --metrics-only``: ``summary.json`` (the keys of a normal run, from
-    the summaries, plus ``final_rmse_m``, ``mean_nees``, ``nees_per_step``, ``chunk``)
+    the summaries, the error's interval included, plus ``final_rmse_m``, ``mean_nees``,
+    ``nees_per_step``, ``chunk``)
     and ``summaries.npz``: ``trial_mean_error_m``, ``trial_final_error_m``,
     ``trial_mean_nees`` (N,), ``rmse_per_step_m``, ``nees_per_step`` (K,)."""
     summary = dict(
         config=dict(settings),
         avg_tracking_error_m=res.avg_tracking_error_m,
+        **formats.error_interval(res.trial_mean_error_m),
         rmse_per_step_m=[float(x) for x in res.rmse_per_step_m],
         decision_time_s=float(res.decision_time_s),
         compile_time_s=float(res.compile_time_s),
@@ -512,7 +727,8 @@ def cmd_grid_sweep(args, t_start: float) -> int:
         overwrite=args.overwrite,
     )
     if parallel.is_writer() and not args.quiet:
-        for row in res.rows():
+        rows = sweep_rows(res)
+        for row in rows:
             coords = ", ".join(
                 f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}"
                 for n in res.names
@@ -522,6 +738,9 @@ def cmd_grid_sweep(args, t_start: float) -> int:
                 f"[{row['ci95_low_m']:.3f}, {row['ci95_high_m']:.3f}], final RMSE "
                 f"{row['final_rmse_m']:.3f} m, NEES {row['mean_nees']:.2f}"
             )
+        line = divergence_line(rows, res.names)
+        if line is not None:
+            print(line)
         report(out_dir, None, args.quiet, t_start)
     return 0
 
@@ -540,7 +759,7 @@ COMMAND = Command(
         "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
         "--devices 2 --out out/q",
     ],
-    files=["DIR/sweep.json, sweep.csv, sweep.npz, sweep.png"],
+    files=["DIR/sweep.json, sweep.csv, sweep.npz, sweep.png, sweep_paired.csv, sweep.md"],
     arguments=_arguments,
     main=cmd_grid_sweep,
 )
