@@ -83,9 +83,8 @@ SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.
 SWEEP_PAIRED, SWEEP_MD = "sweep_paired.csv", "sweep.md"
 
 #: A point's filter is flagged as diverged when its mean position NEES (over trials
-#: and steps) exceeds this, or is not finite. A consistent filter gives 2; the
-#: committed studies' filters that track, conservative or overconfident, stay below
-#: about 250, while a filter that has lost the target reaches 1e4 to 1e11.
+#: and steps) exceeds this, or is not finite (docs/formats.md). A consistent filter
+#: gives 2; a mean above 1000 is dominated by trials whose filter has lost the target.
 DIVERGED_NEES = 1e3
 
 #: The coordinates that tell the compared runs of one grid point apart.
