@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from igtrack_jax import metrics
-from igtrack_jax.app import formats, grid_sweep
+from igtrack_jax.app import cli, formats, grid_sweep
 from igtrack_jax.grid import ChunkedRun, SweepResult, make_grid
 
 TRIALS, STEPS, H = 3, 3, 2
@@ -258,3 +258,19 @@ def test_diverged_flag_fires_synthetic():
     assert text.splitlines()[0].endswith(",warning")
     healthy = grid_sweep.sweep_rows(synthetic(ERRORS, [2.0, 150.0, 3.0, 999.0]))
     assert grid_sweep.divergence_line(healthy, res.names) is None
+
+
+def test_command_prints_one_warning_line(tmp_path, capsys, monkeypatch):
+    """``igtrack sweep --grid``: the rows, then one line naming the diverged points (the
+    sweep itself replaced by a synthetic result)."""
+    res = synthetic(ERRORS, [2.0, 9.9e10, 3.0, 4.0])
+    monkeypatch.setattr(grid_sweep, "grid_sweep", lambda *a, **k: res)
+    rc = cli.main(["sweep", "--grid", "sigma_r=1e-4,8e-4", "--out", str(tmp_path / "g")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    warnings = [ln for ln in out.splitlines() if ln.startswith("warning:")]
+    assert warnings == [grid_sweep.divergence_line(grid_sweep.sweep_rows(res), res.names)]
+    assert "at 1 of 4 points: objective=ig, filter=cmkf, group=I, sigma_r=0.0008" in warnings[0]
+    monkeypatch.setattr(grid_sweep, "grid_sweep", lambda *a, **k: synthetic(ERRORS, [2.0] * 4))
+    rc = cli.main(["sweep", "--grid", "sigma_r=1e-4,8e-4", "--out", str(tmp_path / "h")])
+    assert rc == 0 and "warning" not in capsys.readouterr().out
