@@ -45,6 +45,8 @@ import jax
 from igtrack_jax.app import signals
 from igtrack_jax.app import xla_threads
 from igtrack_jax.app.command import PROG, Command, fail
+from igtrack_jax.app.command import STUDY_DEFAULTS, prepare_out_dir  # noqa: F401  (old paths)
+from igtrack_jax.app.sweep import SWEEP_DEFAULT_GROUPS  # noqa: F401  (old path)
 from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.finite import NonFiniteError
 
