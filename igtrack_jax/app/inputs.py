@@ -46,6 +46,8 @@ import numpy as np
 from igtrack_jax.errors import check_distinct
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
+from igtrack_jax.association import ASSOCIATIONS
+from igtrack_jax.mt_objectives import MULTI_OBJECTIVES
 from igtrack_jax.params import (
     MAX_HORIZON,
     MAX_SEED,
@@ -72,10 +74,12 @@ from igtrack_jax.scenarios import GROUPS, group_params, group_scenario
 __all__ = [
     "ConfigError",
     "MAX_HORIZON",
+    "MULTI_DEFAULTS",
     "MAX_SEED",
     "RUN_DEFAULTS",
     "PlanProblem",
     "RunSettings",
+    "check_association",
     "check_filter",
     "check_group",
     "check_horizon",
@@ -115,6 +119,10 @@ RUN_DEFAULTS: dict[str, Any] = dict(
     filter=Config().filter,
     motion=None,
 )
+#: Defaults of the multi-target settings of ``igtrack run`` (one target, every
+#: target detected, no clutter, ``gnn``: the single-target run).
+MULTI_DEFAULTS: dict[str, Any] = dict(targets=1, pd=1.0, clutter_rate=0.0, association="gnn")
+RUN_DEFAULTS.update(MULTI_DEFAULTS)
 RUN_KEYS = tuple(RUN_DEFAULTS) + ("params", "planner")
 PLANNER_KEYS = ("preset", "iterations", "learning_rate")
 
@@ -190,6 +198,44 @@ def _check_name(value: Any, field: str, choices, kind: str) -> str:
 def check_objective(value: Any, field: str = "objective") -> str:
     """A name in :data:`~igtrack_jax.objectives.OBJECTIVES` (``"ig"``, ``"kf"``)."""
     return _check_name(value, field, OBJECTIVES, "objective")
+
+
+def check_run_objective(value: Any, field: str = "objective") -> str:
+    """A single-target or a multi-target objective's name
+    (:data:`~igtrack_jax.objectives.OBJECTIVES` or
+    :data:`~igtrack_jax.mt_objectives.MULTI_OBJECTIVES`); :func:`resolve_run` checks
+    that it exists for the kind of run that was asked for."""
+    return _check_name(value, field, set(OBJECTIVES) | set(MULTI_OBJECTIVES), "objective")
+
+
+def check_association(value: Any, field: str = "association") -> str:
+    """A name in :data:`~igtrack_jax.association.ASSOCIATIONS` (``"gnn"``, ``"jpda"``)."""
+    return _check_name(value, field, ASSOCIATIONS, "association")
+
+
+def check_pd(value: Any, field: str = "pd") -> float:
+    """A detection probability in ``(0, 1]``."""
+    x = check_number(value, field)
+    if not 0.0 < x <= 1.0:
+        raise ConfigError(field, f"must be in (0, 1], got {_show(value)}")
+    return x
+
+
+def check_clutter_rate(value: Any, field: str = "clutter_rate") -> float:
+    """A mean number of false alarms per scan, ``>= 0``."""
+    x = check_number(value, field)
+    if not x >= 0.0:
+        raise ConfigError(field, f"must be >= 0, got {_show(value)}")
+    return x
+
+
+def parse_float_text(text: str, field: str) -> float:
+    """A number typed on the command line, as a float (finite); ConfigError naming ``field``."""
+    try:
+        value = float(text.strip())
+    except (ValueError, AttributeError):
+        raise ConfigError(field, f"must be a number, got {text!r}") from None
+    return check_number(value, field)
 
 
 def check_planner_preset(value: Any, field: str = "planner") -> str:
@@ -485,6 +531,10 @@ class RunSettings:
       planner_preset: the planner's named settings (``PlannerConfig.preset``).
       iterations, learning_rate: planner settings (projected-Adam iterations
         per start and initial step); ``None`` keeps the preset's.
+      targets, pd, clutter_rate, association: the multi-target settings (``K``
+        targets in the group's default layout, detection probability, mean false
+        alarms per scan, data association). With their defaults (1, 1, 0, ``gnn``)
+        the run is the single-target one (:attr:`multitarget` is False).
     """
 
     group: str
@@ -499,6 +549,52 @@ class RunSettings:
     planner_preset: str = "default"
     iterations: int | None = None
     learning_rate: float | None = None
+    targets: int = MULTI_DEFAULTS["targets"]
+    pd: float = MULTI_DEFAULTS["pd"]
+    clutter_rate: float = MULTI_DEFAULTS["clutter_rate"]
+    association: str = MULTI_DEFAULTS["association"]
+
+    @property
+    def multitarget(self) -> bool:
+        """Whether the run goes through the multi-target loop: several targets, missed
+        detections (``pd < 1``) or clutter (``clutter_rate > 0``)."""
+        return self.targets > 1 or self.pd < 1.0 or self.clutter_rate > 0.0
+
+    def multi_scenario(self):
+        """The group's default layout of ``targets`` targets
+        (:func:`igtrack_jax.targets.group_layout`)."""
+        from igtrack_jax.targets import group_layout
+
+        return group_layout(self.group, self.targets, self.motion)
+
+    def sensor(self):
+        """The :class:`~igtrack_jax.clutter.Sensor` (``pd``, ``clutter_rate``, the
+        default surveillance radius)."""
+        from igtrack_jax.clutter import as_sensor
+
+        return as_sensor(pd=self.pd, clutter_rate=self.clutter_rate)
+
+    def multi_config(self):
+        """The static :class:`~igtrack_jax.multitarget.MultiConfig`."""
+        from igtrack_jax.multitarget import MultiConfig
+
+        return MultiConfig(
+            objective=self.objective,
+            association=self.association,
+            filter=self.filter,
+            max_horizon=self.horizon,
+            trials=self.trials,
+            steps=self.steps,
+            planner=self.config().planner,
+        )
+
+    def step_floats(self) -> int:
+        """Numbers per trial and step of the run's record (for :func:`check_memory`)."""
+        if not self.multitarget:
+            return STEP_FLOATS
+        from igtrack_jax.multitarget import floats_per_step as multi_floats
+
+        return multi_floats(self.targets, self.multi_config().max_clutter)
 
     def model_params(self) -> Params:
         """The group's :class:`Params` with the overrides."""
@@ -514,9 +610,10 @@ class RunSettings:
         return self.motion or GROUPS[self.group].motion
 
     def config(self) -> Config:
-        """The static :class:`Config` (``max_horizon = horizon``)."""
+        """The static :class:`Config` (``max_horizon = horizon``); for a multi-target
+        run see :meth:`multi_config`."""
         return Config(
-            objective=self.objective,
+            objective=self.objective if self.objective in OBJECTIVES else Config().objective,
             filter=self.filter,
             max_horizon=self.horizon,
             trials=self.trials,
@@ -527,9 +624,12 @@ class RunSettings:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved configuration for ``summary.json`` (full params, planner)."""
+        """The resolved configuration for ``summary.json`` (full params, planner; a
+        multi-target run adds ``targets``, ``pd``, ``clutter_rate``, ``clutter_radius``,
+        ``max_clutter``, ``association``, ``gate_probability``, ``ospa_cutoff`` and
+        ``ospa_order``)."""
         cfg = self.config()
-        return dict(
+        out = dict(
             group=self.group,
             motion=self.motion_name,
             objective=self.objective,
@@ -541,13 +641,35 @@ class RunSettings:
             planner={"preset": cfg.planner.preset_name, **cfg.planner.to_dict()},
             filter=cfg.filter,
         )
+        if self.multitarget:
+            mc = self.multi_config()
+            out.update(
+                targets=self.targets,
+                pd=self.pd,
+                clutter_rate=self.clutter_rate,
+                clutter_radius=float(self.sensor().clutter_radius),
+                max_clutter=mc.max_clutter,
+                association=self.association,
+                gate_probability=mc.gate_probability,
+                ospa_cutoff=mc.ospa_cutoff,
+                ospa_order=mc.ospa_order,
+            )
+        return out
 
 
 def _check_run_value(key: str, value: Any, field: str) -> Any:
     if key == "group":
         return check_group(value, field)
     if key == "objective":
-        return check_objective(value, field)
+        return check_run_objective(value, field)
+    if key == "targets":
+        return check_int(value, field, minimum=1)
+    if key == "pd":
+        return check_pd(value, field)
+    if key == "clutter_rate":
+        return check_clutter_rate(value, field)
+    if key == "association":
+        return check_association(value, field)
     if key == "horizon":
         return check_horizon(value, field)
     if key in ("trials", "steps"):
@@ -690,7 +812,31 @@ def resolve_run(
             values[key] = value
     checked = {k: _check_run_value(k, v, k) for k, v in values.items()}
     params = check_params(overrides, base=group_params(checked["group"]), field="params")
-    return RunSettings(**checked, params=params, **planner)
+    settings = RunSettings(**checked, params=params, **planner)
+    _check_run_kind(settings)
+    return settings
+
+
+def _check_run_kind(settings: RunSettings) -> None:
+    """The objective exists for the kind of run asked for (single- or multi-target),
+    and a multi-target run's settings hold together (the association's target limit)."""
+    name = settings.objective
+    if settings.multitarget:
+        from igtrack_jax.multitarget import validate_multi_config
+
+        if name not in MULTI_OBJECTIVES:
+            raise ConfigError(
+                "objective",
+                f"{name!r} is a single-target objective; with several targets, pd < 1 or "
+                f"clutter choose one of {sorted(MULTI_OBJECTIVES)}",
+            )
+        validate_multi_config(settings.multi_config(), settings.targets)
+    elif name not in OBJECTIVES:
+        raise ConfigError(
+            "objective",
+            f"{name!r} is a multi-target objective; it needs targets > 1, pd < 1 or "
+            f"clutter_rate > 0 (single-target objectives: {sorted(OBJECTIVES)})",
+        )
 
 
 def packaged_config_path(group: str) -> Path:
@@ -861,6 +1007,7 @@ def check_memory(
     field: str = "trials",
     available: int | None = None,
     metrics_only: bool = False,
+    floats: int | None = None,
 ) -> int:
     """Refuse sizes whose per-step arrays cannot fit in memory.
 
@@ -875,15 +1022,19 @@ def check_memory(
     Raises:
       ConfigError: naming ``field`` when the estimate exceeds ``available``
         (default :func:`available_memory_bytes`).
+
+    ``floats`` replaces ``STEP_FLOATS`` (a multi-target run's record,
+    :meth:`RunSettings.step_floats`).
     """
+    step_floats = STEP_FLOATS if floats is None else int(floats)
     avail = available_memory_bytes() if available is None else available
     if metrics_only:
         need = int(grid) * int(trials) * SUMMARY_FLOATS * 8
         size, dims, floats = f"{trials}", "N", SUMMARY_FLOATS
         what = ("trials", "per-trial summaries")
     else:
-        need = int(grid) * int(trials) * int(steps) * STEP_FLOATS * 8
-        size, dims, floats = f"{trials} x {steps}", "N*K", STEP_FLOATS
+        need = int(grid) * int(trials) * int(steps) * step_floats * 8
+        size, dims, floats = f"{trials} x {steps}", "N*K", step_floats
         what = ("trial-steps", "per-step arrays")
     if avail is not None and need > avail:
         if grid != 1:
