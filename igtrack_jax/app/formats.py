@@ -48,6 +48,11 @@ __all__ = [
     "error_interval",
     "run_summary",
     "run_files",
+    "multi_result_schema",
+    "multi_trials_table",
+    "multi_trials_csv",
+    "multi_run_summary",
+    "multi_run_files",
     "plan_output",
     "json_dumps",
     "npz_bytes",
@@ -223,6 +228,14 @@ SCHEMA_ENTRY = "schema"
 #: Unit of ``plan_value`` per built-in objective.
 PLAN_VALUE_UNITS = {"ig": "1/m^4", "kf": "m^2 + m^2/s^2"}
 
+#: Unit of ``plan_value`` per built-in multi-target objective.
+MULTI_PLAN_VALUE_UNITS = {
+    "ig": "1/m^4",
+    "ig-worst": "1/m^4",
+    "kf": "m^2 + m^2/s^2",
+    "kf-worst": "m^2 + m^2/s^2",
+}
+
 
 def result_schema(objective: str | None = None) -> dict[str, dict[str, Any]]:
     """The labels of the ``results.npz`` arrays: ``{array: entry}``, read from the step
@@ -286,10 +299,14 @@ def trials_csv(arrays: Mapping[str, np.ndarray]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _planner_settings(settings: Mapping[str, Any]) -> dict[str, Any]:
+def _planner_settings(settings: Mapping[str, Any], *, multi: bool = False) -> dict[str, Any]:
     """The full planner settings of a run: the configured values, the resolved
-    Newton iterations, the number of starts and the filter."""
-    from igtrack_jax.objectives import get_objective
+    Newton iterations, the number of starts and the filter (``multi``: the objective
+    is a multi-target one)."""
+    if multi:
+        from igtrack_jax.mt_objectives import get_multi_objective as get_objective
+    else:
+        from igtrack_jax.objectives import get_objective
 
     planner = dict(settings.get("planner") or {})
     configured = planner.get("newton_iterations")
@@ -404,6 +421,199 @@ def run_files(
         out / SUMMARY_FILE: json_dumps(summary),
         out / RESULTS_FILE: npz_bytes(**arrays, **{SCHEMA_ENTRY: schema}),
         out / TRIALS_FILE: trials_csv(arrays),
+    }
+
+
+# --------------------------------------------------------------------------- multi-target
+
+
+def multi_result_schema(
+    targets: int, max_clutter: int, objective: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """The labels of a multi-target run's ``results.npz`` arrays, as
+    :func:`result_schema` (``dims``, ``components``, ``units``, ``description``) from
+    the record's declaration
+    (:func:`igtrack_jax.multitarget.multitarget_step_fields`), with ``dtype`` for the
+    arrays that are not float64 (``bool``, ``int32``).
+
+    Args:
+      targets: ``K``.
+      max_clutter: false-alarm slots per scan (``M = K + max_clutter`` slots).
+      objective: the multi-target objective, for the unit of ``plan_value``.
+    """
+    from igtrack_jax.multitarget import multitarget_step_fields
+
+    value_unit = MULTI_PLAN_VALUE_UNITS.get(objective, "objective-defined")
+    out = {}
+    for f in multitarget_step_fields(targets, max_clutter):
+        entry = dict(
+            dims=["trial", "step", *(d for d, _ in f.axes)],
+            components={d: list(c) for d, c in f.axes},
+            units=value_unit if f.units is None else f.units,
+            description=f.description,
+        )
+        if f.dtype != "float64":
+            entry["dtype"] = f.dtype
+        out[f.name] = entry
+    return out
+
+
+def _lost(error: np.ndarray, cutoff: float) -> np.ndarray:
+    """Lost tracks at the last step per trial (error above ``cutoff``), (N,) int."""
+    return (np.asarray(error)[:, -1, :] > cutoff).sum(axis=-1)
+
+
+def multi_trials_table(arrays: Mapping[str, np.ndarray], cutoff: float) -> dict[str, np.ndarray]:
+    """Per-trial summary of a multi-target run (the columns of ``trials.csv``).
+
+    Args:
+      arrays: at least ``gospa`` (N, steps) and ``error`` (N, steps, K).
+      cutoff: the lost-track threshold ``c`` [m] (``MultiConfig.ospa_cutoff``).
+
+    Returns:
+      ``{"trial", "mean_gospa_m", "mean_error_target_0_m", ..., "lost_tracks"}``, each
+      (N,): the mean GOSPA over the steps, each track's mean position error, and the
+      number of tracks lost at the last step.
+    """
+    error = np.asarray(arrays["error"])
+    table = {
+        "trial": np.arange(error.shape[0]),
+        "mean_gospa_m": np.asarray(arrays["gospa"]).mean(axis=-1),
+    }
+    for t in range(error.shape[-1]):
+        table[f"mean_error_target_{t}_m"] = error[:, :, t].mean(axis=-1)
+    table["lost_tracks"] = _lost(error, cutoff)
+    return table
+
+
+#: Integer columns of ``trials.csv``.
+INT_COLUMNS = ("trial", "lost_tracks")
+
+
+def multi_trials_csv(arrays: Mapping[str, np.ndarray], cutoff: float) -> str:
+    """``trials.csv`` of a multi-target run: a header, then one line per trial of
+    :func:`multi_trials_table` (numbers in ``repr`` precision)."""
+    table = multi_trials_table(arrays, cutoff)
+    lines = [",".join(table)]
+    for i in range(table["trial"].size):
+        lines.append(
+            ",".join(
+                str(int(v[i])) if c in INT_COLUMNS else repr(float(v[i])) for c, v in table.items()
+            )
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _interval(values: np.ndarray, name: str) -> dict[str, float]:
+    """``{name}_m``, ``{name}_ci95_low_m``, ``{name}_ci95_high_m`` of per-trial values
+    (:func:`igtrack_jax.metrics.mean_confidence_interval`)."""
+    from igtrack_jax import metrics
+
+    mean, low, high = metrics.mean_confidence_interval(values, metrics.CONFIDENCE)
+    return {
+        f"{name}_m": float(mean),
+        f"{name}_ci95_low_m": float(low),
+        f"{name}_ci95_high_m": float(high),
+    }
+
+
+def multi_metrics(arrays: Mapping[str, np.ndarray], cutoff: float) -> dict[str, Any]:
+    """The metrics of a multi-target run's ``summary.json`` (see :func:`multi_run_summary`)."""
+    from igtrack_jax import metrics
+
+    error = np.asarray(arrays["error"])
+    capped = np.asarray(arrays["clutter_capped"], dtype=bool)
+    lost = _lost(error, cutoff)
+    return dict(
+        **_interval(np.asarray(arrays["gospa"]).mean(axis=-1), "mean_gospa"),
+        **_interval(np.asarray(arrays["ospa"]).mean(axis=-1), "mean_ospa"),
+        confidence=metrics.CONFIDENCE,
+        mean_error_per_target_m=[float(x) for x in error.mean(axis=(0, 1))],
+        lost_track_rate=float(lost.sum() / lost.size / error.shape[-1]),
+        lost_tracks=int(lost.sum()),
+        lost_track_threshold_m=float(cutoff),
+        mean_nees_per_target=[float(x) for x in np.asarray(arrays["nees"]).mean(axis=(0, 1))],
+        clutter_cap_hit=bool(capped.any()),
+        clutter_capped_scans=int(capped.sum()),
+        clutter_capped_fraction=float(capped.mean()),
+    )
+
+
+def multi_run_summary(
+    arrays: Mapping[str, np.ndarray],
+    settings: Mapping[str, Any],
+    version: str,
+    *,
+    decision_time_s: float,
+    compile_time_s: float,
+    wall_time_s: float,
+) -> dict[str, Any]:
+    """``summary.json`` of a multi-target run.
+
+    Keys: ``config`` (the resolved settings, with ``targets``, ``pd``,
+    ``clutter_rate``, ``association``, ...), ``mean_gospa_m`` and ``mean_ospa_m``
+    (the mean over trials of each trial's mean over the steps) with their intervals
+    over trials (``*_ci95_low_m``, ``*_ci95_high_m``, ``confidence``),
+    ``mean_error_per_target_m`` (K,), ``lost_track_rate`` (the fraction of (trial,
+    target) pairs whose error at the last step exceeds ``lost_track_threshold_m``),
+    ``lost_tracks``, ``mean_nees_per_target`` (K,), ``clutter_cap_hit``,
+    ``clutter_capped_scans`` and ``clutter_capped_fraction`` (the scans whose
+    Poisson draw exceeded ``max_clutter``), then the timings, versions, machine,
+    planner, ``files`` and ``arrays`` (:func:`multi_result_schema`) as for a
+    single-target run.
+    """
+    import jax
+
+    from igtrack_jax.app import measure
+
+    cutoff = float(settings["ospa_cutoff"])
+    return dict(
+        config=dict(settings),
+        **multi_metrics(arrays, cutoff),
+        decision_time_s=float(decision_time_s),
+        compile_time_s=float(compile_time_s),
+        wall_time_s=float(wall_time_s),
+        version=version,
+        jax_version=jax.__version__,
+        machine=measure.machine_info(),
+        planner=_planner_settings(settings, multi=True),
+        files=[SUMMARY_FILE, RESULTS_FILE, TRIALS_FILE],
+        arrays=multi_result_schema(
+            int(settings["targets"]), int(settings["max_clutter"]), settings.get("objective")
+        ),
+    )
+
+
+def multi_run_files(
+    out_dir: str | os.PathLike,
+    trajectory,
+    settings: Mapping[str, Any],
+    version: str,
+    *,
+    decision_time_s: float,
+    compile_time_s: float,
+    wall_time_s: float,
+) -> dict[Path, bytes | str]:
+    """The serialised files of a multi-target run, ``{path: content}`` for
+    :func:`write_files`: ``summary.json`` (:func:`multi_run_summary`), ``results.npz``
+    (every record array of the :class:`~igtrack_jax.multitarget.MultiTrajectory`,
+    ``(N, steps, ...)``, and the ``schema`` entry) and ``trials.csv``
+    (:func:`multi_trials_csv`)."""
+    out = Path(out_dir)
+    arrays = {name: np.asarray(x) for name, x in trajectory._asdict().items()}
+    summary = multi_run_summary(
+        arrays,
+        settings,
+        version,
+        decision_time_s=decision_time_s,
+        compile_time_s=compile_time_s,
+        wall_time_s=wall_time_s,
+    )
+    schema = np.asarray(json_dumps(summary["arrays"], indent=None))
+    return {
+        out / SUMMARY_FILE: json_dumps(summary),
+        out / RESULTS_FILE: npz_bytes(**arrays, **{SCHEMA_ENTRY: schema}),
+        out / TRIALS_FILE: multi_trials_csv(arrays, float(settings["ospa_cutoff"])),
     }
 
 

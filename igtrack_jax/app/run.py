@@ -5,7 +5,11 @@
 (:func:`igtrack_jax.engine.run`), or in chunks, over several devices or processes
 (:func:`igtrack_jax.app.grid_sweep.chunked_run`, resumable), and writes
 ``summary.json``, ``results.npz`` and ``trials.csv`` as one atomic set
-(``docs/formats.md``). ``configs`` lists the packaged run configs.
+(``docs/formats.md``). With several targets (``--targets K``), missed detections
+(``--pd P < 1``) or clutter (``--clutter-rate L > 0``) the batch is the multi-target
+loop's (:func:`igtrack_jax.multitarget.run_multitarget`, ``docs/multitarget.md``),
+in one compiled call, with its own files (:func:`igtrack_jax.app.formats.multi_run_files`).
+``configs`` lists the packaged run configs.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from igtrack_jax.app.command import (
     count_flags,
     filter_flag,
     h,
+    int_flag,
     motion_names,
     objective_names,
     out_for_writer,
@@ -55,6 +60,24 @@ def _arguments_run(p: argparse.ArgumentParser) -> None:
         "--objective", metavar="NAME", help=h(f"planning objective ({objective_names()})", "ig")
     )
     filter_flag(p)
+    p.add_argument(
+        "--targets",
+        metavar="K",
+        help=h("targets in the group's default layout (docs/multitarget.md); 1 is the paper's", 1),
+    )
+    p.add_argument(
+        "--pd", metavar="P", help=h("detection probability per target and scan, in (0, 1]", 1)
+    )
+    p.add_argument(
+        "--clutter-rate",
+        metavar="L",
+        help=h("mean false alarms per scan (Poisson), >= 0", 0),
+    )
+    p.add_argument(
+        "--association",
+        metavar="NAME",
+        help=h(f"data association of a multi-target run ({_association_names()})", "gnn"),
+    )
     p.add_argument("--horizon", metavar="H", help=h("planning horizon", 6, "steps"))
     p.add_argument("--trials", metavar="N", help=h("Monte Carlo trials", 200))
     p.add_argument("--steps", metavar="K", help=h("closed-loop steps", 100, "steps of T = 0.5 s"))
@@ -74,6 +97,32 @@ def _arguments_run(p: argparse.ArgumentParser) -> None:
         "--overwrite",
         action="store_true",
         help="discard the chunks saved in DIR by an unfinished chunked run",
+    )
+
+
+def _association_names() -> str:
+    from igtrack_jax.association import ASSOCIATIONS
+
+    return ", ".join(ASSOCIATIONS.names())
+
+
+def _run_flags(args) -> dict:
+    """The flags of ``igtrack run`` that set configuration values (``None``: not given)."""
+    return dict(
+        group=args.group,
+        motion=args.motion,
+        objective=args.objective,
+        filter=args.filter,
+        planner=args.planner,
+        targets=int_flag(args.targets, "targets", minimum=1),
+        pd=None if args.pd is None else inputs.parse_float_text(args.pd, "pd"),
+        clutter_rate=(
+            None
+            if args.clutter_rate is None
+            else inputs.parse_float_text(args.clutter_rate, "clutter_rate")
+        ),
+        association=args.association,
+        **count_flags(args),
     )
 
 
@@ -103,17 +152,11 @@ def cmd_run(args, t_start: float) -> int:
     status = Status.for_terminal(args.quiet, prefix="igtrack run")
     with status.phase("resolving the configuration"):
         file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-        flags = dict(
-            group=args.group,
-            motion=args.motion,
-            objective=args.objective,
-            filter=args.filter,
-            planner=args.planner,
-            **count_flags(args),
-        )
-        settings = inputs.resolve_run(file_values, flags)
-        inputs.check_memory(settings.trials, settings.steps)
+        settings = inputs.resolve_run(file_values, _run_flags(args))
+        inputs.check_memory(settings.trials, settings.steps, floats=settings.step_floats())
         out_dir = prepare_out_dir(args.out)
+        if settings.multitarget:
+            return _cmd_run_multi(args, settings, out_dir, status, t_start)
         scenario, params, config = (settings.scenario(), settings.model_params(), settings.config())
     size = (
         f"{plural(settings.trials, 'trial')} x {plural(settings.steps, 'step')} "
@@ -164,6 +207,108 @@ def cmd_run(args, t_start: float) -> int:
     return 0
 
 
+def _run_multi_timed(settings: inputs.RunSettings, status=None):
+    """The multi-target batch of ``settings`` in one compiled call, timed:
+    ``(trajectory, compile_time_s, run_time_s)``. The same program and inputs as
+    :func:`igtrack_jax.multitarget.run_multitarget`, compiled ahead of the run so
+    that the two times are apart."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from igtrack_jax import multitarget as mt
+    from igtrack_jax.clutter import Sensor, validate_sensor
+    from igtrack_jax.finite import first_nonfinite
+    from igtrack_jax.params import validate_params
+    from igtrack_jax.simulate import trial_keys
+    from igtrack_jax.targets import MultiScenario, validate_multi_scenario
+
+    scenario, params = settings.multi_scenario(), settings.model_params()
+    config = settings.multi_config()
+    validate_multi_scenario(scenario)
+    mt.validate_multi_config(config, scenario.targets)
+    validate_params(params)
+    sensor = validate_sensor(Sensor(*(jnp.asarray(x, dtype=float) for x in settings.sensor())))
+    keys = trial_keys(settings.seed, config.trials)
+    scenario = MultiScenario(
+        *(jnp.asarray(x, jnp.int32 if i == 2 else float) for i, x in enumerate(scenario))
+    )
+    h = jnp.asarray(config.max_horizon)
+    t0 = time.perf_counter()
+    compiled = mt.simulate_multitarget_batch_jit.lower(
+        keys, scenario, params, sensor, h, config=config
+    ).compile()
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(keys, scenario, params, sensor, h))
+    t2 = time.perf_counter()
+    traj = mt.MultiTrajectory(*(np.asarray(x) for x in jax.device_get(out)))
+    where = first_nonfinite(traj)
+    if where is not None:
+        raise NonFiniteError(where)
+    return traj, t1 - t0, t2 - t1
+
+
+def _cmd_run_multi(args, settings, out_dir, status, t_start: float) -> int:
+    """``igtrack run`` of a multi-target configuration: run, write the three files,
+    print the summary line."""
+    from igtrack_jax import __version__
+
+    size = (
+        f"{plural(settings.trials, 'trial')} x {plural(settings.steps, 'step')} "
+        f"(group {settings.group}, {plural(settings.targets, 'target')}, "
+        f"{settings.objective}, {settings.association}, H = {settings.horizon})"
+    )
+    try:
+        with status.phase(f"compiling and running {size}"):
+            traj, compile_s, run_s = _run_multi_timed(settings)
+    except NonFiniteError as e:
+        raise NonFiniteError(
+            e.where,
+            f"run (group {settings.group}, {plural(settings.targets, 'target')}, objective "
+            f"{settings.objective}, H = {settings.horizon}, seed {settings.seed})",
+        ) from None
+    decision_s = run_s / max(settings.trials * settings.steps, 1)
+    with status.phase(f"writing {out_dir}"):
+        files = formats.multi_run_files(
+            out_dir,
+            traj,
+            settings.to_dict(),
+            __version__,
+            decision_time_s=decision_s,
+            compile_time_s=compile_s,
+            wall_time_s=time.perf_counter() - t_start,
+        )
+        formats.write_files(files)
+    if not args.quiet:
+        m = formats.multi_metrics(traj._asdict(), float(settings.to_dict()["ospa_cutoff"]))
+        dps = 1.0 / decision_s if decision_s > 0 else float("inf")
+        print(
+            f"igtrack run: group {settings.group} ({settings.motion_name}), "
+            f"{plural(settings.targets, 'target')}, pd {settings.pd:g}, "
+            f"clutter {settings.clutter_rate:g} per scan, association {settings.association}, "
+            f"objective {settings.objective}, H = {settings.horizon}, "
+            f"{plural(settings.trials, 'trial')} x {plural(settings.steps, 'step')}, "
+            f"seed {settings.seed}"
+        )
+        print(
+            f"  wrote {out_dir / formats.SUMMARY_FILE}, {out_dir / formats.RESULTS_FILE} "
+            f"and {out_dir / formats.TRIALS_FILE}"
+        )
+        capped = (
+            f"; the clutter cap was hit in {m['clutter_capped_scans']} scan(s)"
+            if m["clutter_cap_hit"]
+            else ""
+        )
+        print(
+            f"  mean GOSPA {m['mean_gospa_m']:.3f} m [{m['mean_gospa_ci95_low_m']:.3f}, "
+            f"{m['mean_gospa_ci95_high_m']:.3f}] ({100 * m['confidence']:g}% CI); "
+            f"lost-track rate {m['lost_track_rate']:.3f}; {dps:,.0f} decisions/s "
+            f"({1e3 * decision_s:.3f} ms each); compile {compile_s:.1f} s; "
+            f"wall {time.perf_counter() - t_start:.1f} s{capped}"
+        )
+    return 0
+
+
 def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     """``igtrack run`` chunked, sharded, metrics-only or in several processes; each
     finished chunk saved in ``DIR/.units`` (``--resume``)."""
@@ -171,15 +316,14 @@ def _cmd_run_scaled(args, scaling: dict, t_start: float) -> int:
     from igtrack_jax.app import grid_sweep
 
     file_values = inputs.load_run_toml(args.config) if args.config is not None else {}
-    flags = dict(
-        group=args.group,
-        motion=args.motion,
-        objective=args.objective,
-        filter=args.filter,
-        planner=args.planner,
-        **count_flags(args),
-    )
-    settings = inputs.resolve_run(file_values, flags)
+    settings = inputs.resolve_run(file_values, _run_flags(args))
+    if settings.multitarget:
+        raise inputs.ConfigError(
+            "targets",
+            "a multi-target run (targets > 1, pd < 1 or clutter_rate > 0) runs in one call; "
+            "--chunk-size, --devices, --metrics-only, --distributed, --resume and "
+            "--overwrite are single-target only",
+        )
     inputs.check_memory(settings.trials, settings.steps, metrics_only=scaling["metrics_only"])
     out_dir = out_for_writer(args.out)
     try:

@@ -41,8 +41,9 @@ class RunData:
 
     Attributes:
       directory: the run directory.
-      arrays: ``{name: array}``, the float64 arrays of ``results.npz``
-        (shapes ``(N, K, ...)``; see ``schema`` for their labels).
+      arrays: ``{name: array}``, the arrays of ``results.npz`` (shapes
+        ``(N, K, ...)``, float64 but for a multi-target run's masks and indices;
+        see ``schema`` for their labels).
       schema: ``{name: {"dims", "components", "units", "description"}}``
         (:func:`igtrack_jax.app.formats.result_schema`).
       summary: the parsed ``summary.json``.
@@ -126,7 +127,9 @@ def read_trials_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
       path: the file.
 
     Returns:
-      The columns of :func:`igtrack_jax.app.formats.trials_table`.
+      The columns of :func:`igtrack_jax.app.formats.trials_table` (a multi-target
+      run: :func:`~igtrack_jax.app.formats.multi_trials_table`; ``trial`` and
+      ``lost_tracks`` as integers).
     """
     lines = Path(path).read_text(encoding="utf-8").strip().splitlines()
     header = lines[0].split(",")
@@ -136,7 +139,7 @@ def read_trials_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
         col = [r[j] for r in rows]
         out[name] = (
             np.asarray([int(c) for c in col])
-            if name == "trial"
+            if name in formats.INT_COLUMNS
             else np.asarray([float(c) for c in col])
         )
     return out
@@ -147,7 +150,12 @@ def load_run(directory: str | os.PathLike) -> RunData:
 
     The labels come from the ``schema`` entry of ``results.npz``, else from
     ``summary.json``'s ``arrays``, else (a run written before labels were
-    recorded) from :func:`igtrack_jax.app.formats.result_schema`.
+    recorded) from :func:`igtrack_jax.app.formats.result_schema` (a multi-target
+    run's, with ``targets`` in its config:
+    :func:`~igtrack_jax.app.formats.multi_result_schema`). A multi-target run's
+    arrays are those of :class:`~igtrack_jax.multitarget.MultiTrajectory`
+    (``error`` is ``(N, steps, K)``; ``measurement_mask`` and ``clutter_capped`` are
+    bool, ``association``, ``measurement_origin`` and ``clutter_count`` int32).
 
     Args:
       directory: the run's ``--out`` directory.
@@ -183,6 +191,11 @@ def load_run(directory: str | os.PathLike) -> RunData:
         schema = json.loads(str(text))
     elif "arrays" in summary:
         schema = summary["arrays"]
+    elif "targets" in summary.get("config", {}):
+        cfg = summary["config"]
+        schema = formats.multi_result_schema(
+            int(cfg["targets"]), int(cfg["max_clutter"]), cfg.get("objective")
+        )
     else:
         schema = formats.result_schema(summary.get("config", {}).get("objective"))
     arrays = {k: v for k, v in raw.items()}
