@@ -207,6 +207,11 @@ def cmd_run(args, t_start: float) -> int:
     return 0
 
 
+#: Compiled multi-target programs of this process by ``(MultiConfig, K)`` (the
+#: shapes and the static settings; everything else is traced).
+_MULTI_COMPILED: dict = {}
+
+
 def _run_multi_timed(settings: inputs.RunSettings, status=None):
     """The multi-target batch of ``settings`` in one compiled call, timed:
     ``(trajectory, compile_time_s, run_time_s)``. The same program and inputs as
@@ -235,9 +240,12 @@ def _run_multi_timed(settings: inputs.RunSettings, status=None):
     )
     h = jnp.asarray(config.max_horizon)
     t0 = time.perf_counter()
-    compiled = mt.simulate_multitarget_batch_jit.lower(
-        keys, scenario, params, sensor, h, config=config
-    ).compile()
+    compiled = _MULTI_COMPILED.get((config, scenario.targets))
+    if compiled is None:
+        compiled = mt.simulate_multitarget_batch_jit.lower(
+            keys, scenario, params, sensor, h, config=config
+        ).compile()
+        _MULTI_COMPILED[(config, scenario.targets)] = compiled
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(keys, scenario, params, sensor, h))
     t2 = time.perf_counter()
