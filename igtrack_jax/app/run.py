@@ -387,12 +387,14 @@ RUN = Command(
         "igtrack run --group II --objective kf --out out/run",
         "igtrack run --config group_III --horizon 4 --out out/run3",
         "igtrack run --trials 20000 --metrics-only --chunk-size 2000 --out out/big",
+        "igtrack run --targets 3 --pd 0.9 --clutter-rate 1 --association jpda --out out/mt",
     ],
     files=[
         "DIR/summary.json  the resolved configuration, metrics, timings, machine",
         "DIR/results.npz   every per-step array with its labels (not with "
         "--metrics-only: summaries.npz)",
-        "DIR/trials.csv    per trial: mean error, final error, mean position NEES",
+        "DIR/trials.csv    per trial: mean error, final error, mean position NEES "
+        "(several targets: mean GOSPA, mean error per target, lost tracks)",
     ],
     arguments=_arguments_run,
     main=cmd_run,
