@@ -74,24 +74,22 @@ NO_COMPILE_CACHE_ENV = "IGTRACK_NO_COMPILE_CACHE"
 
 def compile_cache_dir() -> Path:
     """Where compiled programs are kept between invocations:
-    ``$XDG_CACHE_HOME/igtrack``, else ``~/.cache/igtrack``."""
-    import os
+    ``$XDG_CACHE_HOME/igtrack``, else ``~/.cache/igtrack``
+    (:func:`igtrack_jax.app.exe_cache.default_cache_dir`)."""
+    from igtrack_jax.app.exe_cache import default_cache_dir
 
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / PROG
+    return default_cache_dir()
 
 
 def enable_compile_cache(path: Path) -> None:
     """Turn on JAX's persistent compilation cache in ``path`` for every program,
     however small or fast to compile, and keep whole compiled programs in
-    ``path/executables`` (:mod:`igtrack_jax.app.exe_cache`): a second invocation
-    loads them instead of tracing, lowering and compiling."""
-    from igtrack_jax.app.exe_cache import EXECUTABLES_DIR, ExecutableCache, set_executable_store
+    ``path/programs``: a second invocation loads them instead of tracing, lowering
+    and compiling (:func:`igtrack_jax.app.exe_cache.enable_compile_cache`, the function
+    a Python user calls as ``igtrack_jax.app.enable_compile_cache()``)."""
+    from igtrack_jax.app.exe_cache import enable_compile_cache as enable
 
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    set_executable_store(ExecutableCache(path / EXECUTABLES_DIR))
+    enable(path)
 
 
 def _compile_cache_wanted(args) -> bool:
