@@ -5,8 +5,8 @@ Oracles: the cache directory's files after a first invocation are the files afte
 second one (nothing was compiled and saved again); the second invocation reports
 no compile time (``compile_time_s`` counts only programs compiled in the process);
 the results are equal. Unit tests of :func:`igtrack_jax.app.exe_cache.stable_key` and
-:class:`igtrack_jax.app.exe_cache.ExecutableCache` check what the key covers, that
-user code is never stored, and that a damaged file is never loaded."""
+:class:`igtrack_jax.app.exe_cache.ExecutableCache` check what the key covers (user code
+too: tests/test_user_code_cache.py), and that a damaged file is never loaded."""
 
 from __future__ import annotations
 
@@ -116,7 +116,7 @@ def _program(objective="kf", n=2):
     return planner.decide_many_jit, args, config
 
 
-def test_stable_key_covers_config_shapes_and_refuses_user_code():
+def test_stable_key_covers_config_shapes_and_user_code():
     import jax.numpy as jnp
 
     from igtrack_jax.objectives import OBJECTIVES, kf_objective, register_objective
@@ -137,15 +137,14 @@ def test_stable_key_covers_config_shapes_and_refuses_user_code():
 
     register_objective("user_kf_for_key_test", user_kf, maximize=False)
     try:
-        assert (
-            exe_cache.stable_key(
-                fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")
-            )
-            is None
+        user = exe_cache.stable_key(
+            fn, args, dataclasses.replace(config, objective="user_kf_for_key_test")
         )
+        assert user is not None and user != key  # keyed by its code (test_user_code_cache)
     finally:
         OBJECTIVES.unregister("user_kf_for_key_test")
-    assert exe_cache.stable_key(lambda *a: a, args, None) is None  # a function from here
+    here = exe_cache.stable_key(lambda *a: a, args, None)  # a function from here
+    assert here is not None and here != exe_cache.stable_key(lambda *a: a[:1], args, None)
 
 
 def test_executable_cache_round_trip_and_damaged_file(tmp_path):
