@@ -197,3 +197,33 @@ def test_fresh_processes_reuse_the_same_code_and_recompile_an_edit(tmp_path):
     assert not damaged["loaded_from_cache"] and damaged["loaded"] == 0
     assert damaged["saved"] == 1 and saved.read_bytes() == data  # compiled and replaced
     assert damaged["result"] == first["result"]
+
+
+def test_enable_and_disable_compile_cache(tmp_path, monkeypatch):
+    """The public call turns both caches on (also after other work in the process: a
+    program compiled afterwards lands in the directory) and ``disable_compile_cache``
+    restores JAX's settings; the default directory is the command line's."""
+    import jax
+    import jax.numpy as jnp
+
+    from igtrack_jax import app
+    from igtrack_jax.app import cli
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert exe_cache.default_cache_dir() == cli.compile_cache_dir() == tmp_path / "xdg" / "igtrack"
+    jax.jit(lambda x: x + 1.0)(jnp.ones(2)).block_until_ready()  # work before the call
+    before = {k: getattr(jax.config, k) for k in exe_cache._JAX_SETTINGS}
+    old_store = exe_cache.set_executable_store(None)
+    try:
+        path = app.enable_compile_cache(tmp_path / "cache")
+        assert path == tmp_path / "cache" and jax.config.jax_compilation_cache_dir == str(path)
+        assert isinstance(exe_cache._STORE, exe_cache.ExecutableCache)
+        assert exe_cache._STORE.path == path / exe_cache.EXECUTABLES_DIR
+        jax.jit(lambda x: x * 3.0 - 0.25)(jnp.ones(3)).block_until_ready()
+        assert any(path.iterdir()), "JAX's persistent cache wrote nothing"
+        app.disable_compile_cache()
+        assert exe_cache._STORE is None
+        assert {k: getattr(jax.config, k) for k in exe_cache._JAX_SETTINGS} == before
+    finally:
+        app.disable_compile_cache()
+        exe_cache.set_executable_store(old_store)

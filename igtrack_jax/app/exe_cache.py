@@ -528,6 +528,7 @@ CACHE_DIR_NAME = "igtrack"
 #: The JAX settings :func:`enable_compile_cache` changes, with the values they had
 #: before its first call (restored by :func:`disable_compile_cache`).
 _JAX_SETTINGS = (
+    "jax_enable_compilation_cache",
     "jax_compilation_cache_dir",
     "jax_persistent_cache_min_compile_time_secs",
     "jax_persistent_cache_min_entry_size_bytes",
@@ -564,6 +565,7 @@ def enable_compile_cache(path=None) -> Path:
     path = Path(path).expanduser() if path is not None else default_cache_dir()
     if _SAVED_SETTINGS is None:
         _SAVED_SETTINGS = {k: getattr(jax.config, k) for k in _JAX_SETTINGS}
+    jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
