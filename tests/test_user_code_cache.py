@@ -227,3 +227,70 @@ def test_enable_and_disable_compile_cache(tmp_path, monkeypatch):
     finally:
         app.disable_compile_cache()
         exe_cache.set_executable_store(old_store)
+
+
+def test_a_user_filter_is_keyed_by_its_code():
+    import dataclasses
+
+    from igtrack_jax.kalman import FILTERS, cmkf_update, predict, register_filter
+
+    def inflated(c):
+        def predict_inflated(mean, cov, params):
+            m, P = predict(mean, cov, params)
+            return m, c * P
+
+        return predict_inflated
+
+    fn, args, config = _program("kf")
+    keys = []
+    for c in (1.0, 1.0, 1.5):
+        register_filter("user-filter-key-test", inflated(c), cmkf_update)
+        try:
+            cfg = dataclasses.replace(config, filter="user-filter-key-test")
+            keys.append(exe_cache.stable_key(fn, args, cfg))
+        finally:
+            FILTERS.unregister("user-filter-key-test")
+    assert None not in keys and keys[0] == keys[1] != keys[2]
+    assert keys[0] != exe_cache.stable_key(fn, args, config)
+
+
+def test_a_damaged_or_foreign_entry_is_compiled_again_and_replaced(tmp_path):
+    """A truncated file, and a file that deserialises but holds another program, are
+    never used: the program is compiled, gives the right numbers, and replaces them."""
+    import jax
+    import jax.numpy as jnp
+
+    from igtrack_jax import engine
+
+    scale = 1.75
+
+    @jax.jit
+    def user_fn(x):
+        return jnp.cumsum(x * scale)
+
+    store = exe_cache.ExecutableCache(tmp_path / "programs")
+    old = exe_cache.set_executable_store(store)
+    x3, x5 = jnp.arange(3.0), jnp.arange(5.0)
+    want5 = np.cumsum(np.arange(5.0) * scale)
+    try:
+        engine.clear_cache()
+        assert engine.program(user_fn, (x3,)).compiled_now and store.saved == 1
+        (f3,) = (tmp_path / "programs").iterdir()
+        f5 = f3.with_name(exe_cache.stable_key(user_fn, (x5,)) + f3.suffix)
+        f5.write_bytes(f3.read_bytes())  # the (3,) program under the (5,) key
+        p = engine.program(user_fn, (x5,))
+        assert p.compiled_now and not p.loaded_from_cache
+        assert store.loaded == 0 and store.saved == 2 and f5.read_bytes() != f3.read_bytes()
+        np.testing.assert_array_equal(np.asarray(p.executable(x5)), want5)
+        engine.clear_cache()
+        p = engine.program(user_fn, (x5,))  # the replaced file is good
+        assert p.loaded_from_cache and store.loaded == 1
+        np.testing.assert_array_equal(np.asarray(p.executable(x5)), want5)
+        f5.write_bytes(f5.read_bytes()[:100])  # truncated
+        engine.clear_cache()
+        p = engine.program(user_fn, (x5,))
+        assert p.compiled_now and store.loaded == 1 and store.saved == 3
+        np.testing.assert_array_equal(np.asarray(p.executable(x5)), want5)
+    finally:
+        exe_cache.set_executable_store(old)
+        engine.clear_cache()

@@ -399,10 +399,11 @@ def _user_code(fn, config):
 
 def _user_code_key(fn, config) -> tuple[str | None, str | None]:
     """``(fingerprint, None)`` of the user code the program runs (``""`` if none), or
-    ``(None, reason)`` when it cannot be fingerprinted."""
+    ``(None, reason)`` when it cannot be fingerprinted (``reason`` is ``None`` for a
+    configuration this store does not know: such programs are never stored)."""
     used = _user_code(fn, config)
     if used is None:
-        return None, "its configuration is not a Config"
+        return None, None
     if not used:
         return "", None
     h = hashlib.sha256()
@@ -422,7 +423,10 @@ def uncached_reason(fn, args, config=None) -> str | None:
     leaves = jax.tree.leaves(args)
     if any(len(getattr(getattr(x, "sharding", None), "device_set", ())) > 1 for x in leaves):
         return "its arguments are sharded over several devices"
-    return _user_code_key(fn, config)[1]
+    user, reason = _user_code_key(fn, config)
+    if user is None:
+        return reason or "its configuration is of a kind the store does not know"
+    return None
 
 
 def stable_key(fn, args, config=None) -> str | None:
@@ -468,19 +472,23 @@ def stable_key(fn, args, config=None) -> str | None:
 
 def _compile_exported(store, fn, args, config, skey: str):
     """Compile through ``jax.export`` with the store: ``(executable, exported_now)``,
-    or ``(None, True)`` if the program cannot be exported (then it is compiled as usual)."""
+    or ``(None, True)`` if the program cannot be exported (then it is compiled as usual).
+    A stored program that does not compile for ``args`` (a stale or foreign file that
+    still deserialises) is never used: the program is exported again and replaces it."""
     exported = store.load(skey)
-    now = exported is None
+    if exported is not None:
+        try:
+            return jax.jit(exported.call).lower(*args).compile(), False
+        except Exception:  # noqa: BLE001 - not this program: export it afresh
+            store.loaded -= 1
     try:
-        if exported is None:
-            kwargs = {} if config is None else {"config": config}
-            exported = export.export(fn)(*args, **kwargs)
+        kwargs = {} if config is None else {"config": config}
+        exported = export.export(fn)(*args, **kwargs)
         exe = jax.jit(exported.call).lower(*args).compile()
     except Exception:  # noqa: BLE001 - e.g. a program jax.export cannot express
         return None, True
-    if now:
-        store.save(skey, exported)
-    return exe, now
+    store.save(skey, exported)
+    return exe, True
 
 
 def _hook(fn, args, config):
@@ -501,8 +509,9 @@ _WARNED: set[str] = set()
 
 
 def _warn_uncached(fn, args, config) -> None:
-    """Say once per reason why a program that runs user code is not stored."""
-    reason = uncached_reason(fn, args, config)
+    """Say once per reason why a program that runs user code is not stored (programs
+    kept out for other reasons, several devices or processes, are not worth a warning)."""
+    reason = _user_code_key(fn, config)[1]
     if reason and reason not in _WARNED:
         _WARNED.add(reason)
         warnings.warn(
