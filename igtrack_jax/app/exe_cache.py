@@ -19,8 +19,8 @@ it took to load as its load time (:class:`igtrack_jax.engine.Program`'s
 was done, and XLA's step is normally a read from the persistent cache.
 
 Files: ``DIR/<key>.jaxexport`` (``Exported.serialize()``'s bytes), written
-atomically. A file that cannot be read or deserialised is ignored and replaced
-by the next export. The key covers the package's source, the JAX version, the
+atomically. A file that cannot be read or deserialised, or that does not compile
+for the program's arguments, is ignored and replaced by the next export. The key covers the package's source, the JAX version, the
 backend and its devices, so an upgrade or an edit never loads a stale program.
 Programs that run user code (an objective, filter or target motion registered from
 outside the package, or a user function compiled through the engine) are stored
