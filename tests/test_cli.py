@@ -590,6 +590,7 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
             overwrite=False,
             filter="cmkf",
             motion=None,
+            timing=True,
         ),
     )
     assert calls["bench"] == (tmp_path / "b", dict(quick=True, quiet=False))

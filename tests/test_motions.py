@@ -112,7 +112,8 @@ def test_unknown_motion_index_is_nan_and_rejected():
 
 def test_user_motion_runs_in_the_closed_loop():
     """A motion registered from Python runs through ``ig.run`` with no other edit; its
-    truth follows the registered step; programs with it are not stored across processes."""
+    truth follows the registered step; programs with it are stored across processes under
+    a key that covers its code."""
     from igtrack_jax import engine
 
     def drift(key, x, scenario, params):
@@ -128,7 +129,8 @@ def test_user_motion_runs_in_the_closed_loop():
             vy, np.broadcast_to(0.25 * np.arange(SMALL.steps), vy.shape), atol=1e-12
         )
         args = (trial_keys(0, 2), sc, ig.group_params("I"), jnp.asarray(3))
-        assert exe_cache.stable_key(engine.simulate_batch_jit, args, SMALL) is None  # never stored
+        key = exe_cache.stable_key(engine.simulate_batch_jit, args, SMALL)
+        assert key is not None  # stored, keyed by the motion's code
         with pytest.raises(ig.ValidationError, match="already registered"):
             ig.register_motion(name, drift)
     finally:
