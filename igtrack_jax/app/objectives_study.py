@@ -138,6 +138,7 @@ def objectives_study(
         "rows": rows,
         "targets": _targets(rows, objectives, filters),
     }
+    run.stamp(result)  # the Markdown quotes the wall time
     return run.finish(result, {out / "objectives.md": _markdown(result)}, "objectives.json")
 
 

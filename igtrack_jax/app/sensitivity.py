@@ -348,6 +348,7 @@ def sensitivity(
         "tornado": summary,
         "calls": calls,
     }
+    run.stamp(result)  # the Markdown quotes the wall time
     contents: dict[Path, Any] = {out / "sensitivity.md": _markdown(result)}
     from igtrack_jax.app import plots  # matplotlib, only for the figures
 
@@ -381,7 +382,7 @@ def _markdown(r: dict[str, Any]) -> str:
         f"horizon H = {s['horizon']}; one setting varied at a time, the others at "
         "their defaults",
         f"- a value *matches* the paper when {s['paper_match_rule']}",
-        f"- igtrack_jax {r['version']}; wall time {r.get('wall_time_s', 0):.0f} s",
+        f"- igtrack_jax {r['version']}; wall time {r['wall_time_s']:.0f} s",
         "",
     ]
     for g, per_obj in r["tornado"].items():

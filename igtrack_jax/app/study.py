@@ -120,16 +120,24 @@ class StudyRun:
         """Move the progress bar by ``n`` (work that is not a saved unit)."""
         self.bar.update(n)
 
+    def stamp(self, result: dict[str, Any]) -> dict[str, Any]:
+        """Set ``result["wall_time_s"]``: the study's time so far [s]. Returns ``result``."""
+        result["wall_time_s"] = time.perf_counter() - self.t_start
+        return result
+
     def finish(
         self, result: dict[str, Any], contents: dict[Path, Any], json_name: str
     ) -> dict[str, Any]:
         """Write the study's final files as one set and remove its saved units.
 
-        ``result`` gets ``wall_time_s`` (the study's time so far) as its last key and
-        is serialised to ``out / json_name`` beside ``contents`` (path -> bytes or
-        text, every other final file). Returns ``result``.
+        ``result`` gets ``wall_time_s`` (the study's time so far) as its last key,
+        unless :meth:`stamp` gave it one already (a Markdown that quotes the wall time
+        is made after the stamp, so that it and the JSON agree), and is serialised to
+        ``out / json_name`` beside ``contents`` (path -> bytes or text, every other
+        final file). Returns ``result``.
         """
-        result["wall_time_s"] = time.perf_counter() - self.t_start
+        if "wall_time_s" not in result:
+            self.stamp(result)
         contents = {**contents, self.out / json_name: json_dumps(result)}
         write_files(contents)
         if self.store is not None:
