@@ -27,6 +27,15 @@ beside the paper's Table 2 figures of the same cell (mean and range of its ten
 rows, from the packaged ``igtrack_jax/data/table2.json``). The paper's decision
 times come from MATLAB fmincon on one belief at a time; the comparable figure
 is our single-decision latency, the amortised one shows what batching buys.
+
+**Matched cells over seeds.** One seed's count of matched cells (docs/theory.md's
+two-standard-error rule) moves by a cell or two from seed to seed, so the study
+also runs the same cells for ``match_seeds`` further seeds (``seed + 1``, ...,
+``seed + match_seeds``; the average tracking error only, no latency, no figures) and
+reports the matched count per seed and its distribution beside the main seed's
+table. Below the paper's 200 trials x 100 steps the comparison is indicative only,
+and the Markdown (printed by ``igtrack table2``) says so in one line
+(:func:`indicative_line`).
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ from igtrack_jax.app.command import (
     filter_names,
     given,
     h,
+    int_flag,
     objective_names,
     planner_flag,
     prepare_out_dir,
@@ -77,13 +87,17 @@ from igtrack_jax.app.common import (
 from igtrack_jax.app.compare import MATCH_SE, compare_cell, count_matched
 from igtrack_jax.app.formats import json_dumps, npz_bytes
 from igtrack_jax.app.inputs import (
+    MAX_SEED,
     check_horizon,
+    check_int,
     params_dict,
 )
 from igtrack_jax.app.study import StudyRun
 from igtrack_jax.finite import NonFiniteError
 from igtrack_jax.metrics import CONFIDENCE
 from igtrack_jax.params import (
+    PAPER_STEPS,
+    PAPER_TRIALS,
     Config,
     PlannerConfig,
     validate_config,
@@ -106,6 +120,7 @@ def table2(
     objectives: Sequence[str] = PAPER_OBJECTIVES,
     filter: str = "cmkf",
     planner: str = "default",
+    match_seeds: int = 5,
 ) -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
@@ -120,9 +135,13 @@ def table2(
       ``single_decision_latency_s`` {median_s, ...}, ``compile_time_s``,
       ``run_time_s``, ``decisions``, ``paper`` {avg_tracking_error_m,
       decision_time_s: {mean, min, max, rows}}), ``ratios[group]`` (IG/KF
-      decision time, ours and the paper's), ``files``;
+      decision time, ours and the paper's), ``paper_comparison`` (``matched``,
+      ``cells``, ``rule``, ``assumption``, ``indicative_only``, and ``seeds``:
+      ``per_seed`` [{seed, matched, cells, by_cell[group][objective]
+      {avg_tracking_error_m, paper_comparison}}], the main seed first, and
+      ``distribution`` {seeds, counts {matched: seeds}, min, median, max}), ``files``;
     * ``table2.md`` -- the table beside the paper's, with a header (settings,
-      machine, dtype) and the IG/KF decision-time ratios;
+      machine, dtype), the matched cells per seed and the IG/KF decision-time ratios;
     * ``table2_errors.npz`` -- ``error_<group>_<objective>`` (N, K) [m];
     * ``trajectories_rectilinear``, ``trajectories_circular`` (Figs. 1, 4),
       ``rmse_per_step`` (Figs. 2a-6a, with 95% bands), ``decision_time`` (the b
@@ -145,6 +164,9 @@ def table2(
       objectives: registered objective names (distinct).
       filter: a registered filter name.
       planner: the planner's settings by preset name (``PlannerConfig.preset``).
+      match_seeds: further seeds (>= 0) whose matched cells are counted beside the
+        main seed's: ``seed + 1`` ... ``seed + match_seeds``, the cells that have a
+        paper figure, each a saved unit (0: the main seed only).
 
     Returns:
       The dict written to ``table2.json``.
@@ -157,6 +179,7 @@ def table2(
     """
     trials, steps, seed = _check_common(trials, steps, seed)
     horizon = check_horizon(horizon)
+    match_seeds = check_int(match_seeds, "match_seeds", minimum=0, maximum=MAX_SEED - seed)
     objectives = list(objectives)
     if not objectives or len(set(objectives)) != len(objectives):
         raise ConfigError("objectives", f"must be distinct names, got {objectives}")
@@ -181,11 +204,14 @@ def table2(
         "planner": _planner_dict(base),
         "x64": bool(jax.config.jax_enable_x64),
     }
+    paper_cells = [
+        (g, o) for g in groups for o in objectives if o in paper[g]["avg_tracking_error_m"]
+    ]
     run = StudyRun(
         "table2",
         out_dir,
-        {**common, "groups": groups, "objectives": objectives},
-        total=len(groups) * len(objectives),
+        {**common, "groups": groups, "objectives": objectives, "match_seeds": match_seeds},
+        total=len(groups) * len(objectives) + match_seeds * len(paper_cells),
         quiet=quiet,
         resume=resume,
         overwrite=overwrite,
@@ -205,6 +231,25 @@ def table2(
                 cells[g][obj] = unit.meta
                 trajs[(g, obj)] = unit.arrays
                 dtype = dtype or _dtype_name(unit.arrays["error"])
+        per_seed = [_seed_entry(seed, {(g, o): cells[g][o] for g, o in paper_cells})]
+        for s in range(seed + 1, seed + 1 + match_seeds):
+            by_cell = {}
+            for g, obj in paper_cells:
+                scenario, params = scenarios.group_scenario(g), scenarios.group_params(g)
+                unit = run.unit(
+                    {
+                        **common,
+                        "seed": s,
+                        "group": g,
+                        "objective": obj,
+                        "params": params_dict(params),
+                        "unit": "matched cells of a further seed",
+                    },
+                    lambda bar: _match_cell(g, obj, scenario, params, base, s, horizon, paper[g]),
+                    label=f"seed {s} group {g} {obj}",
+                )
+                by_cell[(g, obj)] = unit.meta
+            per_seed.append(_seed_entry(s, by_cell))
 
     ratios = {}
     for g in groups if set(PAPER_OBJECTIVES) <= set(objectives) else ():
@@ -257,6 +302,8 @@ def table2(
             "assumption": "the paper's ten rows of a cell are independent repetitions of "
             "the same experiment: its mean has the standard error "
             "std(rows, ddof=1) / sqrt(10)",
+            "indicative_only": trials < PAPER_TRIALS or steps < PAPER_STEPS,
+            "seeds": {"per_seed": per_seed, "distribution": _distribution(per_seed)},
         },
         "paper_source": paper_table2()["source"],
         "files": files,
@@ -270,6 +317,67 @@ def table2(
     )
     contents[out / "table2.md"] = _table2_markdown(result)
     return run.finish(result, contents, "table2.json")
+
+
+def indicative_line(trials: int, steps: int) -> str | None:
+    """The one line saying that cells smaller than the paper's compare only
+    indicatively (``None`` at the paper's size or above)."""
+    if trials >= PAPER_TRIALS and steps >= PAPER_STEPS:
+        return None
+    return (
+        f"Indicative only: these cells are N = {trials} trials x K = {steps} steps, below "
+        f"the paper's {PAPER_TRIALS} x {PAPER_STEPS}, so the comparison with the paper is "
+        "indicative only."
+    )
+
+
+def _seed_entry(seed: int, by_cell: dict[tuple[str, str], dict[str, Any]]) -> dict[str, Any]:
+    """One seed's matched count and its cells' errors and comparisons."""
+    nested: dict[str, dict[str, Any]] = {}
+    for (g, o), c in by_cell.items():
+        nested.setdefault(g, {})[o] = {
+            "avg_tracking_error_m": c["avg_tracking_error_m"],
+            "paper_comparison": c["paper_comparison"],
+        }
+    return {
+        "seed": seed,
+        **count_matched(c["paper_comparison"] for c in by_cell.values()),
+        "by_cell": nested,
+    }
+
+
+def _distribution(per_seed: list[dict[str, Any]]) -> dict[str, Any]:
+    """The matched counts over the seeds: how many seeds gave each count, min,
+    median, max."""
+    counts = [e["matched"] for e in per_seed]
+    return {
+        "seeds": len(counts),
+        "counts": {str(k): counts.count(k) for k in sorted(set(counts))},
+        "min": min(counts),
+        "median": float(np.median(counts)),
+        "max": max(counts),
+    }
+
+
+def _match_cell(g, obj, scenario, params, base: Config, seed: int, horizon: int, pg) -> Unit:
+    """One cell of a further seed: the batched run's average tracking error and its
+    comparison with the paper, as a saved unit (arrays: ``per_trial_error`` (N,))."""
+    config = base.replace(objective=obj)
+    try:
+        res = engine.run(scenario, params, config, seed=seed)
+    except NonFiniteError as err:
+        raise NonFiniteError(
+            err.where, f"table2 cell group {g}, objective {obj}, H = {horizon}, seed {seed}"
+        ) from None
+    per_trial = metrics.per_trial_error(res.trajectory.error)
+    meta = {
+        "seed": seed,
+        "group": g,
+        "objective": obj,
+        "avg_tracking_error_m": _ci(per_trial),
+        "paper_comparison": compare_cell(per_trial, pg["avg_tracking_error_m"][obj]),
+    }
+    return Unit({"per_trial_error": np.asarray(per_trial)}, json.loads(json_dumps(meta)))
 
 
 def _nees(traj) -> dict[str, Any]:
@@ -452,6 +560,10 @@ def _table2_markdown(result: dict[str, Any]) -> str:
     ]
     pc = result["paper_comparison"]
     lines += ["", f"Matched cells: **{pc['matched']} of {pc['cells']}**."]
+    indicative = indicative_line(s["trials"], s["steps"])
+    if indicative is not None:
+        lines += ["", indicative]
+    lines += _seeds_markdown(pc["seeds"])
     lines += [
         "",
         "IG/KF ratio of the decision time (the paper reports about 0.5):",
@@ -474,6 +586,40 @@ def _table2_markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _seeds_markdown(seeds: dict[str, Any]) -> list[str]:
+    """The matched cells per seed (``z`` and yes/no per cell) and their distribution;
+    nothing when only the main seed ran."""
+    per_seed, d = seeds["per_seed"], seeds["distribution"]
+    if len(per_seed) < 2:
+        return []
+    keys = [(g, o) for g, row in per_seed[0]["by_cell"].items() for o in row]
+    lines = [
+        "",
+        f"Matched cells over {d['seeds']} seeds (the same cells and settings; seed "
+        f"{per_seed[0]['seed']} is the table above, the others run the average tracking "
+        "error only). Each cell: `z` and whether it matches.",
+        "",
+        "| seed | matched | " + " | ".join(f"{g} {o.upper()}" for g, o in keys) + " |",
+        "|---|---|" + "---|" * len(keys),
+    ]
+    for i, e in enumerate(per_seed):
+        cmps = [e["by_cell"][g][o]["paper_comparison"] for g, o in keys]
+        lines.append(
+            f"| {e['seed']}{' (above)' if i == 0 else ''} | {e['matched']} of {e['cells']} | "
+            + " | ".join(f"{c['z']:+.1f} {'yes' if c['matched'] else 'no'}" for c in cmps)
+            + " |"
+        )
+    counts = ", ".join(
+        f"{k} matched: {n} {'seed' if n == 1 else 'seeds'}" for k, n in d["counts"].items()
+    )
+    lines += [
+        "",
+        f"Distribution over the {d['seeds']} seeds: {counts}; min {d['min']}, median "
+        f"{d['median']:g}, max {d['max']}.",
+    ]
+    return lines
+
+
 # --------------------------------------------------------------------------- igtrack table2
 
 
@@ -488,6 +634,15 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         "--filter", metavar="NAME", help=h(f"tracking filter ({filter_names()})", "cmkf")
     )
     planner_flag(p)
+    p.add_argument(
+        "--match-seeds",
+        metavar="N",
+        help=h(
+            "further seeds (seed+1 ... seed+N) whose matched cells are counted beside "
+            "the main seed's; 0 skips them",
+            5,
+        ),
+    )
 
 
 def cmd_table2(args, t_start: float) -> int:
@@ -498,6 +653,9 @@ def cmd_table2(args, t_start: float) -> int:
     )
     filt = inputs.check_filter(given(args.filter, "cmkf"), "filter")
     preset = inputs.check_planner_preset(given(args.planner, "default"))
+    match_seeds = int_flag(
+        args.match_seeds, "match_seeds", 5, minimum=0, maximum=MAX_SEED - counts["seed"]
+    )
     check_resume(args)
     inputs.check_memory(counts["trials"], counts["steps"])
     out_dir = prepare_out_dir(args.out)
@@ -513,6 +671,7 @@ def cmd_table2(args, t_start: float) -> int:
         objectives=objectives,
         filter=filt,
         planner=preset,
+        match_seeds=match_seeds,
     )
     report(out_dir, "table2.md", args.quiet, t_start)
     return 0
@@ -528,6 +687,7 @@ COMMAND = Command(
         "igtrack table2 --out out/table2",
         "igtrack table2 --trials 50 --objectives ig,kf,pcrlb --out out/t2",
         "igtrack table2 --out out/table2 --resume   # after an interruption",
+        "igtrack table2 --trials 50 --steps 50 --match-seeds 0 --out out/t2   # one seed",
     ],
     files=[
         "DIR/table2.md, DIR/table2.json, DIR/table2_errors.npz",
