@@ -276,6 +276,7 @@ def table2(
             "steps": steps,
             "horizon": horizon,
             "seed": seed,
+            "match_seeds": match_seeds,
             "dtype": dtype,
             "groups": groups,
             "objectives": objectives,
