@@ -108,6 +108,26 @@ def paper_z(g):
     return (a["mean"] - b["mean"]) / math.hypot(a["se"], b["se"])
 
 
+def seeds():
+    """Table 2's matched cells per seed (the main seed first) and their distribution."""
+    return study("table2/table2.json")["paper_comparison"]["seeds"]
+
+
+def seed_counts():
+    return [e["matched"] for e in seeds()["per_seed"]]
+
+
+def seed_range():
+    per_seed = seeds()["per_seed"]
+    return [per_seed[0]["seed"], per_seed[-1]["seed"]]
+
+
+def seed_span():
+    d = seeds()["distribution"]
+    n = study("table2/table2.json")["paper_comparison"]["cells"]
+    return [d["min"], d["max"], n, *seed_range(), d["median"]]
+
+
 def ms(seconds):
     return 1e3 * seconds
 
@@ -336,6 +356,23 @@ QUOTES = [
         "**{} of {} cells match** (I IG, I KF, II IG, IV IG)",
         lambda: [study("table2/table2.json")["paper_comparison"][k] for k in ("matched", "cells")],
     ),
+    (
+        R,
+        "runs the same cells for {} further seeds (`--match-seeds`, the average tracking error "
+        "only), and over seeds {}-{} the matched count is {}, {}, {}, {}, {}, {} ({} of {} for "
+        "{} seeds, {} of {} for {}; min {}, median {}, max {};",
+        lambda: (
+            [study("table2/table2.json")["settings"]["match_seeds"], *seed_range()]
+            + seed_counts()
+            + [
+                x
+                for k, n in seeds()["distribution"]["counts"].items()
+                for x in (int(k), study("table2/table2.json")["paper_comparison"]["cells"], n)
+            ]
+            + [seeds()["distribution"][k] for k in ("min", "median", "max")]
+        ),
+    ),
+    (R, "count moves with the seed ({}-{} of {} over seeds {}-{}, median {})", seed_span),
     (
         R,
         "(II IG at z = {}, II KF at {}, IV KF at {})",
@@ -588,6 +625,11 @@ QUOTES = [
     ),
     (
         README,
+        "The matched-cell count is fragile ({}-{} of {} over seeds {}-{}, median {})",
+        seed_span,
+    ),
+    (
+        README,
         "three cells lie near the threshold (z = {}, {}, {})",
         lambda: [
             t2(g, o)["paper_comparison"]["z"] for g, o in (("II", "ig"), ("II", "kf"), ("IV", "kf"))
@@ -604,6 +646,21 @@ QUOTES = [
         lambda: [max(matches_per_setting_value().values())],
     ),
 ]
+
+
+def test_the_cells_that_change_with_the_seed_are_the_ones_named():
+    """results.md: over the seeds only II KF and IV KF change their matched flag, and
+    the main seed's entry is its table's count."""
+    per_seed = seeds()["per_seed"]
+    main = study("table2/table2.json")["paper_comparison"]
+    assert per_seed[0]["seed"] == study("table2/table2.json")["settings"]["seed"]
+    assert per_seed[0]["matched"] == main["matched"]
+    flags = {
+        (g, o): {e["by_cell"][g][o]["paper_comparison"]["matched"] for e in per_seed}
+        for g, o in cells()
+    }
+    assert sorted(k for k, v in flags.items() if len(v) > 1) == [("II", "kf"), ("IV", "kf")]
+    assert "The cells that change are II KF and IV KF, the two nearest" in flat(R)
 
 
 @pytest.mark.parametrize(
