@@ -660,7 +660,9 @@ def test_the_cells_that_change_with_the_seed_are_the_ones_named():
         for g, o in cells()
     }
     assert sorted(k for k, v in flags.items() if len(v) > 1) == [("II", "kf"), ("IV", "kf")]
-    assert "The cells that change are II KF and IV KF, the two nearest" in flat(R)
+    assert "The cells that change are II KF and IV KF;" in flat(R)
+    z = [e["by_cell"]["II"]["ig"]["paper_comparison"]["z"] for e in per_seed]
+    check_quote(R, "II IG stays at z = {} to {} and matches in every seed", span(z))
 
 
 @pytest.mark.parametrize(
