@@ -137,9 +137,10 @@ def table2(
       decision_time_s: {mean, min, max, rows}}), ``ratios[group]`` (IG/KF
       decision time, ours and the paper's), ``paper_comparison`` (``matched``,
       ``cells``, ``rule``, ``assumption``, ``indicative_only``, and ``seeds``:
-      ``per_seed`` [{seed, matched, cells, by_cell[group][objective]
-      {avg_tracking_error_m, paper_comparison}}], the main seed first, and
-      ``distribution`` {seeds, counts {matched: seeds}, min, median, max}), ``files``;
+      ``per_seed`` (one entry per seed, the main seed first: ``seed``, ``matched``,
+      ``cells``, ``by_cell[group][objective]`` with ``avg_tracking_error_m`` and
+      ``paper_comparison``) and ``distribution`` (``seeds``, ``counts`` {matched
+      count: seeds}, ``min``, ``median``, ``max``)), ``files``;
     * ``table2.md`` -- the table beside the paper's, with a header (settings,
       machine, dtype), the matched cells per seed and the IG/KF decision-time ratios;
     * ``table2_errors.npz`` -- ``error_<group>_<objective>`` (N, K) [m];
