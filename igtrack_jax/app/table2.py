@@ -28,12 +28,12 @@ rows, from the packaged ``igtrack_jax/data/table2.json``). The paper's decision
 times come from MATLAB fmincon on one belief at a time; the comparable figure
 is our single-decision latency, the amortised one shows what batching buys.
 
-**Matched cells over seeds.** One seed's count of matched cells (docs/theory.md's
-two-standard-error rule) moves by a cell or two from seed to seed, so the study
-also runs the same cells for ``match_seeds`` further seeds (``seed + 1``, ...,
-``seed + match_seeds``; the average tracking error only, no latency, no figures) and
-reports the matched count per seed and its distribution beside the main seed's
-table. Below the paper's 200 trials x 100 steps the comparison is indicative only,
+**Matched cells over seeds.** One seed's count of matched cells (the
+two-standard-error rule of :mod:`igtrack_jax.app.compare`) moves by a cell or two
+from seed to seed, so the study also runs the same cells for ``match_seeds`` further
+seeds (``seed + 1``, ..., ``seed + match_seeds``; the average tracking error only, no
+latency, no figures) and reports the matched count per seed and its distribution
+beside the main seed's table. Below the paper's 200 trials x 100 steps the comparison is indicative only,
 and the Markdown (printed by ``igtrack table2``) says so in one line
 (:func:`indicative_line`).
 """
@@ -590,11 +590,11 @@ def _table2_markdown(result: dict[str, Any]) -> str:
 
 def _seeds_markdown(seeds: dict[str, Any]) -> list[str]:
     """The matched cells per seed (``z`` and yes/no per cell) and their distribution;
-    nothing when only the main seed ran."""
+    nothing when only the main seed ran or no cell has a paper figure."""
     per_seed, d = seeds["per_seed"], seeds["distribution"]
-    if len(per_seed) < 2:
-        return []
     keys = [(g, o) for g, row in per_seed[0]["by_cell"].items() for o in row]
+    if len(per_seed) < 2 or not keys:
+        return []
     lines = [
         "",
         f"Matched cells over {d['seeds']} seeds (the same cells and settings; seed "
