@@ -574,7 +574,7 @@ def test_study_commands_delegate_with_parsed_arguments(tmp_path, capsys, monkeyp
             objectives=list(PAPER_OBJECTIVES),
             filter="cmkf",
             planner="default",
-            match_seeds=5,
+            match_seeds=None,
         ),
     )
     assert calls["sweep"] == (

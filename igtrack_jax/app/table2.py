@@ -107,6 +107,10 @@ from igtrack_jax.params import ValidationError as ConfigError
 # --------------------------------------------------------------------------- Table 2
 
 
+#: Further seeds whose matched cells ``table2`` counts by default at the paper's size.
+DEFAULT_MATCH_SEEDS = 5
+
+
 def table2(
     out_dir,
     *,
@@ -120,7 +124,7 @@ def table2(
     objectives: Sequence[str] = PAPER_OBJECTIVES,
     filter: str = "cmkf",
     planner: str = "default",
-    match_seeds: int = 5,
+    match_seeds: int | None = None,
 ) -> dict[str, Any]:
     """Reproduce the paper's Table 2 and Figs. 1-6 into ``out_dir``.
 
@@ -167,7 +171,9 @@ def table2(
       planner: the planner's settings by preset name (``PlannerConfig.preset``).
       match_seeds: further seeds (>= 0) whose matched cells are counted beside the
         main seed's: ``seed + 1`` ... ``seed + match_seeds``, the cells that have a
-        paper figure, each a saved unit (0: the main seed only).
+        paper figure, each a saved unit (0: the main seed only). ``None``
+        (default): 5 at the paper's size (``trials >= 200`` and ``steps >= 100``),
+        else 0, since a smaller run's comparison is indicative only.
 
     Returns:
       The dict written to ``table2.json``.
@@ -180,6 +186,8 @@ def table2(
     """
     trials, steps, seed = _check_common(trials, steps, seed)
     horizon = check_horizon(horizon)
+    if match_seeds is None:
+        match_seeds = DEFAULT_MATCH_SEEDS if trials >= 200 and steps >= 100 else 0
     match_seeds = check_int(match_seeds, "match_seeds", minimum=0, maximum=MAX_SEED - seed)
     objectives = list(objectives)
     if not objectives or len(set(objectives)) != len(objectives):
@@ -642,7 +650,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help=h(
             "further seeds (seed+1 ... seed+N) whose matched cells are counted beside "
             "the main seed's; 0 skips them",
-            5,
+            "5 at the paper's size (200 x 100), else 0",
         ),
     )
 
@@ -656,7 +664,7 @@ def cmd_table2(args, t_start: float) -> int:
     filt = inputs.check_filter(given(args.filter, "cmkf"), "filter")
     preset = inputs.check_planner_preset(given(args.planner, "default"))
     match_seeds = int_flag(
-        args.match_seeds, "match_seeds", 5, minimum=0, maximum=MAX_SEED - counts["seed"]
+        args.match_seeds, "match_seeds", None, minimum=0, maximum=MAX_SEED - counts["seed"]
     )
     check_resume(args)
     inputs.check_memory(counts["trials"], counts["steps"])
