@@ -543,6 +543,7 @@ _JAX_SETTINGS = (
     "jax_persistent_cache_min_entry_size_bytes",
 )
 _SAVED_SETTINGS: dict | None = None
+_APPLIED_SETTINGS: dict | None = None
 
 
 def default_cache_dir() -> Path:
@@ -570,14 +571,18 @@ def enable_compile_cache(path=None) -> Path:
     """
     from jax.experimental.compilation_cache import compilation_cache
 
-    global _SAVED_SETTINGS
+    global _SAVED_SETTINGS, _APPLIED_SETTINGS
     path = Path(path).expanduser() if path is not None else default_cache_dir()
-    if _SAVED_SETTINGS is None:
-        _SAVED_SETTINGS = {k: getattr(jax.config, k) for k in _JAX_SETTINGS}
+    current = {k: getattr(jax.config, k) for k in _JAX_SETTINGS}
+    # what disable_compile_cache puts back: the settings before the first enable, unless
+    # they were changed since (then the changed ones)
+    if _SAVED_SETTINGS is None or current != _APPLIED_SETTINGS:
+        _SAVED_SETTINGS = current
     jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    _APPLIED_SETTINGS = {k: getattr(jax.config, k) for k in _JAX_SETTINGS}
     # JAX decides once per process whether its cache is used: ask it again
     compilation_cache.reset_cache()
     set_executable_store(ExecutableCache(path / EXECUTABLES_DIR))
