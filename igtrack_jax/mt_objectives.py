@@ -33,7 +33,13 @@ import jax
 import jax.numpy as jnp
 
 from igtrack_jax.clutter import Sensor
-from igtrack_jax.objectives import Objective, ig_objective, kf_objective
+from igtrack_jax.objectives import (
+    Objective,
+    ig_objective,
+    kf_objective,
+    log_loss,
+    objective_entry,
+)
 from igtrack_jax.params import Params
 from igtrack_jax.registry import Registry
 
@@ -117,9 +123,15 @@ def register_multi_objective(
     Raises:
       ValidationError: naming ``objective`` if the name is taken.
     """
-    quasi = None if quasi_newton_iterations is None else int(quasi_newton_iterations)
     MULTI_OBJECTIVES.register(
-        name, Objective(fn, bool(maximize), description, int(newton_iterations), quasi)
+        name,
+        objective_entry(
+            fn,
+            maximize=maximize,
+            description=description,
+            newton_iterations=newton_iterations,
+            quasi_newton_iterations=quasi_newton_iterations,
+        ),
     )
 
 
@@ -135,13 +147,11 @@ def multi_planning_loss(name: str) -> Callable:
     with ``loss = -log J`` (maximised) or ``log J`` (minimised), ``J`` floored at the
     smallest normal float (as :func:`igtrack_jax.objectives.planning_loss`)."""
     obj = get_multi_objective(name)
-    sign = -1.0 if obj.maximize else 1.0
 
     def loss(actions, data, horizon, params):
         means, covs, uav_state, sensor = data
         J = obj.fn(actions, means, covs, uav_state, horizon, params, sensor)
-        tiny = jnp.finfo(J.dtype).tiny
-        return sign * jnp.log(jnp.maximum(J, tiny)), J
+        return log_loss(J, obj.maximize), J
 
     return loss
 

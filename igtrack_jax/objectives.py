@@ -252,10 +252,30 @@ def register_objective(
     Raises:
       ValidationError: if the name is taken.
     """
-    quasi = None if quasi_newton_iterations is None else int(quasi_newton_iterations)
     OBJECTIVES.register(
-        name, Objective(fn, bool(maximize), description, int(newton_iterations), quasi)
+        name,
+        objective_entry(
+            fn,
+            maximize=maximize,
+            description=description,
+            newton_iterations=newton_iterations,
+            quasi_newton_iterations=quasi_newton_iterations,
+        ),
     )
+
+
+def objective_entry(
+    fn: Callable,
+    *,
+    maximize: bool,
+    description: str = "",
+    newton_iterations: int = 0,
+    quasi_newton_iterations: int | None = None,
+) -> Objective:
+    """The :class:`Objective` of a registration (the arguments of
+    :func:`register_objective`, for any objective registry)."""
+    quasi = None if quasi_newton_iterations is None else int(quasi_newton_iterations)
+    return Objective(fn, bool(maximize), description, int(newton_iterations), quasi)
 
 
 def get_objective(name: str) -> Objective:
@@ -292,14 +312,20 @@ def planning_loss(name: str) -> Callable:
     ``J`` is floored at the smallest normal float so the log is finite.
     """
     obj = get_objective(name)
-    sign = -1.0 if obj.maximize else 1.0
 
     def loss(actions, mean, cov, uav_state, horizon, params):
         J = obj.fn(actions, mean, cov, uav_state, horizon, params)
-        tiny = jnp.finfo(J.dtype).tiny
-        return sign * jnp.log(jnp.maximum(J, tiny)), J
+        return log_loss(J, obj.maximize), J
 
     return loss
+
+
+def log_loss(J, maximize: bool):
+    """The planner's loss of a value ``J``: ``-log J`` if ``maximize``, else ``log J``,
+    with ``J`` floored at the smallest normal float so that the log is finite."""
+    sign = -1.0 if maximize else 1.0
+    tiny = jnp.finfo(J.dtype).tiny
+    return sign * jnp.log(jnp.maximum(J, tiny))
 
 
 # ----------------------------------------------------------------- more objectives

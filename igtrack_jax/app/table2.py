@@ -57,7 +57,7 @@ from igtrack_jax.app.command import (
     Command,
     check_resume,
     count_flags,
-    filter_names,
+    filter_flag,
     given,
     h,
     int_flag,
@@ -640,9 +640,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAME,...",
         help=h(f"objectives to compare ({objective_names()})", "ig,kf"),
     )
-    p.add_argument(
-        "--filter", metavar="NAME", help=h(f"tracking filter ({filter_names()})", "cmkf")
-    )
+    filter_flag(p)
     planner_flag(p)
     p.add_argument(
         "--match-seeds",
