@@ -200,3 +200,23 @@ def test_operation_counts():
     ops = bench.paper_operation_counts(1)
     assert ops["ig"] == {"additions": 28, "multiplications": 59, "sin": 0, "cos": 0, "total": 87}
     assert ops["kf"]["total"] == 272 + 635 + 1 + 1
+
+
+def test_multitarget_section(bench_run):
+    """Section 7: the multi-target loop timed beside the single-target one; the share
+    is the ratio of the two measured rates, and the target reads it."""
+    out, r = bench_run
+    mt = r["multitarget"]
+    assert (mt["targets"], mt["pd"], mt["clutter_rate"]) == (3, 0.9, 1.0)
+    assert set(mt["associations"]) == {"gnn", "jpda"}
+    for x in mt["associations"].values():
+        assert _positive(x["decisions_per_s"]) and _positive(x["single_target_decisions_per_s"])
+        assert x["share_of_single"] == pytest.approx(
+            x["decisions_per_s"] / x["single_target_decisions_per_s"], rel=1e-12
+        )
+        assert math.isfinite(x["mean_gospa_m"]) and x["mean_gospa_m"] > 0
+    t = next(t for t in r["targets"] if t["key"] == "multitarget_share")
+    assert t["met"] == all(
+        x["share_of_single"] >= bench.TARGET_MULTI_SHARE for x in mt["associations"].values()
+    )
+    assert "## 7. Several targets beside one" in (out / "bench.md").read_text()

@@ -217,3 +217,27 @@ def test_size_that_cannot_fit_exits_2(tmp_path, capsys, monkeypatch):
     assert rc == 2 and len(err.strip().splitlines()) == 1
     assert err.startswith("igtrack: error: trials: ") and "memory" in err
     assert not out_dir.exists()
+
+
+def test_plot_draws_a_multi_target_run(multi_run, tmp_path, capsys):
+    """``igtrack plot`` on a multi-target run: its five figures, PNG and PDF, and the
+    trajectory figure draws one truth line and one track line per target."""
+    from igtrack_jax.app import mt_plots
+    from igtrack_jax.app.runs import load_run
+
+    out_dir, _ = multi_run
+    rc, out, err = call(["plot", out_dir, "--out", tmp_path / "fig", "--quiet"], capsys)
+    assert rc == 0, err
+    for stem in ("gospa", "trajectory_trial0", "errors", "actions", "nees"):
+        assert (tmp_path / "fig" / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (tmp_path / "fig" / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-"
+    run = load_run(out_dir)
+    a = run.arrays
+    fig = mt_plots.multi_trajectory_figure(
+        a["truth"][0], a["estimate"][0], a["uav"][0], a["measurements"][0], a["measurement_mask"][0]
+    )
+    lines = fig.axes[0].get_lines()
+    solid = [ln for ln in lines if ln.get_linestyle() == "-" and ln.get_label().startswith("target")]
+    dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
+    assert len(solid) == K and len(dashed) == K
+    np.testing.assert_array_equal(solid[1].get_xdata(), a["truth"][0, :, 1, 0])

@@ -37,6 +37,12 @@ measurements:
    about half the time of KF: 0.10-0.20 s against 0.22-0.29 s per decision, MATLAB
    fmincon, its Table 2) and its Table 1 operation counts.
 
+7. **Several targets** (docs/multitarget.md): the multi-target closed loop at
+   ``K = 3`` targets, ``pd = 0.9``, one false alarm per scan (:data:`MULTI_SETTING`),
+   ``ig``, with ``gnn`` and with ``jpda``, at the section-1 sizes, compiled apart and
+   timed warm, each beside a warm single-target ``ig`` run made just before it: the
+   ratio of decisions per second (one decision plans for all three targets).
+
 Timings on a shared machine are noisy; the machine, versions and planner settings
 are recorded with the numbers. Compile times are those of the first compilation
 in this process (``compile_cached`` marks a configuration some earlier call in
@@ -186,6 +192,11 @@ QUICK = Sizes(
     objective_repeats=20,
 )
 
+#: The multi-target setting of section 7: targets, detection probability, clutter rate.
+MULTI_SETTING = dict(targets=3, pd=0.9, clutter_rate=1.0)
+#: Section 7's target: multi-target decisions/s at least this share of single-target ones.
+TARGET_MULTI_SHARE = 1.0 / 3.0
+
 #: The targets of ``bench.md``: key -> description.
 TARGETS = {
     "batched_ig_decisions_per_s": "batched ig, H = 6: >= 10,000 decisions/s",
@@ -198,6 +209,8 @@ TARGETS = {
     "(section 0, wall), at no fewer problems within 1% of SLSQP",
     "default_decisions_per_s": "default planner >= 20,000 ig and >= 15,000 kf decisions/s "
     "(section 0, wall, one device; full size: 200 x 100)",
+    "multitarget_share": "3 targets, pd 0.9, clutter 1: >= 1/3 of the single-target ig "
+    "decisions/s (section 7, each association)",
 }
 TARGET_BASELINE_SPEEDUP = 2.3
 TARGET_DECISIONS_PER_S = 10_000.0
@@ -675,6 +688,71 @@ def _breakdown(
     return out
 
 
+def _multitarget(sizes: Sizes, bar=None) -> dict[str, Any]:
+    """Section 7: the multi-target loop beside the single-target one (module docstring)."""
+    from igtrack_jax import multitarget as mt
+    from igtrack_jax.clutter import Sensor, as_sensor
+    from igtrack_jax.targets import MultiScenario, group_layout
+
+    K = MULTI_SETTING["targets"]
+    scenario = group_layout(GROUP, K)
+    scenario = MultiScenario(
+        *(jnp.asarray(x, jnp.int32 if i == 2 else float) for i, x in enumerate(scenario))
+    )
+    params = scenarios.group_params(GROUP)
+    sensor = Sensor(
+        *(
+            jnp.asarray(x, dtype=float)
+            for x in as_sensor(pd=MULTI_SETTING["pd"], clutter_rate=MULTI_SETTING["clutter_rate"])
+        )
+    )
+    keys = _trial_keys(SEED, sizes.trials)
+    h = jnp.asarray(HORIZON)
+    single_scenario = scenarios.group_scenario(GROUP)
+    single_config = _engine_config("ig", sizes.trials, sizes.steps, HORIZON)
+    out: dict[str, Any] = {
+        **MULTI_SETTING,
+        "objective": "ig",
+        "trials": sizes.trials,
+        "steps": sizes.steps,
+        "associations": {},
+    }
+    for a in ("gnn", "jpda"):
+        if bar is not None:
+            bar.set_postfix_str(f"several targets, {a}")
+        config = mt.MultiConfig(
+            objective="ig",
+            association=a,
+            max_horizon=HORIZON,
+            trials=sizes.trials,
+            steps=sizes.steps,
+        )
+        t0 = time.perf_counter()
+        compiled = mt.simulate_multitarget_batch_jit.lower(
+            keys, scenario, params, sensor, h, config=config
+        ).compile()
+        compile_s = time.perf_counter() - t0
+        single = engine.run(single_scenario, params, single_config, seed=SEED)  # warm
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(compiled(keys, scenario, params, sensor, h))
+        run_s = time.perf_counter() - t0
+        gospa = float(np.asarray(res.gospa).mean())
+        decisions = sizes.trials * sizes.steps
+        multi_dps = _ratio(decisions, run_s)
+        single_dps = _ratio(single.decisions, single.run_time_s)
+        out["associations"][a] = {
+            "compile_time_s": compile_s,
+            "run_time_s": run_s,
+            "decisions_per_s": multi_dps,
+            "single_target_decisions_per_s": single_dps,
+            "share_of_single": _ratio(multi_dps, single_dps),
+            "mean_gospa_m": gospa,
+        }
+        if bar is not None:
+            bar.update(1)
+    return out
+
+
 def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
     eng, lat, ref, sc = (
         result["engine"],
@@ -758,6 +836,21 @@ def _targets(result: dict[str, Any]) -> list[dict[str, Any]]:
             ),
         },
         {
+            "key": "multitarget_share",
+            "target": TARGETS["multitarget_share"],
+            "measured": ", ".join(
+                f"{a}: {x['share_of_single']:.2f} ({_int(x['decisions_per_s'])} vs "
+                f"{_int(x['single_target_decisions_per_s'])} decisions/s)"
+                for a, x in result["multitarget"]["associations"].items()
+            ),
+            "met": bool(
+                all(
+                    x["share_of_single"] >= TARGET_MULTI_SHARE
+                    for x in result["multitarget"]["associations"].values()
+                )
+            ),
+        },
+        {
             "key": "scaling_exponents",
             "target": TARGETS["scaling_exponents"],
             "measured": ", ".join(f"{k}: {v:.2f}" for k, v in exps.items()),
@@ -796,7 +889,7 @@ def run_bench(
     n_scaling = len(sizes.scaling_trials) + len(sizes.scaling_horizons)
     # the stage breakdown costs three compilations per objective: full mode only
     breakdown_objectives = () if quick or _sizes is not None else PAPER_OBJECTIVES
-    stages = 2 + 2 + 2 + 1 + n_scaling + 1 + len(breakdown_objectives)
+    stages = 2 + 2 + 2 + 1 + n_scaling + 1 + len(breakdown_objectives) + 2
     bar = tqdm(
         total=stages,
         desc="igtrack bench",
@@ -832,6 +925,7 @@ def run_bench(
         breakdown = _breakdown(
             sizes, eng, breakdown_objectives, speed_mode=not quick and _sizes is None, bar=bar
         )
+        multi = _multitarget(sizes, bar)
     finally:
         bar.close()
 
@@ -858,6 +952,7 @@ def run_bench(
         "scaling": scaling,
         "objective_evaluation": evals,
         "breakdown": breakdown,
+        "multitarget": multi,
     }
     result["cost_ratio"] = _cost_ratios(engine_out, lat, evals)
     result["targets"] = _targets(result)
@@ -1144,6 +1239,27 @@ def _markdown(r: dict[str, Any]) -> str:
         f"median of {ev['repeats']} calls.",
         "",
     ]
+    mt = r.get("multitarget")
+    if mt:
+        L += [
+            "## 7. Several targets beside one",
+            "",
+            f"Group {r['group']}, {mt['targets']} targets, pd = {mt['pd']:g}, "
+            f"{mt['clutter_rate']:g} false alarm per scan, objective {mt['objective']}, "
+            f"{mt['trials']} x {mt['steps']}; each multi-target run beside a warm single-target "
+            "ig run made just before it.",
+            "",
+            "| association | decisions/s | single-target decisions/s | share | compile [s] "
+            "| mean GOSPA [m] |",
+            "|---|---|---|---|---|---|",
+        ]
+        for a, x in mt["associations"].items():
+            L.append(
+                f"| {a} | {_int(x['decisions_per_s'])} | "
+                f"{_int(x['single_target_decisions_per_s'])} | {x['share_of_single']:.2f} | "
+                f"{x['compile_time_s']:.1f} | {x['mean_gospa_m']:.3g} |"
+            )
+        L.append("")
     if not r.get("breakdown"):
         return "\n".join(L)
     L += [
@@ -1201,6 +1317,12 @@ def format_summary(result: dict[str, Any]) -> str:
             for o, x in ref.items()
         ),
         f"  scaling exponents: N {sc['trials']['exponent']:.2f}, H {sc['horizon']['exponent']:.2f}",
+        "  several targets (K = 3, pd 0.9, clutter 1): "
+        + "; ".join(
+            f"{a} {_int(x['decisions_per_s'])} decisions/s, {x['share_of_single']:.2f} of "
+            "single-target"
+            for a, x in result["multitarget"]["associations"].items()
+        ),
         f"  IG/KF time: per decision {cr['per_decision_batched']:.2f} (batched), "
         f"{cr['per_decision_single']:.2f} (single); per evaluation "
         f"{cr['per_evaluation_value_and_grad']:.2f} (value+grad), "

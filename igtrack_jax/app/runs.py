@@ -254,15 +254,31 @@ def cmd_plot(args, t_start: float) -> int:
 
     cfg = run.summary.get("config", {})
     params = cfg.get("params", {})
-    figures = plots.run_figures(
-        run.arrays,
-        dt=run.dt,
-        trial=trial,
-        objective=str(cfg.get("objective", "")),
-        group=str(cfg.get("group", "")),
-        accel_max=params.get("accel_max"),
-        bank_max=params.get("bank_max"),
-    )
+    if "measurement_mask" in run.arrays:  # a multi-target run
+        from igtrack_jax.app import mt_plots
+
+        figures = mt_plots.multi_run_figures(
+            run.arrays,
+            dt=run.dt,
+            trial=trial,
+            cutoff=float(cfg.get("ospa_cutoff", 20.0)),
+            altitude=float(params.get("altitude", 0.0)),
+            title=f"group {cfg.get('group', '?')}, {cfg.get('objective', '?')} / "
+            f"{cfg.get('association', '?')}, pd {cfg.get('pd', 1):g}, "
+            f"clutter {cfg.get('clutter_rate', 0):g}",
+            accel_max=params.get("accel_max"),
+            bank_max=params.get("bank_max"),
+        )
+    else:
+        figures = plots.run_figures(
+            run.arrays,
+            dt=run.dt,
+            trial=trial,
+            objective=str(cfg.get("objective", "")),
+            group=str(cfg.get("group", "")),
+            accel_max=params.get("accel_max"),
+            bank_max=params.get("bank_max"),
+        )
     written = []
     for stem, fig in figures.items():
         written += plots.save_figure(fig, out_dir / stem)
