@@ -882,6 +882,15 @@ def check_out_dir(out_dir, field: str = "out", *, create: bool = True):
 # --------------------------------------------------------------------------- grid sweeps, scaling
 
 
+#: The multi-target settings, swept by ``igtrack multitarget`` (name -> its flag).
+MULTI_SWEEP_FLAGS = {
+    "targets": "--targets",
+    "pd": "--pd",
+    "clutter_rate": "--clutter-rate",
+    "association": "--associations",
+}
+
+
 def parse_grid_spec(text: str, field: str = "grid") -> tuple[str, list[float]]:
     """``"sigma_r=1e-4,8e-4"`` -> ``("sigma_r", [1e-4, 8e-4])`` (text -> values only).
 
@@ -896,6 +905,13 @@ def parse_grid_spec(text: str, field: str = "grid") -> tuple[str, list[float]]:
     name = name.strip()
     if not name:
         raise ConfigError(field, f"the field name is missing in {text!r}")
+    if name in MULTI_SWEEP_FLAGS:
+        raise ConfigError(
+            name,
+            "is a multi-target setting, not a grid field; sweep it with 'igtrack multitarget "
+            f"{MULTI_SWEEP_FLAGS[name]} ...' (groups x targets x pd x clutter x objective x "
+            "association)",
+        )
     if not values.strip():
         raise ConfigError(name, f"needs at least one value, got an empty list in {text!r}")
     out = []
