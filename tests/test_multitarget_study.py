@@ -186,7 +186,7 @@ def test_resume_computes_only_the_missing_cells(study, tmp_path, monkeypatch):
 def test_grid_sweep_points_multi_target_fields_to_the_study(field, tmp_path, capsys):
     """``sweep --grid targets=...`` is refused with one line naming the study's flag."""
     out = tmp_path / "out"
-    rc = cli.main(["sweep", "--grid", f"{field}=1,2", *TINY, "--out", str(out)])
+    rc = cli.main(["sweep", "--grid", f"{field}=1,2", "--trials", "2", "--out", str(out)])
     _, err = capsys.readouterr()
     assert rc == 2 and len(err.strip().splitlines()) == 1
     assert err.startswith(f"igtrack: error: {field}: is a multi-target setting")
