@@ -50,6 +50,8 @@ SUMMARY_KEYS = {
     "rmse_per_step_m",
     "decision_time_s",
     "compile_time_s",
+    "load_time_s",
+    "loaded_from_cache",
     "wall_time_s",
     "version",
     "jax_version",

@@ -72,6 +72,10 @@ def test_second_run_loads_its_closed_loop_and_gives_the_same_arrays(tmp_path):
         entries.append(_entries(cache))
     assert entries[0] and entries[1] == entries[0]
     assert summaries[0]["avg_tracking_error_m"] == summaries[1]["avg_tracking_error_m"]
+    # the timing fields say what was paid: a compile, then a load
+    assert summaries[0]["loaded_from_cache"] is False and summaries[0]["load_time_s"] == 0.0
+    assert summaries[1]["loaded_from_cache"] is True and summaries[1]["compile_time_s"] == 0.0
+    assert summaries[1]["load_time_s"] > 0.0
     with np.load(tmp_path / "a" / "results.npz") as a, np.load(tmp_path / "b" / "results.npz") as b:
         for k in a.files:
             assert a[k].tobytes() == b[k].tobytes(), k

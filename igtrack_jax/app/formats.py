@@ -354,7 +354,8 @@ def run_summary(
     Keys: ``config`` (the resolved settings), ``avg_tracking_error_m``, its interval
     over trials (:func:`error_interval`: ``avg_tracking_error_ci95_low_m``,
     ``avg_tracking_error_ci95_high_m``, ``confidence``), ``rmse_per_step_m`` (K,), ``decision_time_s``, ``compile_time_s``,
-    ``wall_time_s``, ``version``, ``jax_version``, ``machine``
+    ``load_time_s`` and ``loaded_from_cache`` (a program loaded from the program store
+    reports its load time, and a compile time of 0), ``wall_time_s``, ``version``, ``jax_version``, ``machine``
     (:func:`igtrack_jax.app.measure.machine_info`), ``planner`` (the full planner
     settings, resolved), ``files`` and ``arrays`` (:func:`result_schema`).
 
@@ -380,6 +381,8 @@ def run_summary(
         rmse_per_step_m=[float(x) for x in metrics.rmse_per_step(error)],
         decision_time_s=float(result.decision_time_s),
         compile_time_s=float(result.compile_time_s),
+        load_time_s=float(getattr(result, "load_time_s", 0.0)),
+        loaded_from_cache=bool(getattr(result, "loaded_from_cache", False)),
         wall_time_s=float(wall_time_s),
         version=version,
         jax_version=jax.__version__,
