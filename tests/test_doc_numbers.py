@@ -1345,3 +1345,90 @@ def test_performance_targets_as_the_bench_records_them():
     assert met["speedup_vs_baseline"] and met["default_decisions_per_s"]
     assert not met["compile_time"] and not met["scaling_exponents"]
     assert len(bench("versus_baseline", "ig", "default", "wall_s")) == 5  # "section 0's five runs"
+
+
+# ---------------------------------------------------------------- docs/multitarget.md
+
+
+def test_multitarget_tables_are_the_committed_study():
+    """docs/multitarget.md's tables are generated from studies/multitarget's JSON
+    (``multitarget_study.doc_tables``): the block in the docs must be that text."""
+    from igtrack_jax.app.multitarget_study import DOC_BEGIN, DOC_END, doc_tables
+
+    text = doc("docs/multitarget.md")
+    assert text.count(DOC_BEGIN) == 1 and text.count(DOC_END) == 1
+    block = text[text.index(DOC_BEGIN) : text.index(DOC_END) + len(DOC_END)]
+    assert block == doc_tables(study("multitarget/multitarget.json"))
+
+
+MT = "docs/multitarget.md"
+
+
+def mt_study(*keys):
+    x = study("multitarget/multitarget.json")
+    for k in keys:
+        x = x[k]
+    return x
+
+
+MT_QUOTES = [
+    (
+        "It took {} s on the 2-core CPU, with other work beside it ({} s of it compiling",
+        lambda: [mt_study("wall_time_s"), mt_study("compile_time_s")],
+    ),
+    ("The clutter cap ({} slots) was never hit", lambda: [mt_study("settings", "max_clutter")]),
+]
+
+
+@pytest.mark.parametrize("template,values", MT_QUOTES, ids=[q[0][:40] for q in MT_QUOTES])
+def test_multitarget_quote_agrees_with_the_data(template, values):
+    check_quote(MT, template, values())
+
+
+def test_multitarget_claims_without_a_number():
+    """The prose's claims that carry no number, checked on the committed study."""
+    r = study("multitarget/multitarget.json")
+    cells, paired = r["cells"], r["paired"]
+    assert not r["clutter_cap_hit"]
+    assert len(cells) == 288
+    assert sum(c["compile_time_s"] > 1.0 for c in cells) == 16  # "the 16 programs""
+    one_lost = [c for c in cells if c["targets"] == 1 and c["lost_track_rate"] > 0]
+    assert one_lost and all(c["pd"] < 1 and c["clutter_rate"] > 0 for c in one_lost)
+    assert sum(c["association"] == "gnn" for c in one_lost) > len(one_lost) / 2
+
+    def verdicts(g, diff, **kw):
+        rows = [
+            p
+            for p in paired
+            if p["group"] == g and p["difference"] == diff and all(p[k] == v for k, v in kw.items())
+        ]
+        return [p["verdict"] for p in rows]
+
+    one = verdicts("I", "ig - kf", targets=1) + verdicts("III", "ig - kf", targets=1)
+    assert one.count("kf better") == len(one) - 1 and one.count("tie") == 1
+    several = [v for K in (2, 3, 5) for v in verdicts("I", "ig - kf", targets=K)]
+    assert several.count("kf better") > len(several) / 2  # "most cells of group I"
+    iii = verdicts("III", "ig - kf")
+    assert iii.count("kf better") == len(iii) - 1  # "all but one of group III"
+    jg3 = verdicts("III", "jpda - gnn")
+    assert 0.4 < jg3.count("jpda better") / len(jg3) < 0.5 and jg3.count("gnn better") == 1
+    jg1 = verdicts("I", "jpda - gnn")
+    assert jg1.count("tie") > len(jg1) / 2
+    for g in ("I", "III"):  # the largest jpda gain: lowest pd, most clutter
+        rows = [p for p in paired if p["group"] == g and p["difference"] == "jpda - gnn"]
+        best = min(rows, key=lambda p: p["mean_gospa_diff_m"])
+        assert (best["pd"], best["clutter_rate"]) == (0.7, 5.0)
+    lost = {
+        g: np.mean([c["lost_track_rate"] for c in cells if c["group"] == g]) for g in ("I", "III")
+    }
+    assert lost["I"] > 3 * lost["III"]  # "several times group III's"
+    key = ("group", "targets", "pd", "objective", "association")
+    at = {
+        r_: {tuple(c[k] for k in key): c["mean_gospa_m"] for c in cells if c["clutter_rate"] == r_}
+        for r_ in (0.0, 5.0)
+    }
+    change = {k: at[5.0][k] - at[0.0][k] for k in at[0.0]}
+    top = sorted(change, key=change.get)[-5:]
+    assert all(k[0] == "III" and k[2] == 0.7 and k[4] == "gnn" for k in top)
+    mean_change = {g: np.mean([v for k, v in change.items() if k[0] == g]) for g in ("I", "III")}
+    assert abs(mean_change["I"]) < 0.05 and 0.1 < mean_change["III"] < 0.5
