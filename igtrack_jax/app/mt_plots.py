@@ -52,7 +52,8 @@ def gospa_figure(
     """GOSPA and OSPA per step (mean over trials, 95% band).
 
     Args:
-      gospa, ospa: per trial and step [m], shape (N, steps).
+      gospa: GOSPA per trial and step [m], shape (N, steps).
+      ospa: OSPA per trial and step [m], shape (N, steps).
       dt: the step time ``T`` [s].
       cutoff: the cut-off ``c`` [m] (drawn).
       title: the figure title.
@@ -99,8 +100,9 @@ def multi_trajectory_figure(
     """One trial: each target's truth (solid) and track (dashed), the UAV, the false alarms.
 
     Args:
-      truth, estimate: (steps, K, 4) [m, m/s].
-      uav: (steps, 4).
+      truth: the targets' states (steps, K, 4) [m, m/s].
+      estimate: the tracks' means (steps, K, 4) [m, m/s].
+      uav: the UAV's states (steps, 4).
       measurements: (steps, M, 2) range [m], bearing [rad]; slots ``t < K`` are the
         targets' detections, the rest false alarms (``None``: not drawn).
       mask: (steps, M) the slots that hold a measurement.
@@ -149,8 +151,10 @@ def errors_figure(error: np.ndarray, *, dt: float, cutoff: float, title: str = "
     """Each target's error per step, mean over trials with its 95% band, log scale.
 
     Args:
-      error: (N, steps, K) [m].
-      dt: the step time [s]; cutoff: the lost-track cut-off [m]; title: the title.
+      error: per-target error (N, steps, K) [m].
+      dt: the step time [s].
+      cutoff: the lost-track cut-off [m].
+      title: the figure title.
     """
     fig = Figure(figsize=(5.6, 3.4), dpi=DPI, layout="constrained")
     ax = fig.subplots()
@@ -178,7 +182,9 @@ def target_nees_figure(nees: np.ndarray, *, dt: float, title: str = "") -> Figur
     """Each target's position NEES (mean over trials) with the chi-square band.
 
     Args:
-      nees: (N, steps, K); dt: the step time [s]; title: the title.
+      nees: per-target position NEES (N, steps, K).
+      dt: the step time [s].
+      title: the figure title.
     """
     n = nees.shape[0]
     lo, hi = nees_band(n, 2, CONFIDENCE)
@@ -223,9 +229,13 @@ def multi_run_figures(
 
     Args:
       arrays: the run's ``results.npz`` arrays (:class:`~igtrack_jax.multitarget.MultiTrajectory`).
-      dt: the step time [s]; trial: the trial drawn; cutoff: OSPA/GOSPA cut-off [m];
-      altitude: the UAV's altitude [m]; title: a prefix of every title;
-      accel_max, bank_max: the action bounds (drawn if given).
+      dt: the step time [s].
+      trial: the trial drawn.
+      cutoff: the OSPA/GOSPA cut-off [m].
+      altitude: the UAV's altitude [m].
+      title: a prefix of every title.
+      accel_max: the acceleration bound [m/s^2] (drawn if given).
+      bank_max: the bank-angle bound [rad] (drawn if given).
     """
     a = {k: np.asarray(v) for k, v in arrays.items()}
     n, steps, K = a["error"].shape
