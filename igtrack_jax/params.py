@@ -73,6 +73,27 @@ class Params(NamedTuple):
 
 PARAM_FIELDS = Params._fields
 
+#: The label and unit of every :class:`Params` field, ``{field: (label, unit)}``: the
+#: words of the field's entry above and its SI unit (``"1"``: dimensionless). Figures
+#: and tables label a swept field with it (:data:`igtrack_jax.scenarios.FIELD_UNITS`
+#: adds the scenario knobs and the other grid coordinates); every field has an entry.
+PARAM_UNITS: dict[str, tuple[str, str]] = {
+    "dt": ("time step T", "s"),
+    "altitude": ("UAV altitude h", "m"),
+    "g": ("gravity g", "m/s^2"),
+    "sigma_r": ("range noise coefficient", "1/m"),
+    "sigma_phi": ("bearing noise std", "rad"),
+    "v_min": ("lowest UAV speed", "m/s"),
+    "v_max": ("highest UAV speed", "m/s"),
+    "accel_max": ("acceleration bound", "m/s^2"),
+    "bank_max": ("bank-angle bound", "rad"),
+    "q_filter": ("filter process-noise intensity", "m^2/s^3"),
+    "q_truth": ("truth process-noise intensity", "m^2/s^3"),
+    "eps": ("regularisation length", "m"),
+    "turn_rate_max": ("largest turn rate", "rad/s"),
+    "turn_interval": ("mean time between manoeuvres", "s"),
+}
+
 
 class Scenario(NamedTuple):
     """Initial conditions and truth motion of one group (``docs/theory.md``).

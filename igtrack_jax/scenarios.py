@@ -10,7 +10,7 @@ import numpy as np
 
 from igtrack_jax.errors import ValidationError
 from igtrack_jax.motions import CIRCULAR, motion_index
-from igtrack_jax.params import Params, Scenario, as_params, default_P0
+from igtrack_jax.params import PARAM_UNITS, Params, Scenario, as_params, default_P0
 
 
 class Group(NamedTuple):
@@ -183,14 +183,16 @@ def set_circle_direction(scenario: Scenario, value) -> Scenario:
 
 
 class Knob(NamedTuple):
-    """A named scenario number: ``apply(scenario, value) -> scenario``, its unit, and
-    its rule (``rule`` text; ``valid(values) -> bool array`` on a NumPy array)."""
+    """A named scenario number: ``apply(scenario, value) -> scenario``, its unit, its
+    rule (``rule`` text; ``valid(values) -> bool array`` on a NumPy array) and its
+    label (words for an axis or a table heading)."""
 
     name: str
     apply: Callable
     unit: str
     rule: str
     valid: Callable
+    label: str = ""
 
 
 def _positive(x):
@@ -214,14 +216,37 @@ def _direction(x):
 SCENARIO_KNOBS: dict[str, Knob] = {
     k.name: k
     for k in (
-        Knob("p0_scale", set_p0_scale, "1", "> 0", _positive),
-        Knob("p0_pos", set_p0_pos, "m^2", "> 0", _positive),
-        Knob("p0_vel", set_p0_vel, "m^2/s^2", "> 0", _positive),
-        Knob("uav_heading", set_uav_heading, "rad", "finite", _finite),
-        Knob("uav_speed", set_uav_speed, "m/s", "> 0", _positive),
-        Knob("target_speed", set_target_speed, "m/s", ">= 0", _nonnegative),
-        Knob("circle_direction", set_circle_direction, "1", "+1 or -1", _direction),
+        Knob("p0_scale", set_p0_scale, "1", "> 0", _positive, "scale of P0"),
+        Knob("p0_pos", set_p0_pos, "m^2", "> 0", _positive, "P0 position variance"),
+        Knob("p0_vel", set_p0_vel, "m^2/s^2", "> 0", _positive, "P0 velocity variance"),
+        Knob("uav_heading", set_uav_heading, "rad", "finite", _finite, "initial UAV heading"),
+        Knob("uav_speed", set_uav_speed, "m/s", "> 0", _positive, "initial UAV speed"),
+        Knob("target_speed", set_target_speed, "m/s", ">= 0", _nonnegative, "target speed"),
+        Knob(
+            "circle_direction",
+            set_circle_direction,
+            "1",
+            "+1 or -1",
+            _direction,
+            "circle direction (+1 counter-clockwise)",
+        ),
     )
+}
+
+#: The label and unit of every coordinate a grid sweep can have, ``{name: (label,
+#: unit)}``: the :class:`~igtrack_jax.params.Params` fields
+#: (:data:`~igtrack_jax.params.PARAM_UNITS`), the scenario knobs (their ``label`` and
+#: ``unit``), the horizon, and the named coordinates ``group``, ``motion``,
+#: ``objective`` and ``filter`` (unit ``""``: a name, not a number). Units are SI;
+#: ``"1"`` is dimensionless. The figures of a sweep label their axes with it.
+FIELD_UNITS: dict[str, tuple[str, str]] = {
+    **PARAM_UNITS,
+    **{k.name: (k.label, k.unit) for k in SCENARIO_KNOBS.values()},
+    "horizon": ("planning horizon H", "steps"),
+    "group": ("group", ""),
+    "motion": ("target motion", ""),
+    "objective": ("objective", ""),
+    "filter": ("filter", ""),
 }
 
 

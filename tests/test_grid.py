@@ -249,6 +249,7 @@ def test_cli_grid_sweep_files(tmp_path, capsys, swept):
         "sweep.json",
         "sweep.md",
         "sweep.npz",
+        "sweep.pdf",
         "sweep.png",
         "sweep_paired.csv",
     ]

@@ -666,6 +666,7 @@ GRID_FILES = [
     "sweep.json",
     "sweep.md",
     "sweep.npz",
+    "sweep.pdf",
     "sweep.png",
     "sweep_paired.csv",
 ]

@@ -20,7 +20,8 @@
   ``rmse_per_step_m`` and ``nees_per_step`` (P, K), ``trial_mean_error_m``,
   ``trial_final_error_m``, ``trial_mean_nees`` (P, N) and, unless ``--metrics-only``,
   the trajectory arrays of ``results.npz`` with a leading grid axis (P, N, K, ...);
-* ``sweep.png``: mean error with its 95% interval against each swept field;
+* ``sweep.png``, ``sweep.pdf``: mean error with its 95% interval against the first
+  swept field, a panel per group (:func:`sweep_figure_bytes`);
 * ``sweep_paired.csv``: at each grid point, the paired difference of the mean error
   between every two of its objective and filter runs (they share the trial keys), with
   its 95% interval and the better run or ``tie`` (:func:`paired_differences`);
@@ -81,6 +82,7 @@ from igtrack_jax.params import PAPER_HORIZON, PlannerConfig, ValidationError
 
 SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG = "sweep.json", "sweep.csv", "sweep.npz", "sweep.png"
 SWEEP_PAIRED, SWEEP_MD = "sweep_paired.csv", "sweep.md"
+SWEEP_PDF = "sweep.pdf"
 
 #: A point's filter is flagged as diverged when its mean position NEES (over trials
 #: and steps) exceeds this, or is not finite (docs/formats.md). A consistent filter
@@ -491,8 +493,8 @@ def sweep_files(
     out: Path, res: grid_mod.SweepResult, grid: grid_mod.Grid, *, wall_time_s: float
 ) -> dict[Path, bytes | str]:
     """The serialised ``sweep.json``, ``sweep.csv``, ``sweep.npz``, ``sweep.png``,
-    ``sweep_paired.csv`` (:func:`paired_differences`) and ``sweep.md``
-    (:func:`sweep_markdown`)."""
+    ``sweep.pdf`` (:func:`sweep_figure_bytes`), ``sweep_paired.csv``
+    (:func:`paired_differences`) and ``sweep.md`` (:func:`sweep_markdown`)."""
     rows = sweep_rows(res)
     paired = paired_differences(res)
     doc = {
@@ -512,7 +514,7 @@ def sweep_files(
         "paired": paired,
         "diverged_nees": DIVERGED_NEES,
         "wall_time_s": wall_time_s,
-        "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG, SWEEP_PAIRED, SWEEP_MD],
+        "files": [SWEEP_JSON, SWEEP_CSV, SWEEP_NPZ, SWEEP_PNG, SWEEP_PDF, SWEEP_PAIRED, SWEEP_MD],
     }
     arrays: dict[str, Any] = {
         f"coord_{n}": np.asarray([c[n] for c in res.coords]) for n in res.names
@@ -532,7 +534,7 @@ def sweep_files(
         out / SWEEP_JSON: formats.json_dumps(doc),
         out / SWEEP_CSV: _csv_text(rows),
         out / SWEEP_NPZ: formats.npz_bytes(**arrays),
-        out / SWEEP_PNG: sweep_figure_bytes(res, grid),
+        **{out / f"sweep.{ext}": data for ext, data in sweep_figure_bytes(res, grid).items()},
         out / SWEEP_PAIRED: _csv_text(paired, fieldnames=_paired_columns(res)),
         out / SWEEP_MD: sweep_markdown(res, rows, paired),
     }
@@ -553,52 +555,21 @@ def _paired_columns(res: grid_mod.SweepResult) -> list[str]:
     ]
 
 
-def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> bytes:
-    """PNG: one panel per swept field (the horizon too when several), mean error with
-    its 95% interval against the field, one line per setting of the other coordinates."""
-    from matplotlib.figure import Figure  # lazily: only this figure needs matplotlib
+def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> dict[str, bytes]:
+    """``sweep.png`` (200 dpi) and ``sweep.pdf``, ``{"png": bytes, "pdf": bytes}``: the
+    average error with its 95% interval against the first swept field, one series per
+    objective/filter (the same colour in every panel, one legend), one panel per group
+    and per value of the other swept fields
+    (:func:`igtrack_jax.app.sweep_plots.default_sweep_figure`); ``grid`` names the
+    swept fields in the order given."""
+    from igtrack_jax.app import plots, sweep_plots  # lazily: only the figure needs matplotlib
 
-    from igtrack_jax.app.plots import DPI, plain_log_axis
-
-    axes_names = list(grid.swept) + (["horizon"] if len(set(grid.horizons.tolist())) > 1 else [])
-    if not axes_names:
-        axes_names = ["horizon"]
-    varying = [n for n in res.names if len({c[n] for c in res.coords}) > 1]
-    fig = Figure(figsize=(5.0 * len(axes_names), 3.8))
-    axs = fig.subplots(1, len(axes_names), squeeze=False)
-    for ax, x_name in zip(axs[0], axes_names):
-        others = [n for n in varying if n != x_name]
-        series: dict[tuple, list[int]] = {}
-        for i, c in enumerate(res.coords):
-            series.setdefault(tuple(c[n] for n in others), []).append(i)
-        for key, idx in series.items():
-            idx = sorted(idx, key=lambda i: res.coords[i][x_name])
-            x = np.asarray([res.coords[i][x_name] for i in idx], dtype=float)
-            y = res.mean_error_m[idx]
-            err = np.vstack([y - res.ci95_low_m[idx], res.ci95_high_m[idx] - y])
-            label = (
-                ", ".join(
-                    f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
-                    for n, v in zip(others, key)
-                )
-                or None
-            )
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
-        ax.set_xlabel(x_name)
-        ax.set_ylabel("mean tracking error [m] (95% CI)")
-        if x_name in ("sigma_r", "p0_scale", "p0_pos", "p0_vel", "q_filter", "q_truth"):
-            ax.set_xscale("log")
-            plain_log_axis(ax.xaxis)
-        ax.grid(True, alpha=0.3)
-        if len(series) > 1:
-            ax.legend(fontsize=7, loc="best")
-    s = res.settings
-    fig.suptitle(
-        f"Grid sweep: {len(res.coords)} points x {s['trials']} trials x {s['steps']} steps",
-        fontsize=10,
-    )
-    fig.tight_layout()
-    return formats.figure_bytes(fig, "png", dpi=DPI)
+    table = sweep_plots.SweepTable.from_result(res, swept=grid.swept)
+    fig = sweep_plots.default_sweep_figure(table)
+    return {
+        "png": formats.figure_bytes(fig, "png", dpi=plots.PRINT_DPI),
+        "pdf": formats.figure_bytes(fig, "pdf"),
+    }
 
 
 # --------------------------------------------------------------------------- scaled runs
@@ -758,7 +729,9 @@ COMMAND = Command(
         "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
         "--devices 2 --out out/q",
     ],
-    files=["DIR/sweep.json, sweep.csv, sweep.npz, sweep.png, sweep_paired.csv, sweep.md"],
+    files=[
+        "DIR/sweep.json, sweep.csv, sweep.npz, sweep.png, sweep.pdf, sweep_paired.csv, sweep.md"
+    ],
     arguments=_arguments,
     main=cmd_grid_sweep,
 )

@@ -6,7 +6,8 @@ array's dimensions, components and units (:func:`igtrack_jax.app.formats.result_
 and the summary. :meth:`RunData.to_xarray` turns it into a labelled
 ``xarray.Dataset`` when the optional ``xarray`` package is installed
 (``pip install "igtrack_jax[xarray]"``); nothing else here needs it. ``igtrack plot``
-(:data:`PLOT`) draws a run directory's figures.
+(:data:`PLOT`) draws a run directory's figures, or one figure of a grid sweep's
+directory (:mod:`igtrack_jax.app.sweep_plots`).
 
 Examples:
   >>> run = load_run("out/run")                       # doctest: +SKIP
@@ -237,16 +238,118 @@ def compile_run(scenario, params, config, *, seed: int = 0, horizon: int | None 
 # --------------------------------------------------------------------------- igtrack plot
 
 
+#: ``igtrack plot``'s flags that apply to a grid sweep's directory only.
+SWEEP_PLOT_FLAGS = ("metric", "x", "series", "panel", "where", "logx", "logy")
+
+
 def _arguments_plot(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", metavar="RUN_DIR", help="a directory written by igtrack run")
-    p.add_argument("--out", metavar="DIR", help=h("where to write the figures", "RUN_DIR"))
-    p.add_argument("--trial", metavar="N", help=h("the trial drawn", 0))
+    p.add_argument(
+        "run_dir",
+        metavar="DIR",
+        help="a directory written by igtrack run, or by igtrack sweep --grid",
+    )
+    p.add_argument("--out", metavar="DIR", help=h("where to write the figures", "DIR"))
+    p.add_argument("--trial", metavar="N", help=h("a run: the trial drawn", 0))
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    sweep = p.add_argument_group("a grid sweep's directory (igtrack sweep --grid)")
+    sweep.add_argument(
+        "--metric",
+        metavar="NAME",
+        help=h(
+            "what the y axis shows: error (average error), final (RMSE at the last "
+            "step), nees (mean position NEES), paired (the paired difference of the "
+            "average error between two runs of a point), each with its 95% interval",
+            "error",
+        ),
+    )
+    sweep.add_argument(
+        "--x", metavar="FIELD", help=h("the coordinate on the x axis", "the first swept field")
+    )
+    sweep.add_argument(
+        "--series",
+        metavar="FIELD",
+        help=h(
+            "one line per value of this coordinate ('run': objective/filter; "
+            "'pair' for --metric paired; 'none': one line)",
+            "run, or pair",
+        ),
+    )
+    sweep.add_argument(
+        "--panel",
+        metavar="FIELD[,FIELD]",
+        help=h("one panel per value of this coordinate (or combination; 'none': one)", "group"),
+    )
+    sweep.add_argument(
+        "--where",
+        metavar="FIELD=VALUE",
+        action="append",
+        help=h(
+            "fix a coordinate that takes several values and is not plotted (repeat the flag)",
+            "none",
+        ),
+    )
+    for axis in ("x", "y"):
+        sweep.add_argument(
+            f"--log{axis}",
+            dest=f"log{axis}",
+            action="store_const",
+            const=True,
+            help=h(
+                f"a logarithmic {axis} axis", "chosen from the values: log when they span a decade"
+            ),
+        )
+        sweep.add_argument(
+            f"--no-log{axis}",
+            dest=f"log{axis}",
+            action="store_const",
+            const=False,
+            help=h(f"a linear {axis} axis", "chosen from the values"),
+        )
+
+
+def _plot_sweep(args, t_start: float) -> int:
+    """``igtrack plot DIR`` on a grid sweep's directory: one figure of
+    :func:`igtrack_jax.app.sweep_plots.sweep_plot`, checked in full before anything is
+    written, then written as PNG and PDF at once."""
+    from igtrack_jax.app import plots, sweep_plots  # matplotlib, only now
+
+    if args.trial is not None:
+        raise ConfigError("trial", "applies to a run's directory; DIR holds a grid sweep")
+    table = sweep_plots.load_sweep(args.run_dir)
+    where = sweep_plots.parse_where(args.where)
+    metric = args.metric if args.metric is not None else "error"
+    choice = dict(metric=metric, x=args.x, series=args.series, panel=args.panel, where=where)
+    resolved = sweep_plots.resolve_plot(table, **choice)
+    fig = sweep_plots.sweep_plot(table, **choice, logx=args.logx, logy=args.logy)
+    out_dir = prepare_out_dir(args.out if args.out is not None else args.run_dir)
+    files = plots.figure_files(fig, out_dir / sweep_plots.plot_stem(metric, resolved["x"], where))
+    formats.write_files(files)
+    if not args.quiet:
+        print(
+            f"igtrack plot: wrote {', '.join(p.name for p in files)} to {out_dir} "
+            f"in {time.perf_counter() - t_start:.1f} s"
+        )
+    return 0
 
 
 def cmd_plot(args, t_start: float) -> int:
-    """``igtrack plot RUN_DIR``: read a run (:func:`igtrack_jax.app.runs.load_run`) and
-    write its figures (:func:`igtrack_jax.app.plots.run_figures`) as PNG and PDF."""
+    """``igtrack plot DIR``: a run's figures (:func:`igtrack_jax.app.runs.load_run`,
+    :func:`igtrack_jax.app.plots.run_figures`), or, when ``DIR`` holds a grid sweep
+    (``sweep.json``), one figure of it (:func:`_plot_sweep`); each as PNG and PDF."""
+    d = Path(args.run_dir)
+    if (d / "sweep.json").is_file() and not (d / formats.RESULTS_FILE).is_file():
+        return _plot_sweep(args, t_start)
+    if not (d / formats.RESULTS_FILE).is_file():
+        raise ConfigError(
+            "run_dir",
+            f"{str(d)!r} holds neither {formats.RESULTS_FILE} (igtrack run) nor "
+            "sweep.json (igtrack sweep --grid)",
+        )
+    given = [f for f in SWEEP_PLOT_FLAGS if getattr(args, f) is not None]
+    if given:
+        raise ConfigError(
+            given[0], "applies to a grid sweep's directory (igtrack sweep --grid); DIR holds a run"
+        )
     run = load_run(args.run_dir)
     trial = int_flag(args.trial, "trial", 0, minimum=0, maximum=run.trials - 1)
     out_dir = prepare_out_dir(args.out if args.out is not None else args.run_dir)
@@ -276,17 +379,23 @@ def cmd_plot(args, t_start: float) -> int:
 
 PLOT = Command(
     name="plot",
-    help="draw a run's figures (PNG and PDF)",
+    help="draw a run's figures, or a grid sweep's (PNG and PDF)",
     description="Draw the figures of a run written by 'igtrack run': RMSE per step with its "
     "95% band, one trial's trajectory with covariance ellipses, the actions over "
-    "time, and the position NEES with its chi-square 95% band; each as PNG and PDF.",
+    "time, and the position NEES with its chi-square 95% band; each as PNG and PDF. "
+    "Given the directory of 'igtrack sweep --grid', draw one metric against one "
+    "coordinate (--x), a line per value of another (--series), a panel per value of a "
+    "third (--panel), every other coordinate that varies fixed with --where.",
     examples=[
         "igtrack run --trials 50 --out out/run && igtrack plot out/run",
         "igtrack plot out/run --trial 3 --out figures/",
+        "igtrack plot out/grid --metric paired --x sigma_r --panel group",
+        "igtrack plot out/grid --metric nees --x altitude --where sigma_r=0.0008 --logy",
     ],
     files=[
-        "OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, OUT/actions.{png,pdf}, "
-        "OUT/nees.{png,pdf}"
+        "a run: OUT/rmse.{png,pdf}, OUT/trajectory_trial<N>.{png,pdf}, "
+        "OUT/actions.{png,pdf}, OUT/nees.{png,pdf}",
+        "a grid sweep: OUT/sweep_<metric>_<x>[_<field>-<value>...].{png,pdf}",
     ],
     arguments=_arguments_plot,
     main=cmd_plot,
