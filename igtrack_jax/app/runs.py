@@ -322,7 +322,8 @@ def _plot_sweep(args, t_start: float) -> int:
     resolved = sweep_plots.resolve_plot(table, **choice)
     fig = sweep_plots.sweep_plot(table, **choice, logx=args.logx, logy=args.logy)
     out_dir = prepare_out_dir(args.out if args.out is not None else args.run_dir)
-    files = plots.figure_files(fig, out_dir / sweep_plots.plot_stem(metric, resolved["x"], where))
+    stem = sweep_plots.plot_stem(metric, resolved["x"], where)
+    files = plots.figure_files(fig, out_dir / f"{stem}.png")  # a value may hold a dot
     formats.write_files(files)
     if not args.quiet:
         print(

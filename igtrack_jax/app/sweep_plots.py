@@ -657,11 +657,25 @@ def sweep_plot(
     y = pts.y[rows]
     hi = None if pts.high is None else pts.high[rows]
     span_hi = y if hi is None else np.maximum(y, hi)
-    if logy and np.any(y <= 0):
-        raise ConfigError(
-            "logy", f"the {metric} metric takes values <= 0 here; a log axis needs positive values"
+    # a signed metric (paired) gets a symmetric log axis: linear within +-linthresh
+    symlog = None
+    if metric == "paired":
+        mag = np.abs(y[y != 0])
+        wide = mag.size > 0 and float(mag.max() / np.median(mag)) > 10.0
+        if (logy is None and wide) or (logy and mag.size):
+            symlog = 10.0 ** np.floor(np.log10(float(np.median(mag))))
+        ly = False
+    else:
+        if logy and np.any(y <= 0):
+            raise ConfigError(
+                "logy",
+                f"the {metric} metric takes values <= 0 here; a log axis needs positive values",
+            )
+        ly = (
+            (bool(np.all(y > 0)) and float(y.max() / y.min()) > 10.0)
+            if logy is None
+            else bool(logy)
         )
-    ly = (bool(np.all(y > 0)) and float(y.max() / y.min()) > 10.0) if logy is None else bool(logy)
 
     series_keys = (
         [None] if lay.series is None else _sorted_values(pts.coords[i][lay.series] for i in rows)
@@ -747,6 +761,12 @@ def sweep_plot(
             ax.set_yscale("log", nonpositive="clip")
             _log_axis(ax.yaxis, float(np.log10(np.max(span_hi) / np.min(y))))
             ax.grid(True, which="minor", axis="y", alpha=0.12)
+    if symlog is not None:
+        for ax in axes[:n]:
+            ax.set_yscale("symlog", linthresh=symlog, linscale=0.6)
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _p: f"{v:g}"))
+            ax.yaxis.set_minor_formatter(NullFormatter())
+            ax.axhspan(-symlog, symlog, color="0.5", alpha=0.08, lw=0)
     # x axis: ticks at the grid's values
     ticks = np.unique(xv)
     plain = _plain_range(ticks)
@@ -770,7 +790,11 @@ def sweep_plot(
         if ticks.size > 5:
             ax.tick_params(axis="x", labelrotation=40, labelsize=8)
     for j in range(0, n, ncols):
-        axes[j].set_ylabel(SWEEP_METRICS[metric].ylabel, fontsize=9)
+        axes[j].set_ylabel(
+            SWEEP_METRICS[metric].ylabel
+            + ("" if symlog is None else f"\nsymmetric log scale, linear within ±{symlog:g} m"),
+            fontsize=9,
+        )
     for j in range(n):  # x labels on the lowest panel of each column
         if j + ncols >= n:
             axes[j].set_xlabel(axis_label(lay.x))
