@@ -78,9 +78,9 @@ PARAM_FIELDS = Params._fields
 #: and tables label a swept field with it (:data:`igtrack_jax.scenarios.FIELD_UNITS`
 #: adds the scenario knobs and the other grid coordinates); every field has an entry.
 PARAM_UNITS: dict[str, tuple[str, str]] = {
-    "dt": ("time step T", "s"),
-    "altitude": ("UAV altitude h", "m"),
-    "g": ("gravity g", "m/s^2"),
+    "dt": ("time step", "s"),
+    "altitude": ("UAV altitude", "m"),
+    "g": ("gravity", "m/s^2"),
     "sigma_r": ("range noise coefficient", "1/m"),
     "sigma_phi": ("bearing noise std", "rad"),
     "v_min": ("lowest UAV speed", "m/s"),

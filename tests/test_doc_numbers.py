@@ -1345,3 +1345,109 @@ def test_performance_targets_as_the_bench_records_them():
     assert met["speedup_vs_baseline"] and met["default_decisions_per_s"]
     assert not met["compile_time"] and not met["scaling_exponents"]
     assert len(bench("versus_baseline", "ig", "default", "wall_s")) == 5  # "section 0's five runs"
+
+
+# ---------------------------------------------------------------- studies/grid/README.md
+
+GRID = "studies/grid/README.md"
+GJ = "grid/sweep.json"
+GRID_SIGMAS = (1.25e-5, 2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3)
+
+
+def grid_row(o, g, s):
+    rows = study(GJ)["rows"]
+    return next(
+        r for r in rows if (r["objective"], r["group"]) == (o, g) and math.isclose(r["sigma_r"], s)
+    )
+
+
+def grid_pair(g, s):
+    """IG - KF at one point of the grid study: mean, low, high [m]."""
+    p = next(p for p in study(GJ)["paired"] if p["group"] == g and math.isclose(p["sigma_r"], s))
+    assert (p["objective_a"], p["objective_b"]) == ("ig", "kf")
+    return [p["mean_diff_m"], p["ci95_low_m"], p["ci95_high_m"]]
+
+
+def grid_nees_span(s):
+    return span([grid_row(o, g, s)["mean_nees"] for o in ("ig", "kf") for g in ("I", "III")])
+
+
+GRID_QUOTES = [
+    ("Regenerate from the repository root ({} s of wall time", lambda: [study(GJ)["wall_time_s"]]),
+    (
+        "the gap grows with the noise: {} m ({}, {}) at 2.5e-5, {} m ({}, {}) at the paper's "
+        "1e-4, {} m ({}, {}) at 8e-4",
+        lambda: [v for s in (2.5e-5, 1e-4, 8e-4) for v in grid_pair("III", s)],
+    ),
+    (
+        "IG is better at 2.5e-5 and 5e-5 ({} m and {} m)",
+        lambda: [grid_pair("I", s)[0] for s in (2.5e-5, 5e-5)],
+    ),
+    (
+        "({} m ({}, {}) at 1e-4), a tie at 4e-4 ({} m ({}, {}))",
+        lambda: grid_pair("I", 1e-4) + grid_pair("I", 4e-4),
+    ),
+    (
+        "and IG by {} m ({}, {}) at 8e-4, where KF's filter diverged (mean position NEES {}) "
+        "and IG's did not ({})",
+        lambda: (
+            grid_pair("I", 8e-4)
+            + [grid_row("kf", "I", 8e-4)["mean_nees"], grid_row("ig", "I", 8e-4)["mean_nees"]]
+        ),
+    ),
+    (
+        "is {} to {} at 1.25e-5, then rises with `sigma_r` to {} to {} at 4e-4",
+        lambda: grid_nees_span(1.25e-5) + grid_nees_span(4e-4),
+    ),
+    (
+        "and the errors there ({} to {} m)",
+        lambda: span(
+            [grid_row(o, g, 1.6e-3)["mean_error_m"] for o in ("ig", "kf") for g in ("I", "III")]
+        ),
+    ),
+    (
+        "({} m at 1.25e-5, {} m at 2.5e-5)",
+        lambda: [grid_row("ig", "I", s)["mean_error_m"] for s in (1.25e-5, 2.5e-5)],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", GRID_QUOTES, ids=[" ".join(q[0].split())[:48] for q in GRID_QUOTES]
+)
+def test_grid_study_quote_agrees_with_the_data(template, values):
+    check_quote(GRID, template, values())
+
+
+def test_grid_study_claims_without_a_number():
+    """The grid study README's sets and bounds: the settings of its command, the signs
+    of the paired differences, the diverged points, and the agreement with Table 2."""
+    doc_ = study(GJ)
+    s = doc_["settings"]
+    assert (s["trials"], s["steps"], s["seed"], s["metrics_only"]) == (200, 100, 0, True)
+    assert s["groups"] == ["I", "III"] and s["horizons"] == [6] and s["swept"] == ["sigma_r"]
+    assert sorted({r["sigma_r"] for r in doc_["rows"]}) == pytest.approx(GRID_SIGMAS)
+    better = {(p["group"], p["sigma_r"]): p["better"] for p in doc_["paired"]}
+    assert all(better[("III", v)] == "kf" for v in GRID_SIGMAS[:-1])
+    assert [better[("I", v)] for v in GRID_SIGMAS] == [
+        "kf",
+        "ig",
+        "ig",
+        "kf",
+        "kf",
+        "tie",
+        "ig",
+        "ig",
+    ]
+    flagged = {(r["objective"], r["group"], r["sigma_r"]) for r in doc_["rows"] if r["warning"]}
+    assert flagged == {(o, g, 1.6e-3) for o in ("ig", "kf") for g in ("I", "III")} | {
+        ("kf", "I", 8e-4)
+    }
+    for g in ("I", "III"):
+        for o, bound, final_bound in (("ig", 1e-15, 1e-15), ("kf", 5e-4, 6e-3)):
+            r, c = grid_row(o, g, 1e-4), t2(g, o)
+            assert abs(r["mean_error_m"] - c["avg_tracking_error_m"]["mean"]) <= bound, (g, o)
+            assert abs(r["final_rmse_m"] - c["final_rmse_m"]) <= final_bound, (g, o)
+    files = {p.name for p in (ROOT / "studies" / "grid").iterdir()}
+    stems = ("sweep", "sweep_paired_sigma_r", "sweep_nees_sigma_r", "sweep_final_sigma_r")
+    assert {f"{x}.{e}" for x in stems for e in ("png", "pdf")} <= files

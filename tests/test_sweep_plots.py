@@ -78,6 +78,8 @@ def test_axis_labels_name_the_field_and_its_unit():
     assert axis_label("q_filter") == "filter process-noise intensity q_filter [m²/s³]"
     assert axis_label("p0_scale") == "scale of P0 p0_scale (dimensionless)"
     assert axis_label("horizon") == "planning horizon H [steps]"
+    assert axis_label("altitude") == "UAV altitude [m]"  # the name once
+    assert axis_label("dt") == "time step dt [s]"
     assert axis_label("group") == "group"
 
 

@@ -17,10 +17,14 @@ Conventions (those of :mod:`igtrack_jax.app.plots`, and):
   viridis in the order of its values), and one legend below the panels names them;
 * the series at one x value are offset sideways (dodged) by a small fraction of the
   spacing of the x values, so their error bars do not overlap; the x ticks sit at the
-  grid's values, labelled in plain numbers;
+  grid's values, labelled in plain numbers (``0.5``, ``150``) or, when some value is
+  below 1e-3 or from 1e5 up, all as ``m x 10^e``;
 * an axis is logarithmic when asked (``logx``/``logy``) or, left to choose, when its
   values are positive and span more than a decade (the x axis also when its values
-  are closer to a geometric than to an arithmetic progression);
+  are closer to a geometric than to an arithmetic progression); the paired
+  difference, which has both signs, gets a symmetric logarithmic axis instead (linear
+  near 0, the linear band shaded) when its largest magnitude is over ten times the
+  median;
 * a point whose filter diverged (mean position NEES above
   :data:`igtrack_jax.app.grid_sweep.DIVERGED_NEES`) is drawn hollow.
 
@@ -28,8 +32,10 @@ Metrics (:data:`SWEEP_METRICS`): ``error``, the mean over trials of the time-ave
 error with its 95% normal interval; ``final``, the RMSE at the last step with its 95%
 percentile-bootstrap interval over trials (:func:`igtrack_jax.metrics.rmse_confidence_band`;
 no interval without the per-trial errors of ``sweep.npz``); ``nees``, the mean position
-NEES with its 95% normal interval over trials (from ``sweep.npz``), the consistent
-value 2 and the divergence threshold drawn; ``paired``, the paired difference ``a - b``
+NEES with the 95% percentile-bootstrap interval of that mean over trials (the same
+resamples as the RMSE band, applied to ``sqrt`` of the per-trial NEES and squared
+back; from ``sweep.npz``: a normal interval would reach below 0 on its heavy tail),
+the consistent value 2 and the divergence threshold drawn; ``paired``, the paired difference ``a - b``
 of the mean error between two runs of a grid point with its 95% interval
 (``sweep_paired.csv``), one series per pair.
 """
@@ -51,6 +57,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, NullLocator
 
 from igtrack_jax import metrics
+from igtrack_jax.app.grid_sweep import DIVERGED_NEES, diverged, paired_differences
 from igtrack_jax.app.inputs import ConfigError
 from igtrack_jax.app.plots import DPI, OBJECTIVE_COLORS, OBJECTIVE_LABELS, panel_title
 from igtrack_jax.app.plots import plain_log_axis
@@ -73,9 +80,6 @@ RUN = "run"
 
 #: The pseudo-coordinate naming a pair of runs in the paired metric (``a - b``).
 PAIR = "pair"
-
-#: The divergence threshold of the NEES (as :data:`igtrack_jax.app.grid_sweep.DIVERGED_NEES`).
-_DIVERGED_NEES = 1e3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,8 +161,6 @@ class SweepTable:
           swept: the swept fields in the order given (``Grid.swept``; the default x axis).
           paired: its paired rows (computed when omitted).
         """
-        from igtrack_jax.app.grid_sweep import diverged, paired_differences
-
         return cls(
             names=tuple(res.names),
             coords=tuple(dict(c) for c in res.coords),
@@ -235,11 +237,8 @@ def axis_label(name: str) -> str:
     if name == PAIR:
         return "compared runs a - b"
     label, unit = FIELD_UNITS.get(name, (name, ""))
-    text = (
-        label
-        if name in ("horizon", "group", "motion", "objective", "filter")
-        else f"{label} {name}"
-    )
+    named = name in label.split() or name in ("horizon", "group", "motion", "objective", "filter")
+    text = label if named else f"{label} {name}"  # the field's name, as --grid takes it
     if unit == "1":
         return f"{text} (dimensionless)"
     return f"{text} [{_pretty_unit(unit)}]" if unit else text
@@ -627,8 +626,12 @@ def sweep_plot(
         combination).
       where: ``{field: value text}`` fixing the other coordinates that take several
         values.
-      logx, logy: a logarithmic axis (``None``: chosen from the values, see the
-        module's docstring).
+      logx: a logarithmic x axis (``None``: chosen from the values, see the module's
+        docstring).
+      logy: a logarithmic y axis (``None``: chosen from the values; for ``paired``, a
+        symmetric logarithmic axis, linear within +-10^floor(log10 of the median
+        absolute difference), chosen when the largest absolute difference is over ten
+        times the median).
 
     Returns:
       The figure: one panel per value of ``panel``, sharing both axes, lettered (a),
@@ -754,9 +757,9 @@ def sweep_plot(
     for ax in axes[n:]:
         ax.set_visible(False)
     if ly:
-        if metric == "nees" and float(np.max(span_hi)) > _DIVERGED_NEES:
+        if metric == "nees" and float(np.max(span_hi)) > DIVERGED_NEES:
             for ax in axes[:n]:
-                ax.axhline(_DIVERGED_NEES, color="tab:red", lw=0.9, ls=":")
+                ax.axhline(DIVERGED_NEES, color="tab:red", lw=0.9, ls=":")
         for ax in axes[:n]:
             ax.set_yscale("log", nonpositive="clip")
             _log_axis(ax.yaxis, float(np.log10(np.max(span_hi) / np.min(y))))
@@ -815,7 +818,7 @@ def sweep_plot(
                 ms=6.5,
                 mfc="w",
                 mec="0.3",
-                label=f"hollow: filter diverged (mean NEES > {_DIVERGED_NEES:g})",
+                label=f"hollow: filter diverged (mean NEES > {DIVERGED_NEES:g})",
             )
         )
     if metric == "paired":
@@ -824,9 +827,16 @@ def sweep_plot(
         handles.append(
             Line2D([], [], color="tab:green", lw=0.9, ls="--", label="consistent filter: 2")
         )
-        if ly and float(np.max(span_hi)) > _DIVERGED_NEES:
+        if ly and float(np.max(span_hi)) > DIVERGED_NEES:
             handles.append(
-                Line2D([], [], color="tab:red", lw=0.9, ls=":", label="diverged above 1000")
+                Line2D(
+                    [],
+                    [],
+                    color="tab:red",
+                    lw=0.9,
+                    ls=":",
+                    label=f"diverged above {DIVERGED_NEES:g}",
+                )
             )
     if handles:
         fig.legend(
