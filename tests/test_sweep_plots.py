@@ -403,3 +403,11 @@ def test_sweep_flags_on_a_run_and_a_horizon_study_are_refused(tmp_path, capsys):
     assert cli.main(["plot", str(tmp_path / "h")]) == 2
     assert capsys.readouterr().err.startswith("igtrack: error: run_dir: ")
     assert sorted(p.name for p in (tmp_path / "h").iterdir()) == ["sweep.json"]
+
+
+def test_plot_help_names_the_sweep_flags(capsys):
+    assert cli.main(["plot", "--help"]) == 0
+    out = capsys.readouterr().out
+    for flag in ("--metric", "--x", "--series", "--panel", "--where", "--logx", "--no-logy"):
+        assert flag in out, flag
+    assert "95% interval" in out and "sweep_<metric>_<x>" in out

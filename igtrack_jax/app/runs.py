@@ -258,7 +258,7 @@ def _arguments_plot(p: argparse.ArgumentParser) -> None:
         help=h(
             "what the y axis shows: error (average error), final (RMSE at the last "
             "step), nees (mean position NEES), paired (the paired difference of the "
-            "average error between two runs of a point), each with its 95% interval",
+            "average error between two runs of a point), each with its 95%% interval",
             "error",
         ),
     )
