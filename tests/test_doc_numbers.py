@@ -1373,7 +1373,14 @@ def grid_nees_span(s):
 
 
 GRID_QUOTES = [
-    ("Regenerate from the repository root ({} s of wall time", lambda: [study(GJ)["wall_time_s"]]),
+    (
+        "Regenerate from the repository root ({} s of wall time on the 2-core machine that "
+        "`sweep.json` records, {} s of it compiling the two programs",
+        lambda: [
+            study(GJ)["wall_time_s"],
+            sum(c["compile_time_s"] for c in study(GJ)["calls"]),
+        ],
+    ),
     (
         "the gap grows with the noise: {} m ({}, {}) at 2.5e-5, {} m ({}, {}) at the paper's "
         "1e-4, {} m ({}, {}) at 8e-4",
