@@ -411,3 +411,15 @@ def test_plot_help_names_the_sweep_flags(capsys):
     for flag in ("--metric", "--x", "--series", "--panel", "--where", "--logx", "--no-logy"):
         assert flag in out, flag
     assert "95% interval" in out and "sweep_<metric>_<x>" in out
+
+
+def test_a_figure_file_is_the_same_bytes_each_time(tmp_path):
+    """No creation date in the PDF: a regenerated figure changes only with its content."""
+    from igtrack_jax.app import plots
+
+    first = plots.figure_files(sweep_plot(_table()), tmp_path / "a.png")
+    again = plots.figure_files(sweep_plot(_table()), tmp_path / "a.png")
+    assert first == again
+    assert b"/CreationDate" not in first[tmp_path / "a.pdf"]
+    other = plots.figure_files(sweep_plot(_table(scale=lambda o, g, s: 2.0)), tmp_path / "a.png")
+    assert all(other[k] != first[k] for k in first)

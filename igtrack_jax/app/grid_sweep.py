@@ -568,7 +568,7 @@ def sweep_figure_bytes(res: grid_mod.SweepResult, grid: grid_mod.Grid) -> dict[s
     fig = sweep_plots.default_sweep_figure(table)
     return {
         "png": formats.figure_bytes(fig, "png", dpi=plots.PRINT_DPI),
-        "pdf": formats.figure_bytes(fig, "pdf"),
+        "pdf": formats.figure_bytes(fig, "pdf", metadata=plots.PDF_METADATA),
     }
 
 

@@ -68,6 +68,9 @@ DPI = 90
 #: Resolution of the PNG files written by :func:`save_figure` [dots per inch].
 PRINT_DPI = 200
 
+#: The PDF metadata of every figure file: no creation date (the PNG has none).
+PDF_METADATA = {"CreationDate": None}
+
 #: Line colour of each objective (the same in every figure).
 OBJECTIVE_COLORS = {"ig": "tab:blue", "kf": "tab:orange"}
 
@@ -88,7 +91,9 @@ def figure_files(
     fig: Figure, path: str | os.PathLike, *, dpi: int = PRINT_DPI
 ) -> dict[Path, bytes]:
     """``fig`` serialised as a PNG at ``dpi`` and a PDF, ``{path: bytes}`` (for a set
-    of files written together with :func:`igtrack_jax.app.formats.write_files`).
+    of files written together with :func:`igtrack_jax.app.formats.write_files`). The
+    PDF carries no creation date (:data:`PDF_METADATA`), so that the same figure gives
+    the same bytes and a regenerated study changes only the files whose content did.
 
     Args:
       fig: the figure.
@@ -100,7 +105,7 @@ def figure_files(
     path = Path(path)
     return {
         path.with_suffix(".png"): figure_bytes(fig, "png", dpi=dpi),
-        path.with_suffix(".pdf"): figure_bytes(fig, "pdf"),
+        path.with_suffix(".pdf"): figure_bytes(fig, "pdf", metadata=PDF_METADATA),
     }
 
 
