@@ -192,6 +192,16 @@ def test_series_are_dodged_and_points_are_the_table_values():
     assert labels == [r"$10^{-5}$", r"$10^{-4}$", "0.001"] or all(labels), labels
 
 
+def test_objective_filter_names_the_run():
+    table = _table()
+    a = sweep_plots.resolve_plot(table, series="objective/filter")
+    b = sweep_plots.resolve_plot(table)
+    assert a == b and a["series"] == "run" and a["panels"] == ["group"] and a["x"] == "sigma_r"
+    assert a["fixed"] == {"filter": "cmkf", "horizon": 6} and a["rows"] == 12
+    c = sweep_plots.resolve_plot(table, panel="objective/filter", series="group")
+    assert c["panels"] == ["run"] and c["series"] == "group"
+
+
 def test_log_y_is_chosen_when_values_span_more_than_a_decade():
     wide = _table(scale=lambda o, g, s: 1e4 * s)  # 0.1 .. 10 m
     fig = sweep_plot(wide)

@@ -269,7 +269,7 @@ def _arguments_plot(p: argparse.ArgumentParser) -> None:
         "--series",
         metavar="FIELD",
         help=h(
-            "one line per value of this coordinate ('run': objective/filter; "
+            "one line per value of this coordinate ('run' or 'objective/filter': a row's run; "
             "'pair' for --metric paired; 'none': one line)",
             "run, or pair",
         ),

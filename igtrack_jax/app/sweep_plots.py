@@ -459,6 +459,13 @@ def _layout(
     pts = _points(table, metric)
     fields = pts.fields
     valid = ", ".join(fields)
+    alias = {"objective/filter": RUN}  # the run's other name
+    x = alias.get(x, x)
+    series = alias.get(series, series)
+    if isinstance(panel, str):
+        panel = ",".join(alias.get(q.strip(), q.strip()) for q in panel.split(","))
+    elif panel is not None:
+        panel = [alias.get(q, q) for q in panel]
 
     def known(name: str, flag: str) -> str:
         if name not in fields:
@@ -523,7 +530,8 @@ def _layout(
 
 
 def _spread(sorted_x: np.ndarray, log: bool) -> float:
-    """The smallest spacing of the x values (in log10 when ``log``), 1 if one value."""
+    """The smallest spacing of the x values (in log10 when ``log``); for one value, a
+    fifth of a decade (log) or a fifth of the value (at least 1)."""
     t = np.log10(sorted_x) if log else sorted_x
     d = np.diff(np.unique(t))
     if d.size:
