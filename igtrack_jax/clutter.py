@@ -29,8 +29,49 @@ from igtrack_jax.radar import measure, measure_clean
 
 Array = jnp.ndarray
 
-#: Default ``max_clutter``: false-alarm slots per scan (P(Poisson(5) > 20) ~ 3e-7).
+#: Default ``max_clutter``: false-alarm slots per scan (P(Poisson(5) > 20) = 8.1e-8,
+#: ``clutter_cap(5.0)``).
 DEFAULT_MAX_CLUTTER = 20
+
+
+#: Default tail probability of :func:`clutter_cap`: a capped scan in 10^7.
+CAP_TAIL = 1e-7
+
+
+def poisson_tail(rate: float, cap: int) -> float:
+    """``P(N > cap)`` for ``N ~ Poisson(rate)``: the chance that a scan needs more
+    than ``cap`` false-alarm slots (a host-side float: the terms from ``cap + 1`` up,
+    each from the last, so a tiny tail keeps its digits)."""
+    if rate <= 0:
+        return 0.0
+    k = int(cap) + 1
+    term = math.exp(k * math.log(rate) - rate - math.lgamma(k + 1))
+    total = 0.0
+    while k < cap + 100_000:
+        total += term
+        k += 1
+        term *= rate / k
+        if k > rate and term <= total * 1e-17:
+            break
+    return min(total, 1.0)
+
+
+def clutter_cap(rate: float, tail: float = CAP_TAIL) -> int:
+    """The fewest false-alarm slots ``C`` with ``P(Poisson(rate) > C) <= tail``: a scan
+    size for a known clutter rate (``max_clutter`` is static, so a run picks it on the
+    host). ``clutter_cap(1.0) == 10``, ``clutter_cap(5.0) == 20`` (the default).
+
+    Raises:
+      ValidationError: ``clutter_rate`` negative or not finite, ``tail`` outside (0, 1).
+    """
+    if not (math.isfinite(rate) and rate >= 0):
+        raise ValidationError("clutter_rate", f"must be >= 0 and finite, got {_show(rate)}")
+    if not 0.0 < tail < 1.0:
+        raise ValidationError("tail", f"must be in (0, 1), got {_show(tail)}")
+    cap = 0
+    while poisson_tail(rate, cap) > tail:
+        cap += 1
+    return cap
 
 
 class Sensor(NamedTuple):

@@ -107,3 +107,31 @@ def test_sensor_accepts_its_domain():
     with pytest.raises(ValidationError):
         validate_sensor((1.0, 0.0, 500.0))
     assert isinstance(as_sensor(), Sensor)
+
+
+@pytest.mark.parametrize("rate,cap", [(1.0, 10), (5.0, 20), (50.0, 30), (50.0, 80), (0.1, 0), (3.0, 0)])
+def test_poisson_tail_is_scipys(rate, cap):
+    """``P(N > cap)`` against SciPy's survival function (relative 1e-10)."""
+    from scipy.stats import poisson
+
+    from igtrack_jax.clutter import poisson_tail
+
+    assert poisson_tail(rate, cap) == pytest.approx(poisson.sf(cap, rate), rel=1e-10)
+
+
+def test_clutter_cap_is_the_fewest_slots_within_the_tail():
+    from scipy.stats import poisson
+
+    from igtrack_jax.clutter import DEFAULT_MAX_CLUTTER, clutter_cap
+
+    assert clutter_cap(0.0) == 0 and clutter_cap(1.0) == 10
+    assert clutter_cap(5.0) == DEFAULT_MAX_CLUTTER
+    for rate in (0.3, 1.0, 2.5, 5.0, 12.0):
+        c = clutter_cap(rate, tail=1e-6)
+        assert poisson.sf(c, rate) <= 1e-6 < poisson.sf(c - 1, rate) if c else True
+    with pytest.raises(ValidationError) as err:
+        clutter_cap(-1.0)
+    assert err.value.field == "clutter_rate"
+    with pytest.raises(ValidationError) as err:
+        clutter_cap(1.0, tail=0.0)
+    assert err.value.field == "tail"

@@ -691,7 +691,7 @@ def _breakdown(
 def _multitarget(sizes: Sizes, bar=None) -> dict[str, Any]:
     """Section 7: the multi-target loop beside the single-target one (module docstring)."""
     from igtrack_jax import multitarget as mt
-    from igtrack_jax.clutter import Sensor, as_sensor
+    from igtrack_jax.clutter import Sensor, as_sensor, clutter_cap
     from igtrack_jax.targets import MultiScenario, group_layout
 
     K = MULTI_SETTING["targets"]
@@ -710,11 +710,14 @@ def _multitarget(sizes: Sizes, bar=None) -> dict[str, Any]:
     h = jnp.asarray(HORIZON)
     single_scenario = scenarios.group_scenario(GROUP)
     single_config = _engine_config("ig", sizes.trials, sizes.steps, HORIZON)
+    # the scan sized for the rate (P(N > cap) <= 1e-7 per scan), as a run would choose it
+    cap = clutter_cap(MULTI_SETTING["clutter_rate"])
     out: dict[str, Any] = {
         **MULTI_SETTING,
         "objective": "ig",
         "trials": sizes.trials,
         "steps": sizes.steps,
+        "max_clutter": cap,
         "associations": {},
     }
     for a in ("gnn", "jpda"):
@@ -726,6 +729,7 @@ def _multitarget(sizes: Sizes, bar=None) -> dict[str, Any]:
             max_horizon=HORIZON,
             trials=sizes.trials,
             steps=sizes.steps,
+            max_clutter=cap,
         )
         t0 = time.perf_counter()
         compiled = mt.simulate_multitarget_batch_jit.lower(
