@@ -24,7 +24,9 @@ coasting and is counted as lost.
 With ``K = 1``, ``pd = 1`` and no clutter, every random number, every filter
 operation and every planning value is the single-target loop's
 (:func:`igtrack_jax.simulate.simulate_trial`), so the decisions and errors are the
-same (tests/test_multitarget.py).
+same (tests/test_multitarget.py), as long as the gate takes every true detection: a
+detection outside it (about one scan in 10^4 with the default gate probability) is a
+miss here and an update there.
 """
 
 from __future__ import annotations

@@ -5,7 +5,9 @@ finite and its records agree with each other; the rules name the field before an
 compilation.
 
 Tolerances: the K = 1 equivalence, actions identical and errors within 1e-12 m (the
-arithmetic is the same, so they agree exactly).
+arithmetic is the same; the errors differ by at most a few units in the last place,
+computed in another fusion). At the paper's size it needs a gate that rejects no true
+detection (the slow test).
 """
 
 from __future__ import annotations
@@ -30,6 +32,40 @@ from igtrack_jax.multitarget import (
 from igtrack_jax.params import Config, PlannerConfig
 from igtrack_jax.scenarios import group_params, group_scenario
 from igtrack_jax.targets import default_layout, group_layout
+
+
+#: A gate that rejects no true detection in 200 x 100 scans (the default 0.9999 rejects
+#: about one in 10^4: a track then coasts where the single-target filter updates).
+WIDE_GATE = 1.0 - 1e-12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("group,objective,association", [("I", "ig", "gnn"), ("III", "kf", "jpda")])
+def test_one_target_reproduces_the_single_target_run_at_the_papers_size(
+    group, objective, association
+):
+    """200 trials x 100 steps: with a gate wide enough for every true detection the same
+    actions in every trial and errors within 1e-12 m; with the default gate the trials
+    that differ are those where a detection fell outside it (the track missed a scan)."""
+    scenario, params = group_scenario(group), group_params(group)
+    single = engine.run(scenario, params, Config(objective=objective), seed=0).trajectory
+    runs = {}
+    for gate in (WIDE_GATE, 0.9999):
+        runs[gate] = run_multitarget(
+            default_layout(scenario, 1),
+            params,
+            as_sensor(pd=1.0, clutter_rate=0.0),
+            config=MultiConfig(objective=objective, association=association, gate_probability=gate),
+            seed=0,
+        )
+    wide = runs[WIDE_GATE]
+    np.testing.assert_array_equal(wide.actions, np.asarray(single.actions))
+    np.testing.assert_allclose(wide.error[..., 0], np.asarray(single.error), rtol=0, atol=1e-12)
+    assert np.all(wide.miss_probability < 1e-12)
+    narrow = runs[0.9999]
+    missed = (narrow.miss_probability[..., 0] > 0.5).any(axis=1)  # a detection outside the gate
+    differs = np.abs(narrow.error[..., 0] - np.asarray(single.error)).max(axis=1) > 1e-12
+    assert missed.any() and np.array_equal(differs, missed)
 
 
 @pytest.mark.parametrize("group,objective,association", [("I", "ig", "gnn"), ("III", "kf", "jpda")])
