@@ -125,6 +125,8 @@ __all__ = [
     "make_grid",
     "run_sweep",
     "sweep_grid",
+    "chunk_tags",
+    "run_chunks",
     "run_chunked",
     "default_chunk_size",
 ]
@@ -509,6 +511,19 @@ def _valid_piece(piece, real_p: int, real_t: int, K: int, keep: bool) -> bool:
         return False
 
 
+def _chunk_ranges(P: int, N: int, gp: int, nt: int):
+    """The chunks of P points x N trials in the order they are run: ``(p0, t0,
+    real_p, real_t)``, points outer, trials inner."""
+    for p0 in range(0, P, gp):
+        for t0 in range(0, N, nt):
+            yield p0, t0, min(gp, P - p0), min(nt, N - t0)
+
+
+def _chunk_tag(tag, p0: int, t0: int, real_p: int, real_t: int) -> dict:
+    """A chunk's tag: the run's ``tag`` with its ``[start, stop)`` point and trial ranges."""
+    return {**(tag or {}), "points": [p0, p0 + real_p], "trials": [t0, t0 + real_t]}
+
+
 def _evaluate(
     scenarios: Scenario,
     params: Params,
@@ -522,11 +537,15 @@ def _evaluate(
     store: ChunkStore | None = None,
     tag: Mapping[str, Any] | None = None,
     progress=None,
+    select=None,
 ) -> dict:
     """All points x trials of one config, chunk by chunk; host NumPy results.
 
     ``store`` keeps and returns finished chunks (tagged ``{**tag, points, trials}``);
-    ``progress(done, total)`` is called after each chunk.
+    ``progress(done, total)`` is called after each chunk. ``select(tag) -> bool``
+    (:func:`run_chunks`): only the chunks it accepts are loaded or computed (and
+    stored), the others are skipped, and nothing is assembled (the returned dict
+    holds ``computed_chunks`` and ``selected_chunks`` only).
 
     Raises:
       NonFiniteError: naming the grid point, trial and step of the first non-finite
@@ -573,6 +592,11 @@ def _evaluate(
     traj_host = None
     run_s, compile_s, compiled_now, calls, computed = 0.0, 0.0, False, 0, 0
     total = -(-P // gp) * -(-N // nt)
+    if select is not None:
+        ranges = [r for r in _chunk_ranges(P, N, gp, nt) if select(_chunk_tag(tag, *r))]
+        total = len(ranges)
+    else:
+        ranges = list(_chunk_ranges(P, N, gp, nt))
 
     def compute(p0, t0, real_p, real_t):
         nonlocal compile_s, compiled_now, computed
@@ -609,44 +633,46 @@ def _evaluate(
         piece["run_time_s"] = np.asarray(dt, np.float64)
         return piece
 
-    for p0 in range(0, P, gp):
-        real_p = min(gp, P - p0)
-        for t0 in range(0, N, nt):
-            real_t = min(nt, N - t0)
-            ctag = {**(tag or {}), "points": [p0, p0 + real_p], "trials": [t0, t0 + real_t]}
-            piece = store.load(ctag) if store is not None else None
-            if piece is not None and not _valid_piece(piece, real_p, real_t, K, spec.keep):
-                piece = None
-            loaded = piece is not None
-            if not loaded:
-                piece = compute(p0, t0, real_p, real_t)
-            where = _chunk_nonfinite(piece, p0, t0)  # a stored chunk never has one; be sure
-            if where is not None:
-                raise NonFiniteError(where, "saved chunk" if loaded else "")
-            if not loaded and store is not None:
-                store.save(ctag, piece)
-            calls += 1
-            run_s += float(piece["run_time_s"])
-            ps, ts = slice(p0, p0 + real_p), slice(t0, t0 + real_t)
-            for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees"):
-                out[name][ps, ts] = piece[name]
-            out["sq_error_sum"][ps] += piece["sq_error_sum"]
-            out["nees_sum"][ps] += piece["nees_sum"]
-            if spec.keep:
-                if traj_host is None:
-                    traj_host = Trajectory(
-                        *[
-                            np.zeros(
-                                (P, N) + piece["traj_" + f].shape[2:], piece["traj_" + f].dtype
-                            )
-                            for f in Trajectory._fields
-                        ]
-                    )
-                for f, dst in zip(Trajectory._fields, traj_host):
-                    dst[ps, ts] = piece["traj_" + f]
+    for p0, t0, real_p, real_t in ranges:
+        ctag = _chunk_tag(tag, p0, t0, real_p, real_t)
+        piece = store.load(ctag) if store is not None else None
+        if piece is not None and not _valid_piece(piece, real_p, real_t, K, spec.keep):
+            piece = None
+        loaded = piece is not None
+        if not loaded:
+            piece = compute(p0, t0, real_p, real_t)
+        where = _chunk_nonfinite(piece, p0, t0)  # a stored chunk never has one; be sure
+        if where is not None:
+            raise NonFiniteError(where, "saved chunk" if loaded else "")
+        if not loaded and store is not None:
+            store.save(ctag, piece)
+        calls += 1
+        if select is not None:
             del piece
             if progress is not None:
                 progress(calls, total)
+            continue
+        run_s += float(piece["run_time_s"])
+        ps, ts = slice(p0, p0 + real_p), slice(t0, t0 + real_t)
+        for name in ("trial_mean_error", "trial_final_error", "trial_mean_nees"):
+            out[name][ps, ts] = piece[name]
+        out["sq_error_sum"][ps] += piece["sq_error_sum"]
+        out["nees_sum"][ps] += piece["nees_sum"]
+        if spec.keep:
+            if traj_host is None:
+                traj_host = Trajectory(
+                    *[
+                        np.zeros((P, N) + piece["traj_" + f].shape[2:], piece["traj_" + f].dtype)
+                        for f in Trajectory._fields
+                    ]
+                )
+            for f, dst in zip(Trajectory._fields, traj_host):
+                dst[ps, ts] = piece["traj_" + f]
+        del piece
+        if progress is not None:
+            progress(calls, total)
+    if select is not None:
+        return dict(computed_chunks=computed, selected_chunks=total)
     out.update(
         trajectory=traj_host,
         compile_time_s=compile_s,
@@ -742,6 +768,159 @@ def _check_names(values, field: str, registry) -> list[str]:
     return _check_list(values, field, one)
 
 
+def _sweep_configs(grid: Grid, objectives, filters, trials, steps, seed, planner, chunk_size):
+    """A sweep's checked settings: ``(trials, steps, seed, planner, max horizon,
+    [(objective, filter, Config), ...])``."""
+    objs = _check_names(objectives, "objectives", OBJECTIVES)
+    fils = _check_names(filters, "filters", FILTERS)
+    trials, steps = check_int(trials, "trials", 1), check_int(steps, "steps", 1)
+    seed = check_seed(seed)
+    if chunk_size is not None:
+        check_int(chunk_size, "chunk_size", 1)
+    planner = PlannerConfig() if planner is None else planner
+    h_max = int(np.max(grid.horizons))
+    configs = [
+        (
+            o,
+            f,
+            validate_config(
+                Config(
+                    objective=o,
+                    filter=f,
+                    max_horizon=h_max,
+                    trials=trials,
+                    steps=steps,
+                    planner=planner,
+                )
+            ),
+        )
+        for o in objs
+        for f in fils
+    ]
+    return trials, steps, seed, planner, h_max, configs
+
+
+class _named_point:
+    """Context: a :class:`NonFiniteError` of one (objective, filter) run names the grid
+    point by its coordinates."""
+
+    def __init__(self, grid: Grid, objective: str, filter: str):
+        self.grid, self.o, self.f = grid, objective, filter
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, e, tb):
+        if kind is None or not issubclass(kind, NonFiniteError):
+            return False
+        point = ", ".join(
+            f"{k}={v if isinstance(v, str) else _show(v)}"
+            for k, v in self.grid.coords[e.where.grid].items()
+        )
+        raise NonFiniteError(
+            e.where, f"grid sweep (objective {self.o}, filter {self.f}; {point})"
+        ) from None
+
+
+def chunk_tags(
+    grid: Grid,
+    *,
+    objectives: Sequence[str] = ("ig",),
+    filters: Sequence[str] = ("cmkf",),
+    trials: int = PAPER_TRIALS,
+    steps: int = PAPER_STEPS,
+    chunk_size: int | None = None,
+    metrics_only: bool = False,
+) -> list[dict]:
+    """The chunks of a sweep, in the order :func:`run_sweep` runs them (objectives,
+    then filters, then points, then trials): one tag each, the
+    :class:`ChunkStore` tag ``{"objective", "filter", "points": [p0, p1], "trials":
+    [t0, t1]}``.
+
+    The list depends only on the arguments (not on devices, processes or timing), so
+    its index is a stable name for a chunk: :func:`run_chunks` computes a subset of
+    it (a shard: the chunks whose index is ``i mod n``), and a task scheduler can run
+    each chunk as a task.
+
+    Raises:
+      ValidationError: as :func:`run_sweep`.
+    """
+    trials, steps, *_, configs = _sweep_configs(
+        grid, objectives, filters, trials, steps, 0, None, chunk_size
+    )
+    chunk = default_chunk_size(steps, metrics_only) if chunk_size is None else int(chunk_size)
+    nt, gp = _chunk_shape(grid.size, trials, chunk)
+    return [
+        _chunk_tag({"objective": o, "filter": f}, *r)
+        for o, f, _ in configs
+        for r in _chunk_ranges(grid.size, trials, gp, nt)
+    ]
+
+
+def run_chunks(
+    grid: Grid,
+    select,
+    store: ChunkStore,
+    *,
+    objectives: Sequence[str] = ("ig",),
+    filters: Sequence[str] = ("cmkf",),
+    trials: int = PAPER_TRIALS,
+    steps: int = PAPER_STEPS,
+    seed: int = PAPER_SEED,
+    planner: PlannerConfig | None = None,
+    chunk_size: int | None = None,
+    metrics_only: bool = False,
+    devices: int | None = None,
+    progress=None,
+) -> int:
+    """Compute some chunks of a sweep into ``store`` and assemble nothing (a shard of
+    a sweep, or one task of a task scheduler; :func:`run_sweep` assembles them later
+    from the same store).
+
+    The chunks are those of :func:`chunk_tags` for which ``select(tag)`` is true, each
+    computed exactly as :func:`run_sweep` computes it (the same program and inputs, so
+    the same arrays bit for bit), in the same order; one the store already holds is
+    not computed again. Arguments as :func:`run_sweep`.
+
+    Args:
+      select: ``select(tag) -> bool`` for each chunk tag.
+      store: where the chunks go (:class:`ChunkStore`).
+      progress: ``progress(objective, filter, done, total)`` after every selected
+        chunk (``total``: the selected chunks of that objective and filter).
+
+    Returns:
+      How many chunks were computed (the others were in ``store``).
+
+    Raises:
+      ValidationError: naming the field, before any work.
+      NonFiniteError: as :func:`run_sweep` (that chunk is not stored).
+    """
+    *_, configs = _sweep_configs(
+        grid, objectives, filters, trials, steps, seed, planner, chunk_size
+    )
+    computed = 0
+    for o, f, cfg in configs:
+        with _named_point(grid, o, f):
+            r = _evaluate(
+                grid.scenarios,
+                grid.params,
+                grid.horizons,
+                cfg,
+                seed=seed,
+                chunk_size=chunk_size,
+                metrics_only=metrics_only,
+                devices=devices,
+                store=store,
+                tag={"objective": o, "filter": f},
+                progress=None
+                if progress is None
+                else (lambda d, t, o=o, f=f: progress(o, f, d, t)),
+                select=select,
+            )
+        computed += r["computed_chunks"]
+    return computed
+
+
 def run_sweep(
     grid: Grid,
     *,
@@ -782,35 +961,12 @@ def run_sweep(
         trial and step of the first non-finite number.
     """
 
-    objs = _check_names(objectives, "objectives", OBJECTIVES)
-    fils = _check_names(filters, "filters", FILTERS)
-    trials, steps = check_int(trials, "trials", 1), check_int(steps, "steps", 1)
-    seed = check_seed(seed)
-    if chunk_size is not None:
-        check_int(chunk_size, "chunk_size", 1)
-    planner = PlannerConfig() if planner is None else planner
-    h_max = int(np.max(grid.horizons))
-    configs = [
-        (
-            o,
-            f,
-            validate_config(
-                Config(
-                    objective=o,
-                    filter=f,
-                    max_horizon=h_max,
-                    trials=trials,
-                    steps=steps,
-                    planner=planner,
-                )
-            ),
-        )
-        for o in objs
-        for f in fils
-    ]
+    trials, steps, seed, planner, h_max, configs = _sweep_configs(
+        grid, objectives, filters, trials, steps, seed, planner, chunk_size
+    )
     parts, coords, calls = [], [], []
     for o, f, cfg in configs:
-        try:
+        with _named_point(grid, o, f):
             r = _evaluate(
                 grid.scenarios,
                 grid.params,
@@ -826,14 +982,6 @@ def run_sweep(
                 if progress is None
                 else (lambda d, t, o=o, f=f: progress(o, f, d, t)),
             )
-        except NonFiniteError as e:
-            point = ", ".join(
-                f"{k}={v if isinstance(v, str) else _show(v)}"
-                for k, v in grid.coords[e.where.grid].items()
-            )
-            raise NonFiniteError(
-                e.where, f"grid sweep (objective {o}, filter {f}; {point})"
-            ) from None
         parts.append(r)
         coords += [{"objective": o, "filter": f, **c} for c in grid.coords]
         calls.append(

@@ -62,6 +62,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "igtrack_jax.app.table2:COMMAND",
     "igtrack_jax.app.sweep:COMMAND",
     "igtrack_jax.app.grid_sweep:COMMAND",
+    "igtrack_jax.app.merge:COMMAND",
     "igtrack_jax.app.sensitivity:COMMAND",
     "igtrack_jax.app.objectives_study:COMMAND",
     "igtrack_jax.app.timing:COMMAND",

@@ -134,6 +134,32 @@ def _grid_settings(grid: grid_mod.Grid) -> dict:
     return {"names": list(grid.names), "coords": [dict(c) for c in grid.coords]}
 
 
+def sweep_settings(
+    grid: grid_mod.Grid,
+    *,
+    objectives,
+    filters,
+    trials: int,
+    steps: int,
+    seed: int,
+    chunk_size: int | None,
+    metrics_only: bool,
+) -> dict:
+    """The settings a grid sweep's unit store is keyed by (before the resolved device
+    count, planner and x64 are added): the same for a one-process run, every shard
+    of it, a Dask run and a merge, so that they all read and write the same units."""
+    return {
+        "grid": _grid_settings(grid),
+        "objectives": list(objectives),
+        "filters": list(filters),
+        "trials": trials,
+        "steps": steps,
+        "seed": seed,
+        "chunk_size": chunk_size,
+        "metrics_only": bool(metrics_only),
+    }
+
+
 def grid_sweep(
     out_dir,
     grid: grid_mod.Grid,
@@ -149,6 +175,7 @@ def grid_sweep(
     quiet: bool = False,
     resume: bool = False,
     overwrite: bool = False,
+    executor=None,
 ) -> grid_mod.SweepResult:
     """Run ``grid`` and write the four files into ``out_dir`` (process 0 only).
 
@@ -168,6 +195,14 @@ def grid_sweep(
       resume: load the valid chunks saved in ``out_dir/.units`` by an interrupted run
         with the same settings.
       overwrite: discard the chunks of an earlier unfinished run.
+      executor: ``executor(store, tags, job)``, called before the sweep is assembled,
+        computes the chunks elsewhere and saves each into ``store`` (the run's
+        :class:`~igtrack_jax.app.checkpoint.ChunkUnits`) as it arrives;
+        ``tags`` are :func:`igtrack_jax.grid.chunk_tags`, ``job`` the keyword
+        arguments of :func:`igtrack_jax.grid.run_chunks` (the grid and sizes, the
+        resolved device count). The assembly then loads every chunk (none is computed
+        here unless the executor left it out). ``None``: compute here
+        (:mod:`igtrack_jax.app.dask_executor` is the other one).
 
     Raises:
       ValidationError: an unfinished run in ``out_dir`` without ``resume`` or
@@ -176,23 +211,83 @@ def grid_sweep(
       NonFiniteError: a non-finite number (nothing is written).
     """
     t0 = time.perf_counter()
-    units, store = _store(
-        out_dir,
-        "grid_sweep",
-        {
-            "grid": _grid_settings(grid),
-            "objectives": list(objectives),
-            "filters": list(filters),
-            "trials": trials,
-            "steps": steps,
-            "seed": seed,
-            "chunk_size": chunk_size,
-            "metrics_only": bool(metrics_only),
-        },
-        resume=resume,
-        overwrite=overwrite,
-        devices=devices,
+    settings = sweep_settings(
+        grid,
+        objectives=objectives,
+        filters=filters,
+        trials=trials,
+        steps=steps,
+        seed=seed,
+        chunk_size=chunk_size,
+        metrics_only=metrics_only,
     )
+    units, store = _store(
+        out_dir, "grid_sweep", settings, resume=resume, overwrite=overwrite, devices=devices
+    )
+    if executor is not None:
+        if store is None:
+            raise ValidationError("dask_scheduler", "needs a single process (no jax.distributed)")
+        with _abandon_on_failure(units):
+            tags = grid_mod.chunk_tags(
+                grid,
+                objectives=objectives,
+                filters=filters,
+                trials=trials,
+                steps=steps,
+                chunk_size=chunk_size,
+                metrics_only=metrics_only,
+            )
+            job = dict(
+                grid=grid,
+                objectives=list(objectives),
+                filters=list(filters),
+                trials=trials,
+                steps=steps,
+                seed=seed,
+                chunk_size=chunk_size,
+                metrics_only=bool(metrics_only),
+                devices=store.settings["devices"],
+            )
+            executor(store, tags, job)
+    return assemble(
+        out_dir,
+        grid,
+        units,
+        store,
+        objectives=objectives,
+        filters=filters,
+        trials=trials,
+        steps=steps,
+        seed=seed,
+        chunk_size=chunk_size,
+        metrics_only=metrics_only,
+        devices=devices,
+        quiet=quiet,
+        t0=t0,
+    )
+
+
+def assemble(
+    out_dir,
+    grid: grid_mod.Grid,
+    units: UnitStore | None,
+    store,
+    *,
+    objectives,
+    filters,
+    trials: int,
+    steps: int,
+    seed: int,
+    chunk_size: int | None,
+    metrics_only: bool,
+    devices: int | None,
+    quiet: bool,
+    t0: float,
+) -> grid_mod.SweepResult:
+    """:func:`igtrack_jax.grid.run_sweep` with ``store`` (chunks it holds are loaded,
+    the others computed), then the files (process 0) and ``.units/`` removed: the one
+    assembly of a one-process run, a Dask run and ``igtrack merge``, so that their files
+    are the same bit for bit (timings aside)."""
     pairs = [(o, f) for o in objectives for f in filters]
     with _progress(len(pairs), "sweep", quiet) as bar:
 
@@ -679,6 +774,70 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     )
     filter_flag(p)
     scaling_flags(p)
+    p.add_argument(
+        "--shard",
+        metavar="I/N|auto",
+        help=h(
+            "compute only shard I of N (the chunks whose index is I mod N) into DIR/.units "
+            "for 'igtrack merge'; auto: from a SLURM array or a Kubernetes Indexed Job "
+            "(docs/scaling.md)",
+            "the whole sweep",
+        ),
+    )
+    p.add_argument(
+        "--dask-scheduler",
+        metavar="tcp://HOST:PORT",
+        help=h(
+            "run every chunk as a task on this Dask cluster (needs igtrack_jax[cluster])", "here"
+        ),
+    )
+    p.add_argument(
+        "--dask-timeout",
+        metavar="S",
+        help=h("how long to wait for the Dask scheduler", "10", "s"),
+    )
+    p.add_argument(
+        "--worker-cache",
+        metavar="DIR",
+        help=h(
+            "a directory all Dask workers share: compiled programs kept there per kind of machine",
+            "each worker's own settings",
+        ),
+    )
+
+
+def _cluster_mode(args) -> tuple[tuple[int, int] | None, str | None, float]:
+    """``--shard`` and ``--dask-scheduler``, checked before any work: ``(shard,
+    address, timeout)``."""
+    from igtrack_jax.app import dask_executor, shards
+
+    shard = None if args.shard is None else shards.parse_shard(args.shard)
+    address = args.dask_scheduler
+    if address is not None:
+        address = dask_executor._check_address(address)
+    timeout = dask_executor.CONNECT_TIMEOUT_S
+    if args.dask_timeout is not None:
+        timeout = inputs.parse_float_text(args.dask_timeout, "dask_timeout")
+        if not timeout > 0:
+            raise ValidationError("dask_timeout", f"must be > 0, got {args.dask_timeout}")
+    if args.worker_cache is not None and address is None:
+        raise ValidationError("worker_cache", "needs --dask-scheduler")
+    if args.dask_timeout is not None and address is None:
+        raise ValidationError("dask_timeout", "needs --dask-scheduler")
+    mode = "shard" if shard is not None else "dask_scheduler" if address is not None else None
+    if shard is not None and address is not None:
+        raise ValidationError("shard", "--shard and --dask-scheduler exclude each other")
+    if mode is not None:
+        if args.distributed or any(
+            getattr(args, k) is not None for k in ("coordinator", "num_processes", "process_id")
+        ):
+            raise ValidationError(mode, "runs one process; it excludes the jax.distributed flags")
+        if shard is not None and args.overwrite:
+            raise ValidationError(
+                "shard",
+                "--overwrite would delete the other shards' chunks; delete DIR/.units yourself",
+            )
+    return shard, address, timeout
 
 
 def cmd_grid_sweep(args, t_start: float) -> int:
@@ -688,6 +847,7 @@ def cmd_grid_sweep(args, t_start: float) -> int:
     from igtrack_jax.grid import make_grid
 
     check_resume(args)
+    shard, address, timeout = _cluster_mode(args)
     specs = inputs.parse_grid_specs(args.grid)
     counts = count_flags(args, STUDY_DEFAULTS)
     groups = inputs.parse_group_list(given(args.groups, "I"), "groups")
@@ -709,10 +869,7 @@ def cmd_grid_sweep(args, t_start: float) -> int:
         grid=len(objectives) * len(filters) * grid.size,
         metrics_only=scaling["metrics_only"],
     )
-    out_dir = out_for_writer(args.out)
-    res = grid_sweep(
-        out_dir,
-        grid,
+    sizes = dict(
         objectives=objectives,
         filters=filters,
         trials=counts["trials"],
@@ -721,10 +878,45 @@ def cmd_grid_sweep(args, t_start: float) -> int:
         chunk_size=scaling["chunk_size"],
         devices=scaling["devices"],
         metrics_only=scaling["metrics_only"],
-        quiet=args.quiet,
-        resume=args.resume,
-        overwrite=args.overwrite,
     )
+    if shard is not None:
+        return _cmd_shard(args, grid, shard, sizes, t_start)
+    client = None
+    if address is not None:
+        from igtrack_jax.app import dask_executor
+
+        client = dask_executor.connect(address, timeout)  # before anything is written
+    try:
+        out_dir = out_for_writer(args.out)
+        if client is None:
+            res = grid_sweep(
+                out_dir,
+                grid,
+                quiet=args.quiet,
+                resume=args.resume,
+                overwrite=args.overwrite,
+                **sizes,
+            )
+        else:
+            try:
+                res, _ = dask_executor.dask_grid_sweep(
+                    client,
+                    out_dir,
+                    grid,
+                    quiet=args.quiet,
+                    resume=args.resume,
+                    overwrite=args.overwrite,
+                    worker_cache=args.worker_cache,
+                    **sizes,
+                )
+            except dask_executor.ClusterError as e:
+                from igtrack_jax.app.command import fail
+
+                fail(f"dask_scheduler: {e}")
+                return 1
+    finally:
+        if client is not None:
+            client.close()
     if parallel.is_writer() and not args.quiet:
         rows = sweep_rows(res)
         for row in rows:
@@ -744,6 +936,29 @@ def cmd_grid_sweep(args, t_start: float) -> int:
     return 0
 
 
+def _cmd_shard(args, grid, shard, sizes, t_start: float) -> int:
+    """``--shard I/N``: :func:`igtrack_jax.app.shards.shard_sweep`, one line unless quiet."""
+    from igtrack_jax.app import shards
+
+    out_dir = out_for_writer(args.out)
+    with _progress(1, f"shard {shard[0]}/{shard[1]}", args.quiet) as bar:
+
+        def progress(done, total):
+            bar.unit = "chunk"
+            bar.total, bar.n = total, done
+            bar.refresh()
+
+        run = shards.shard_sweep(out_dir, grid, *shard, progress=progress, **sizes)
+    if not args.quiet:
+        print(
+            f"shard {run.index}/{run.count}: {run.chunks} of the sweep's {run.total} chunks "
+            f"({run.computed} computed, {run.saved} already saved) in "
+            f"{Path(out_dir) / '.units'} in {time.perf_counter() - t_start:.1f} s; when every "
+            f"shard is done: igtrack merge {out_dir}"
+        )
+    return 0
+
+
 COMMAND = Command(
     name="sweep",
     mode_flag="--grid",
@@ -751,12 +966,18 @@ COMMAND = Command(
     description="A grid sweep: the Cartesian product of any numeric Params fields and "
     "scenario knobs (--grid, repeated) x groups x motions x objectives x horizons, in "
     "chunks of (point, trial) pairs, sharded over the local devices and over "
-    "jax.distributed processes; every finished chunk is saved for --resume.",
+    "jax.distributed processes; every finished chunk is saved for --resume. --shard "
+    "computes one share of the chunks (merge them with igtrack merge); "
+    "--dask-scheduler runs each chunk as a task on a Dask cluster.",
     examples=[
         "igtrack sweep --grid sigma_r=1e-4,8e-4 --grid altitude=100,150,200 "
         "--objectives ig,kf --out out/grid",
         "igtrack sweep --grid q_filter=0.3,1,5 --groups III,IV --metrics-only "
         "--devices 2 --out out/q",
+        "igtrack sweep --grid sigma_r=1e-4,8e-4 --shard auto --out /shared/grid  "
+        "(then: igtrack merge /shared/grid)",
+        "igtrack sweep --grid sigma_r=1e-4,8e-4 --dask-scheduler tcp://10.0.0.5:8786 "
+        "--out out/grid",
     ],
     files=["DIR/sweep.json, sweep.csv, sweep.npz, sweep.png, sweep_paired.csv, sweep.md"],
     arguments=_arguments,
