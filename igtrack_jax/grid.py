@@ -62,6 +62,15 @@ it is computed; a chunk it returns is not computed again. The results are the sa
 arrays either way (the saved ones are the computed ones, reduced in the same order).
 The store is the caller's: the command line keeps one on disk
 (:mod:`igtrack_jax.app.checkpoint`).
+
+**Some chunks elsewhere (shards, task schedulers).** :func:`chunk_tags` lists a
+sweep's chunks in the order :func:`run_sweep` runs them; it depends on the sizes and
+the chunk size only (not on devices, processes or timing), so a chunk's index in it
+names the chunk on every machine. :func:`run_chunks` computes the chunks a
+``select(tag)`` predicate accepts into a store and assembles nothing; each is computed
+by the same code, program and inputs as in :func:`run_sweep`, so a later
+:func:`run_sweep` with that store loads them and returns the arrays of one process,
+bit for bit (this is the one hook the application's shards and Dask executor use).
 """
 
 from __future__ import annotations

@@ -363,7 +363,9 @@ def dask_grid_sweep(
       The result written, and the executor (its per-chunk :class:`ChunkInfo`).
 
     Raises:
-      As :func:`~igtrack_jax.app.grid_sweep.grid_sweep`, and :class:`ClusterError`.
+      ValidationError: as :func:`~igtrack_jax.app.grid_sweep.grid_sweep`.
+      NonFiniteError: a non-finite number in a chunk (nothing is written).
+      ClusterError: a chunk failed on the cluster (its workers died too often).
     """
     from igtrack_jax.app.grid_sweep import grid_sweep
 

@@ -40,6 +40,13 @@ final files are those of an uninterrupted run (timings aside). ``.units/`` is de
 once the final files are written. Several processes (``jax.distributed``) do not save
 chunks: every process must compute the same chunks, and a shared view of one
 directory cannot be assumed.
+
+**Many jobs.** ``--shard I/N`` computes one share of the chunks into ``DIR/.units/``
+(:mod:`igtrack_jax.app.shards`) for ``igtrack merge`` (:mod:`igtrack_jax.app.merge`);
+``--dask-scheduler ADDRESS`` runs every chunk as a task on a Dask cluster
+(:mod:`igtrack_jax.app.dask_executor`). Both save the same units as a one-process run
+and the files are assembled by the same code (:func:`assemble`), so they are the same
+bytes, timings aside.
 """
 
 from __future__ import annotations
