@@ -116,16 +116,19 @@ class LocalCluster:
         self.client.wait_for_workers(workers, timeout=120)
 
     def close(self) -> None:
+        """Stop the workers, then the scheduler (a worker told to stop while its
+        scheduler goes away can hang in its shutdown: it is killed after 10 s)."""
         self.client.close()
-        for p in [*self.workers, self.scheduler]:
-            if p.poll() is None:
-                p.terminate()
-        for p in [*self.workers, self.scheduler]:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        for group in (self.workers, [self.scheduler]):
+            for p in group:
+                if p.poll() is None:
+                    p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         for log in self.logs:
             log.close()
 

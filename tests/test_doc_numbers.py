@@ -1345,3 +1345,203 @@ def test_performance_targets_as_the_bench_records_them():
     assert met["speedup_vs_baseline"] and met["default_decisions_per_s"]
     assert not met["compile_time"] and not met["scaling_exponents"]
     assert len(bench("versus_baseline", "ig", "default", "wall_s")) == 5  # "section 0's five runs"
+
+
+# ---------------------------------------------------------------- docs/multitarget.md
+
+
+def test_multitarget_tables_are_the_committed_study():
+    """docs/multitarget.md's tables are generated from studies/multitarget's JSON
+    (``multitarget_study.doc_tables``): the block in the docs must be that text."""
+    from igtrack_jax.app.multitarget_study import DOC_BEGIN, DOC_END, doc_tables
+
+    text = doc("docs/multitarget.md")
+    assert text.count(DOC_BEGIN) == 1 and text.count(DOC_END) == 1
+    block = text[text.index(DOC_BEGIN) : text.index(DOC_END) + len(DOC_END)]
+    assert block == doc_tables(study("multitarget/multitarget.json"))
+
+
+MT = "docs/multitarget.md"
+
+
+def mt_study(*keys):
+    x = study("multitarget/multitarget.json")
+    for k in keys:
+        x = x[k]
+    return x
+
+
+MT_QUOTES = [
+    (
+        "It took {} s on the 2-core CPU, with other work beside it ({} s of it compiling",
+        lambda: [mt_study("wall_time_s"), mt_study("compile_time_s")],
+    ),
+    ("The clutter cap ({} slots) was never hit", lambda: [mt_study("settings", "max_clutter")]),
+]
+
+
+@pytest.mark.parametrize("template,values", MT_QUOTES, ids=[q[0][:40] for q in MT_QUOTES])
+def test_multitarget_quote_agrees_with_the_data(template, values):
+    check_quote(MT, template, values())
+
+
+def test_multitarget_claims_without_a_number():
+    """The prose's claims that carry no number, checked on the committed study."""
+    r = study("multitarget/multitarget.json")
+    cells, paired = r["cells"], r["paired"]
+    assert not r["clutter_cap_hit"]
+    assert len(cells) == 288
+    assert sum(c["compile_time_s"] > 1.0 for c in cells) == 16  # "the 16 programs""
+    one_lost = [c for c in cells if c["targets"] == 1 and c["lost_track_rate"] > 0]
+    assert one_lost and all(c["pd"] < 1 and c["clutter_rate"] > 0 for c in one_lost)
+    assert sum(c["association"] == "gnn" for c in one_lost) > len(one_lost) / 2
+
+    def verdicts(g, diff, **kw):
+        rows = [
+            p
+            for p in paired
+            if p["group"] == g and p["difference"] == diff and all(p[k] == v for k, v in kw.items())
+        ]
+        return [p["verdict"] for p in rows]
+
+    one = verdicts("I", "ig - kf", targets=1) + verdicts("III", "ig - kf", targets=1)
+    assert one.count("kf better") == len(one) - 1 and one.count("tie") == 1
+    several = [v for K in (2, 3, 5) for v in verdicts("I", "ig - kf", targets=K)]
+    assert several.count("kf better") > len(several) / 2  # "most cells of group I"
+    iii = verdicts("III", "ig - kf")
+    assert iii.count("kf better") == len(iii) - 1  # "all but one of group III"
+    jg3 = verdicts("III", "jpda - gnn")
+    assert 0.4 < jg3.count("jpda better") / len(jg3) < 0.5 and jg3.count("gnn better") == 1
+    jg1 = verdicts("I", "jpda - gnn")
+    assert jg1.count("tie") > len(jg1) / 2
+    for g in ("I", "III"):  # the largest jpda gain: lowest pd, most clutter
+        rows = [p for p in paired if p["group"] == g and p["difference"] == "jpda - gnn"]
+        best = min(rows, key=lambda p: p["mean_gospa_diff_m"])
+        assert (best["pd"], best["clutter_rate"]) == (0.7, 5.0)
+    lost = {
+        g: np.mean([c["lost_track_rate"] for c in cells if c["group"] == g]) for g in ("I", "III")
+    }
+    assert lost["I"] > 3 * lost["III"]  # "several times group III's"
+    key = ("group", "targets", "pd", "objective", "association")
+    at = {
+        r_: {tuple(c[k] for k in key): c["mean_gospa_m"] for c in cells if c["clutter_rate"] == r_}
+        for r_ in (0.0, 5.0)
+    }
+    change = {k: at[5.0][k] - at[0.0][k] for k in at[0.0]}
+    top = sorted(change, key=change.get)[-5:]
+    assert all(k[0] == "III" and k[2] == 0.7 and k[4] == "gnn" for k in top)
+    mean_change = {g: np.mean([v for k, v in change.items() if k[0] == g]) for g in ("I", "III")}
+    assert abs(mean_change["I"]) < 0.05 and 0.1 < mean_change["III"] < 0.5
+
+
+# ---------------------------------------------------------------- studies/grid/README.md
+
+GRID = "studies/grid/README.md"
+GJ = "grid/sweep.json"
+GRID_SIGMAS = (1.25e-5, 2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3)
+
+
+def grid_row(o, g, s):
+    rows = study(GJ)["rows"]
+    return next(
+        r for r in rows if (r["objective"], r["group"]) == (o, g) and math.isclose(r["sigma_r"], s)
+    )
+
+
+def grid_pair(g, s):
+    """IG - KF at one point of the grid study: mean, low, high [m]."""
+    p = next(p for p in study(GJ)["paired"] if p["group"] == g and math.isclose(p["sigma_r"], s))
+    assert (p["objective_a"], p["objective_b"]) == ("ig", "kf")
+    return [p["mean_diff_m"], p["ci95_low_m"], p["ci95_high_m"]]
+
+
+def grid_nees_span(s):
+    return span([grid_row(o, g, s)["mean_nees"] for o in ("ig", "kf") for g in ("I", "III")])
+
+
+GRID_QUOTES = [
+    (
+        "Regenerate from the repository root ({} s of wall time on the 2-core machine that "
+        "`sweep.json` records, {} s of it compiling the two programs",
+        lambda: [
+            study(GJ)["wall_time_s"],
+            sum(c["compile_time_s"] for c in study(GJ)["calls"]),
+        ],
+    ),
+    (
+        "the gap grows with the noise: {} m ({}, {}) at 2.5e-5, {} m ({}, {}) at the paper's "
+        "1e-4, {} m ({}, {}) at 8e-4",
+        lambda: [v for s in (2.5e-5, 1e-4, 8e-4) for v in grid_pair("III", s)],
+    ),
+    (
+        "IG is better at 2.5e-5 and 5e-5 ({} m and {} m)",
+        lambda: [grid_pair("I", s)[0] for s in (2.5e-5, 5e-5)],
+    ),
+    (
+        "({} m ({}, {}) at 1e-4), a tie at 4e-4 ({} m ({}, {}))",
+        lambda: grid_pair("I", 1e-4) + grid_pair("I", 4e-4),
+    ),
+    (
+        "and IG by {} m ({}, {}) at 8e-4, where KF's filter diverged (mean position NEES {}) "
+        "and IG's did not ({})",
+        lambda: (
+            grid_pair("I", 8e-4)
+            + [grid_row("kf", "I", 8e-4)["mean_nees"], grid_row("ig", "I", 8e-4)["mean_nees"]]
+        ),
+    ),
+    (
+        "is {} to {} at 1.25e-5, then rises with `sigma_r` to {} to {} at 4e-4",
+        lambda: grid_nees_span(1.25e-5) + grid_nees_span(4e-4),
+    ),
+    (
+        "and the errors there ({} to {} m)",
+        lambda: span(
+            [grid_row(o, g, 1.6e-3)["mean_error_m"] for o in ("ig", "kf") for g in ("I", "III")]
+        ),
+    ),
+    (
+        "({} m at 1.25e-5, {} m at 2.5e-5)",
+        lambda: [grid_row("ig", "I", s)["mean_error_m"] for s in (1.25e-5, 2.5e-5)],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", GRID_QUOTES, ids=[" ".join(q[0].split())[:48] for q in GRID_QUOTES]
+)
+def test_grid_study_quote_agrees_with_the_data(template, values):
+    check_quote(GRID, template, values())
+
+
+def test_grid_study_claims_without_a_number():
+    """The grid study README's sets and bounds: the settings of its command, the signs
+    of the paired differences, the diverged points, and the agreement with Table 2."""
+    doc_ = study(GJ)
+    s = doc_["settings"]
+    assert (s["trials"], s["steps"], s["seed"], s["metrics_only"]) == (200, 100, 0, True)
+    assert s["groups"] == ["I", "III"] and s["horizons"] == [6] and s["swept"] == ["sigma_r"]
+    assert sorted({r["sigma_r"] for r in doc_["rows"]}) == pytest.approx(GRID_SIGMAS)
+    better = {(p["group"], p["sigma_r"]): p["better"] for p in doc_["paired"]}
+    assert all(better[("III", v)] == "kf" for v in GRID_SIGMAS[:-1])
+    assert [better[("I", v)] for v in GRID_SIGMAS] == [
+        "kf",
+        "ig",
+        "ig",
+        "kf",
+        "kf",
+        "tie",
+        "ig",
+        "ig",
+    ]
+    flagged = {(r["objective"], r["group"], r["sigma_r"]) for r in doc_["rows"] if r["warning"]}
+    assert flagged == {(o, g, 1.6e-3) for o in ("ig", "kf") for g in ("I", "III")} | {
+        ("kf", "I", 8e-4)
+    }
+    for g in ("I", "III"):
+        for o, bound, final_bound in (("ig", 1e-15, 1e-15), ("kf", 5e-4, 6e-3)):
+            r, c = grid_row(o, g, 1e-4), t2(g, o)
+            assert abs(r["mean_error_m"] - c["avg_tracking_error_m"]["mean"]) <= bound, (g, o)
+            assert abs(r["final_rmse_m"] - c["final_rmse_m"]) <= final_bound, (g, o)
+    files = {p.name for p in (ROOT / "studies" / "grid").iterdir()}
+    stems = ("sweep", "sweep_paired_sigma_r", "sweep_nees_sigma_r", "sweep_final_sigma_r")
+    assert {f"{x}.{e}" for x in stems for e in ("png", "pdf")} <= files

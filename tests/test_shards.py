@@ -49,7 +49,6 @@ GRID = [
     "4",
     "--quiet",
 ]
-FILES = ["sweep.csv", "sweep.json", "sweep.md", "sweep.npz", "sweep.png", "sweep_paired.csv"]
 
 
 def _tags():
@@ -143,7 +142,7 @@ def test_two_shards_and_merge_equal_one_process(tmp_path, capsys, saves, referen
     rc, _, err = call(["merge", shared, "--quiet"], capsys)
     assert rc == 0, err
     assert saves == []  # nothing computed
-    assert tree(shared) == FILES  # .units/ removed
+    assert tree(shared) == tree(ref)  # the same files; .units/ removed
     assert_same_sweep(shared, ref)
 
 
@@ -174,7 +173,7 @@ def test_resume_without_shard_computes_the_rest(tmp_path, capsys, saves, referen
     rc, _, err = call([*GRID, "--resume", "--out", d], capsys)
     assert rc == 0, err
     assert saves == [tags[1]]
-    assert tree(d) == FILES
+    assert tree(d) == tree(ref)
     assert_same_sweep(d, ref)
 
 

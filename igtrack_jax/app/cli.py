@@ -65,6 +65,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "igtrack_jax.app.merge:COMMAND",
     "igtrack_jax.app.sensitivity:COMMAND",
     "igtrack_jax.app.objectives_study:COMMAND",
+    "igtrack_jax.app.multitarget_study:COMMAND",
     "igtrack_jax.app.timing:COMMAND",
     "igtrack_jax.app.bench:COMMAND",
 )

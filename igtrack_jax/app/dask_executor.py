@@ -53,6 +53,7 @@ import os
 import platform
 import re
 import time
+import uuid
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -293,7 +294,9 @@ class DaskExecutor:
                 self.progress(done, total)
             if not todo:
                 return
-            name = hashlib.sha256(repr(sorted(store.settings.items())).encode()).hexdigest()[:12]
+            # fresh task keys on every call: a key cancelled by an interrupted call may
+            # still be known to the scheduler when the same process submits it again
+            name = uuid.uuid4().hex[:12]
             job_f = self.client.submit(_job, job, key=f"igtrack-job-{name}", pure=False)
             futures = {}
             for i, t in todo:
