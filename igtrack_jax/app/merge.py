@@ -233,6 +233,12 @@ def merge_sweep(dirs, out=None, *, quiet: bool = True) -> grid_mod.SweepResult:
 # --------------------------------------------------------------------------- igtrack merge
 
 
+def _grid_sweep_files() -> list[str]:
+    from igtrack_jax.app.grid_sweep import COMMAND as SWEEP
+
+    return list(SWEEP.files)
+
+
 def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "dirs",
@@ -278,7 +284,7 @@ COMMAND = Command(
         "igtrack merge out/grid",
         "igtrack merge /scratch/node*/grid --out out/grid",
     ],
-    files=["OUT/sweep.json, sweep.csv, sweep.npz, sweep.png, sweep_paired.csv, sweep.md"],
+    files=[f.replace("DIR/", "OUT/", 1) for f in _grid_sweep_files()],
     arguments=_arguments,
     main=cmd_merge,
 )
