@@ -219,10 +219,15 @@ def test_killed_worker_costs_only_its_chunks(tmp_path, reference, worker_cache):
         executor = dask_executor.DaskExecutor(c.client, worker_cache=worker_cache)
         killed = []
 
+        held: list[int] = []  # the chunks the scheduler had given the victim
+
         def kill_after_first(done, total):
             if done == 1 and not killed:
                 pid = executor.chunks[0][1].pid
                 assert pid in pids
+                (addr,) = [a for a, p in c.client.run(os.getpid).items() if p == pid]
+                keys = c.client.processing().get(addr, ())
+                held.extend(int(str(k).rsplit("-", 1)[1]) for k in keys if "chunk" in str(k))
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
 
@@ -237,6 +242,10 @@ def test_killed_worker_costs_only_its_chunks(tmp_path, reference, worker_cache):
         assert len({str(t) for t, _ in executor.chunks}) == CHUNKS
         (other,) = pids - {victim}
         assert executor.chunks[-1][1].pid == other  # the survivor finished the sweep
+        tags = grid_mod.chunk_tags(_grid(), **{k: SIZES[k] for k in SIZES if k != "seed"})
+        by_tag = {str(t): i.pid for t, i in executor.chunks}
+        for index in held:  # what the victim held was computed by the survivor
+            assert by_tag[str(tags[index])] == other
         assert_same_sweep(out, reference)
     finally:
         c.close()
