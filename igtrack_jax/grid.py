@@ -136,6 +136,7 @@ __all__ = [
     "sweep_grid",
     "chunk_tags",
     "run_chunks",
+    "ChunksRun",
     "run_chunked",
     "default_chunk_size",
 ]
@@ -554,7 +555,8 @@ def _evaluate(
     ``progress(done, total)`` is called after each chunk. ``select(tag) -> bool``
     (:func:`run_chunks`): only the chunks it accepts are loaded or computed (and
     stored), the others are skipped, and nothing is assembled (the returned dict
-    holds ``computed_chunks`` and ``selected_chunks`` only).
+    holds ``computed_chunks``, ``selected_chunks``, ``compile_time_s`` and
+    ``compiled_now`` only).
 
     Raises:
       NonFiniteError: naming the grid point, trial and step of the first non-finite
@@ -681,7 +683,12 @@ def _evaluate(
         if progress is not None:
             progress(calls, total)
     if select is not None:
-        return dict(computed_chunks=computed, selected_chunks=total)
+        return dict(
+            computed_chunks=computed,
+            selected_chunks=total,
+            compile_time_s=compile_s,
+            compiled_now=compiled_now,
+        )
     out.update(
         trajectory=traj_host,
         compile_time_s=compile_s,
@@ -866,6 +873,17 @@ def chunk_tags(
     ]
 
 
+class ChunksRun(NamedTuple):
+    """What :func:`run_chunks` did: ``computed`` (chunks computed, the others were in
+    the store), ``compiled_now`` (whether a program was traced and compiled for them,
+    rather than found in this process or loaded from the program store) and
+    ``compile_time_s`` (the time that took [s])."""
+
+    computed: int
+    compiled_now: bool
+    compile_time_s: float
+
+
 def run_chunks(
     grid: Grid,
     select,
@@ -881,7 +899,7 @@ def run_chunks(
     metrics_only: bool = False,
     devices: int | None = None,
     progress=None,
-) -> int:
+) -> ChunksRun:
     """Compute some chunks of a sweep into ``store`` and assemble nothing (a shard of
     a sweep, or one task of a task scheduler; :func:`run_sweep` assembles them later
     from the same store).
@@ -898,7 +916,8 @@ def run_chunks(
         chunk (``total``: the selected chunks of that objective and filter).
 
     Returns:
-      How many chunks were computed (the others were in ``store``).
+      A :class:`ChunksRun`: how many chunks were computed (the others were in
+      ``store``) and whether their programs were compiled now.
 
     Raises:
       ValidationError: naming the field, before any work.
@@ -907,7 +926,7 @@ def run_chunks(
     *_, configs = _sweep_configs(
         grid, objectives, filters, trials, steps, seed, planner, chunk_size
     )
-    computed = 0
+    computed, compiled_now, compile_s = 0, False, 0.0
     for o, f, cfg in configs:
         with _named_point(grid, o, f):
             r = _evaluate(
@@ -927,7 +946,9 @@ def run_chunks(
                 select=select,
             )
         computed += r["computed_chunks"]
-    return computed
+        compiled_now = compiled_now or bool(r["compiled_now"])
+        compile_s += float(r["compile_time_s"]) if r["computed_chunks"] else 0.0
+    return ChunksRun(computed, compiled_now, compile_s)
 
 
 def run_sweep(

@@ -9,9 +9,11 @@ started and stopped by the test. Oracles:
 * an interrupted client keeps the chunks that arrived, and ``--resume`` submits only
   the others (counted), to the same files;
 * a worker killed (SIGKILL) after its first chunk costs only its chunks: the sweep
-  completes on the other worker, to the same files;
+  completes on the other worker, which computes the chunks the victim held, to the
+  same files;
 * the workers keep compiled programs under the shared cache directory, in a folder
-  named by the machine key;
+  named by the machine key, and a program is compiled by one worker only (by none
+  when the cache already holds it);
 * a scheduler that does not answer: exit 2, one line, within the timeout, nothing
   written.
 
@@ -221,9 +223,14 @@ def test_killed_worker_costs_only_its_chunks(tmp_path, reference, worker_cache):
 
         held: list[int] = []  # the chunks the scheduler had given the victim
 
+        had_programs = any(worker_cache.glob("*/programs/*.jaxexport"))
+
         def kill_after_first(done, total):
-            if done == 1 and not killed:
-                pid = executor.chunks[0][1].pid
+            # the worker of the latest chunk (its first finished), once the second
+            # arrived: with the shared cache the first chunk runs alone (one worker
+            # compiles or loads the program), then the others are all submitted
+            if done == 2 and not killed:
+                pid = executor.chunks[-1][1].pid
                 assert pid in pids
                 (addr,) = [a for a, p in c.client.run(os.getpid).items() if p == pid]
                 keys = c.client.processing().get(addr, ())
@@ -246,6 +253,10 @@ def test_killed_worker_costs_only_its_chunks(tmp_path, reference, worker_cache):
         by_tag = {str(t): i.pid for t, i in executor.chunks}
         for index in held:  # what the victim held was computed by the survivor
             assert by_tag[str(tags[index])] == other
+        # the program is compiled once for the machine: by one worker, or by none when
+        # the shared cache already held it (an earlier test's cluster compiled it)
+        compiled = sum(i.compiled for _, i in executor.chunks)
+        assert compiled == (0 if had_programs else 1)
         assert_same_sweep(out, reference)
     finally:
         c.close()

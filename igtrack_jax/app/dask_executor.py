@@ -33,7 +33,11 @@ cache (:func:`igtrack_jax.app.exe_cache.enable_compile_cache`) in
 ``DIR/<machine key>`` (:func:`machine_key`: the JAX version, the backend, its devices
 and, on a CPU, the processor model and its instruction-set flags), so a program is
 compiled once per kind of machine and loaded (milliseconds of deserialising plus a
-read of XLA's cache) by every other worker of that kind.
+read of XLA's cache) by every other worker of that kind. To that end, with a shared
+cache the client submits the first chunk of each (objective, filter) program alone
+and the others once it is back: one worker compiles while the others wait, instead
+of every worker compiling the same program at once. :class:`ChunkInfo` says which
+task compiled.
 
 **Settings.** Every worker uses float64 and the thread rule of the command line
 (:func:`igtrack_jax.app.xla_threads.limit_threads`); the resolved device count of the
@@ -60,6 +64,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from igtrack_jax import grid as grid_mod
+from igtrack_jax.finite import NonFinite, NonFiniteError
 from igtrack_jax.params import ValidationError
 
 __all__ = [
@@ -88,13 +93,17 @@ class ClusterError(RuntimeError):
 class ChunkInfo(NamedTuple):
     """What a worker reports with a chunk: ``pid`` and ``host`` of its process,
     ``task_s`` (the task's wall time on the worker: the grid taken apart, the program
-    looked up or compiled, the chunk run, its arrays copied) and ``run_s`` (the
-    compiled call alone)."""
+    looked up or compiled, the chunk run, its arrays copied), ``run_s`` (the
+    compiled call alone), ``compiled`` (whether this task traced and compiled the
+    program: not when the worker already held it or loaded it from the shared cache)
+    and ``compile_s`` (the time that took)."""
 
     pid: int
     host: str
     task_s: float
     run_s: float
+    compiled: bool = False
+    compile_s: float = 0.0
 
 
 def machine_key() -> str:
@@ -185,24 +194,27 @@ def compute_chunk(job: dict, tag: dict, cache: str | None = None):
       ``("invalid", field, message)`` for the client to raise (the package's errors
       are sent as plain values).
     """
-    from igtrack_jax.finite import NonFiniteError
-
     t0 = time.perf_counter()
     _prepare_worker(cache)
     store = _Capture()
     kwargs = {k: v for k, v in job.items() if k != "grid"}
     kwargs.update(objectives=[tag["objective"]], filters=[tag["filter"]])
     try:
-        computed = grid_mod.run_chunks(job["grid"], lambda t: t == tag, store, **kwargs)
+        r = grid_mod.run_chunks(job["grid"], lambda t: t == tag, store, **kwargs)
     except NonFiniteError as e:
         return ("nonfinite", tuple(e.where), e.context)
     except ValidationError as e:
         return ("invalid", e.field, e.message)
-    if store.arrays is None or computed != 1:
+    if store.arrays is None or r.computed != 1:
         return ("invalid", "chunk", f"no chunk {tag} in this sweep")
     arrays = store.arrays
     info = ChunkInfo(
-        os.getpid(), platform.node(), time.perf_counter() - t0, float(arrays["run_time_s"])
+        os.getpid(),
+        platform.node(),
+        time.perf_counter() - t0,
+        float(arrays["run_time_s"]),
+        bool(r.compiled_now),
+        float(r.compile_time_s),
     )
     return ("ok", arrays, tuple(info))
 
@@ -281,7 +293,6 @@ class DaskExecutor:
         from distributed import as_completed
 
         from igtrack_jax.app.common import _progress
-        from igtrack_jax.finite import NonFinite, NonFiniteError
 
         todo = [(i, t) for i, t in enumerate(tags) if store.load(t) is None]
         total, done = len(tags), len(tags) - len(todo)
@@ -298,45 +309,59 @@ class DaskExecutor:
             # still be known to the scheduler when the same process submits it again
             name = uuid.uuid4().hex[:12]
             job_f = self.client.submit(_job, job, key=f"igtrack-job-{name}", pure=False)
-            futures = {}
-            for i, t in todo:
-                f = self.client.submit(
-                    compute_chunk,
-                    job_f,
-                    t,
-                    self.worker_cache,
-                    key=f"igtrack-chunk-{name}-{i}",
-                    pure=False,
-                )
-                futures[f] = t
+            # with a shared cache, the first chunk of each program runs alone, so that
+            # one worker compiles it and the others load it from the cache
+            first: dict[tuple, tuple[int, dict]] = {}
+            if self.worker_cache is not None:
+                for i, t in todo:
+                    first.setdefault((t["objective"], t["filter"]), (i, t))
+            phases = [list(first.values()), [x for x in todo if x not in first.values()]]
+            pending: dict = {}
             try:
-                for f in as_completed(list(futures), loop=self.client.loop):
-                    t = futures.pop(f)
-                    try:
-                        kind, *rest = f.result()
-                    except Exception as e:  # noqa: BLE001 - a worker died too often, ...
-                        raise ClusterError(
-                            f"chunk {t} failed on the cluster: {type(e).__name__}: {e}"
-                        ) from None
-                    if kind == "nonfinite":
-                        where, context = rest
-                        raise NonFiniteError(NonFinite(*where), context)
-                    if kind == "invalid":
-                        raise ValidationError(*rest)
-                    arrays, info = rest
-                    store.save(t, arrays)
-                    self.chunks.append((t, ChunkInfo(*info)))
-                    done += 1
-                    bar.n = done
-                    bar.refresh()
-                    if self.progress is not None:
-                        self.progress(done, total)
-                    f.release()
+                for phase in phases:
+                    for i, t in phase:
+                        f = self.client.submit(
+                            compute_chunk,
+                            job_f,
+                            t,
+                            self.worker_cache,
+                            key=f"igtrack-chunk-{name}-{i}",
+                            pure=False,
+                        )
+                        pending[f] = t
+                    if not pending:
+                        continue
+                    for f in as_completed(list(pending), loop=self.client.loop):
+                        t = pending.pop(f)
+                        self._save(f, t, store)
+                        done += 1
+                        bar.n = done
+                        bar.refresh()
+                        if self.progress is not None:
+                            self.progress(done, total)
+                        f.release()
             finally:
-                for f in futures:
+                for f in pending:
                     f.cancel()
                 job_f.release()
                 self.wall_time_s = time.perf_counter() - t0
+
+    def _save(self, future, tag, store) -> None:
+        """One finished task: raise what it reports, or save its chunk."""
+        try:
+            kind, *rest = future.result()
+        except Exception as e:  # noqa: BLE001 - a worker died too often, ...
+            raise ClusterError(
+                f"chunk {tag} failed on the cluster: {type(e).__name__}: {e}"
+            ) from None
+        if kind == "nonfinite":
+            where, context = rest
+            raise NonFiniteError(NonFinite(*where), context)
+        if kind == "invalid":
+            raise ValidationError(*rest)
+        arrays, info = rest
+        store.save(tag, arrays)
+        self.chunks.append((tag, ChunkInfo(*info)))
 
 
 def dask_grid_sweep(

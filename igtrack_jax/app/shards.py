@@ -259,7 +259,7 @@ def shard_sweep(
         metrics_only=metrics_only,
         devices=devices,
         progress=step,
-    )
+    ).computed
     formats.write_text(record, formats.json_dumps({**info, "finished": True}))
     return ShardRun(
         index,
