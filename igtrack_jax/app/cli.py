@@ -9,7 +9,10 @@ Subcommands::
     igtrack table2 [...] --out DIR the paper's Table 2 (igtrack_jax.app.table2)
     igtrack sweep --horizons 1,2,... [...] --out DIR   the horizon study (Figs. 7-8)
     igtrack sweep --grid NAME=V1,V2 [--grid ...] [...] --out DIR   a grid sweep
+    igtrack sweep --grid ... --shard I/N|auto --out DIR  one job-array shard of a grid sweep
+    igtrack merge DIR [DIR ...]                        a grid sweep's files from its shards
     igtrack objectives [...] --out DIR                 every objective x group x filter
+    igtrack multitarget [...] --out DIR                several targets: K x pd x clutter x ...
     igtrack sensitivity [...] --out DIR                the settings the paper leaves open
     igtrack timing [...] --out DIR                     the paper's IG/KF timing claim
     igtrack bench [--quick] --out DIR                  the performance comparison
