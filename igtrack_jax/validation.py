@@ -12,6 +12,7 @@ import jax
 import numpy as np
 
 from igtrack_jax import kalman, motions, objectives
+from igtrack_jax import objective_family  # noqa: F401  (registers the "mix" family)
 from igtrack_jax import params as _params
 from igtrack_jax.errors import ValidationError
 from igtrack_jax.params import Config, Scenario

@@ -64,6 +64,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "igtrack_jax.app.grid_sweep:COMMAND",
     "igtrack_jax.app.sensitivity:COMMAND",
     "igtrack_jax.app.objectives_study:COMMAND",
+    "igtrack_jax.app.design:COMMAND",
     "igtrack_jax.app.timing:COMMAND",
     "igtrack_jax.app.bench:COMMAND",
 )
