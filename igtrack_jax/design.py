@@ -96,9 +96,13 @@ def check_space(space: DesignSpace, objective: str) -> DesignSpace:
         if name not in MixWeights._fields:
             raise ValidationError("weight_bounds", f"unknown weight {name!r}")
         if not check_number(lo, f"bounds.{name}") < check_number(hi, f"bounds.{name}"):
-            raise ValidationError(f"bounds.{name}", f"must be in increasing order, got [{lo}, {hi}]")
+            raise ValidationError(
+                f"bounds.{name}", f"must be in increasing order, got [{lo}, {hi}]"
+            )
     if space.weights and objective != "mix":
-        raise ValidationError("objective", f"learning weights needs objective 'mix', got {objective!r}")
+        raise ValidationError(
+            "objective", f"learning weights needs objective 'mix', got {objective!r}"
+        )
     if not space.params and not space.weights:
         raise ValidationError("params", "nothing to learn: give parameters or weights")
     return space
@@ -135,7 +139,10 @@ def project(space: DesignSpace, theta: dict[str, Any]) -> dict[str, Any]:
 
 def apply_theta(theta: dict[str, Any], params: Params) -> tuple[Params, MixWeights | None]:
     """``params`` with the learned fields of ``theta`` replaced, and the weights (or ``None``)."""
-    learned = {n: jnp.asarray(v, jnp.result_type(getattr(params, n), float)) for n, v in theta["params"].items()}
+    learned = {
+        n: jnp.asarray(v, jnp.result_type(getattr(params, n), float))
+        for n, v in theta["params"].items()
+    }
     return params._replace(**learned), theta.get(WEIGHTS)
 
 
@@ -155,10 +162,19 @@ def design_policy(config: Config, weights: MixWeights | None, *, differentiable,
             def sg(x):
                 return jnp.where(cut, jax.lax.stop_gradient(x), x)
 
-            inp = inp._replace(mean=sg(inp.mean), cov=sg(inp.cov), uav=sg(inp.uav), warm=sg(inp.warm))
+            inp = inp._replace(
+                mean=sg(inp.mean), cov=sg(inp.cov), uav=sg(inp.uav), warm=sg(inp.warm)
+            )
         p = inp.params if weights is None else WeightedParams(inp.params, weights)
         res = decide(
-            inp.mean, inp.cov, inp.uav, inp.warm, inp.horizon, p, config, differentiable=differentiable
+            inp.mean,
+            inp.cov,
+            inp.uav,
+            inp.warm,
+            inp.horizon,
+            p,
+            config,
+            differentiable=differentiable,
         )
         return Decision(res.actions, res.value)
 
@@ -177,8 +193,15 @@ def _metric_fn(metric) -> Callable:
 
 
 def closed_loop_errors(
-    theta, keys, scenario: Scenario, params: Params, horizon, config: Config, *,
-    differentiable=False, truncate=None,
+    theta,
+    keys,
+    scenario: Scenario,
+    params: Params,
+    horizon,
+    config: Config,
+    *,
+    differentiable=False,
+    truncate=None,
 ) -> Array:
     """The tracking errors (N, K) [m] of the closed loop at ``theta`` on ``keys`` (N,)."""
     p, w = apply_theta(theta, params)
@@ -191,8 +214,16 @@ def closed_loop_errors(
 
 
 def group_losses(
-    theta, keys, scenarios: Scenario, params: Params, horizon, config: Config, metric, *,
-    differentiable=False, truncate=None,
+    theta,
+    keys,
+    scenarios: Scenario,
+    params: Params,
+    horizon,
+    config: Config,
+    metric,
+    *,
+    differentiable=False,
+    truncate=None,
 ) -> Array:
     """The metric of each group (G,): ``scenarios`` and ``params`` carry a leading
     group axis ``G`` (:func:`igtrack_jax.scenarios.stack`), ``keys`` (N,) are shared."""
@@ -201,7 +232,14 @@ def group_losses(
     def one(sc, p):
         return metric(
             closed_loop_errors(
-                theta, keys, sc, p, horizon, config, differentiable=differentiable, truncate=truncate
+                theta,
+                keys,
+                sc,
+                p,
+                horizon,
+                config,
+                differentiable=differentiable,
+                truncate=truncate,
             )
         )
 
@@ -215,8 +253,15 @@ def training_loss(
     e.g. each group's metric at the initial ``theta``, so that groups of very
     different errors weigh alike)."""
     losses = group_losses(
-        theta, keys, scenarios, params, horizon, config, metric,
-        differentiable="implicit", truncate=truncate,
+        theta,
+        keys,
+        scenarios,
+        params,
+        horizon,
+        config,
+        metric,
+        differentiable="implicit",
+        truncate=truncate,
     )
     return jnp.mean(losses / scale)
 
@@ -235,8 +280,15 @@ _group_losses_jit = jax.jit(
 def loss_and_grad(theta, keys, scenarios, params, horizon, config, metric, scale, *, truncate=None):
     """``(training loss, d loss / d theta)``, jitted (:func:`training_loss`)."""
     return _loss_and_grad_jit(
-        theta, keys, scenarios, params, jnp.asarray(horizon), config, _metric_fn(metric),
-        jnp.asarray(scale), truncate=truncate,
+        theta,
+        keys,
+        scenarios,
+        params,
+        jnp.asarray(horizon),
+        config,
+        _metric_fn(metric),
+        jnp.asarray(scale),
+        truncate=truncate,
     )
 
 
@@ -311,8 +363,14 @@ def es_step(space, strategy, es_params, unravel, state, key, fitness_fn):
 
 def _one_trial_loss(theta, key, scenario, params, horizon, config, metric, truncate):
     err = closed_loop_errors(
-        theta, key[None], scenario, params, horizon, config,
-        differentiable="implicit", truncate=truncate,
+        theta,
+        key[None],
+        scenario,
+        params,
+        horizon,
+        config,
+        differentiable="implicit",
+        truncate=truncate,
     )
     return metric(err)
 
@@ -364,4 +422,6 @@ def disjoint_seeds(train: Sequence[int], heldout: Sequence[int]) -> None:
     """Training and held-out seeds must not overlap (``ValidationError`` ``heldout_seed``)."""
     common = sorted(set(train) & set(heldout))
     if common:
-        raise ValidationError("heldout_seed", f"must differ from the training seeds; shared {common}")
+        raise ValidationError(
+            "heldout_seed", f"must differ from the training seeds; shared {common}"
+        )

@@ -114,7 +114,9 @@ def validate_weights(weights: MixWeights, field: str = "weights") -> MixWeights:
     """
     if not isinstance(weights, MixWeights):
         raise ValidationError(field, f"must be MixWeights, got {type(weights).__name__}")
-    vals = {n: check_number(_scalar(getattr(weights, n)), f"{field}.{n}") for n in MixWeights._fields}
+    vals = {
+        n: check_number(_scalar(getattr(weights, n)), f"{field}.{n}") for n in MixWeights._fields
+    }
     for n in ("w_info", "w_trace"):
         if vals[n] < 0:
             raise ValidationError(f"{field}.{n}", f"must be >= 0, got {vals[n]:g}")
@@ -294,9 +296,7 @@ def register_mix(name: str, weights: MixWeights, description: str = "") -> str:
 
 def project_weights(weights: MixWeights, bounds=WEIGHT_BOUNDS) -> MixWeights:
     """Clip every weight into its bounds (traceable)."""
-    return MixWeights(
-        *(jnp.clip(getattr(weights, n), *bounds[n]) for n in MixWeights._fields)
-    )
+    return MixWeights(*(jnp.clip(getattr(weights, n), *bounds[n]) for n in MixWeights._fields))
 
 
 def weights_to_dict(weights: MixWeights) -> dict[str, float]:
@@ -313,4 +313,3 @@ register_objective(
     description="w_trace log(sum g^(i-1) tr P_i) - w_info log(sum g^(i-1) det G_i) "
     "(weights learnable; ig and kf as special cases)",
 )
-

@@ -172,8 +172,16 @@ def test_weights_gradient_matches_differences():
 # --------------------------------------------------------------------------- resume
 
 TINY = dict(
-    groups=["I"], method="es", iterations=3, trials=2, steps=3, heldout_trials=2,
-    population=2, sigma=0.2, learning_rate=0.1, init_weights=[0.5, 0.5, 0.9],
+    groups=["I"],
+    method="es",
+    iterations=3,
+    trials=2,
+    steps=3,
+    heldout_trials=2,
+    population=2,
+    sigma=0.2,
+    learning_rate=0.1,
+    init_weights=[0.5, 0.5, 0.9],
 )
 
 
@@ -204,5 +212,8 @@ def test_resume_reuses_saved_iterations(tmp_path, monkeypatch):
     doc = json.loads((tmp_path / "cut" / "design.json").read_text())
     assert doc["seeds"]["training"]["seed"] != doc["seeds"]["heldout"]["seed"]
     assert {p.name for p in (tmp_path / "cut").iterdir()} >= {
-        "design.json", "design.md", "design_metric.png", "design_path.pdf"
+        "design.json",
+        "design.md",
+        "design_metric.png",
+        "design_path.pdf",
     }

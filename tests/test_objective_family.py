@@ -60,8 +60,12 @@ def test_special_weights_give_ig_and_kf_losses(seed, horizon):
     h = jnp.asarray(horizon)
     ig = planning_loss("ig")(A, MEAN, COV, UAV, h, p)[0]
     kf = planning_loss("kf")(A, MEAN, COV, UAV, h, p)[0]
-    assert float(of.mix_loss(A, MEAN, COV, UAV, h, p, of.IG_WEIGHTS)) == pytest.approx(float(ig), rel=1e-13)
-    assert float(of.mix_loss(A, MEAN, COV, UAV, h, p, of.KF_WEIGHTS)) == pytest.approx(float(kf), rel=1e-13)
+    assert float(of.mix_loss(A, MEAN, COV, UAV, h, p, of.IG_WEIGHTS)) == pytest.approx(
+        float(ig), rel=1e-13
+    )
+    assert float(of.mix_loss(A, MEAN, COV, UAV, h, p, of.KF_WEIGHTS)) == pytest.approx(
+        float(kf), rel=1e-13
+    )
     # through the registry, the weights carried by the planner's params
     mix = planning_loss("mix")
     wp = of.WeightedParams(p, of.IG_WEIGHTS)

@@ -67,7 +67,9 @@ def _check_settings(s: dict[str, Any]) -> None:
     D.disjoint_seeds([s["seed"]], [s["heldout_seed"]])
     if s["method"] == "es":
         if s["population"] < 2 or s["population"] % 2:
-            raise ValidationError("population", f"must be an even number >= 2, got {s['population']}")
+            raise ValidationError(
+                "population", f"must be an even number >= 2, got {s['population']}"
+            )
         if not s["sigma"] > 0:
             raise ValidationError("sigma", f"must be > 0, got {s['sigma']:g}")
     if s["truncate"] is not None and s["truncate"] < 1:
@@ -157,13 +159,23 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
     theta0 = D.initial_theta(space, base, init_w)
     scen = stack([group_scenario(g) for g in s["groups"]])
     prms = stack([group_params(g) for g in s["groups"]])
-    cfg = Config(objective=s["objective"], trials=s["trials"], steps=s["steps"], max_horizon=s["horizon"])
+    cfg = Config(
+        objective=s["objective"], trials=s["trials"], steps=s["steps"], max_horizon=s["horizon"]
+    )
     keys = trial_keys(s["seed"], s["trials"])
     hkeys = trial_keys(s["heldout_seed"], s["heldout_trials"])
     H = s["horizon"]
     metric = s["metric"]
 
-    run = StudyRun("design", out_dir, s, total=s["iterations"] + 2, quiet=quiet, resume=resume, overwrite=overwrite)
+    run = StudyRun(
+        "design",
+        out_dir,
+        s,
+        total=s["iterations"] + 2,
+        quiet=quiet,
+        resume=resume,
+        overwrite=overwrite,
+    )
     with run:
         scale = np.asarray(D.evaluate(theta0, keys, scen, prms, H, cfg, metric))
         run.advance()
@@ -171,12 +183,18 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
             opt = D.make_optimizer(s["learning_rate"], s["optimizer"])
             state0 = (theta0, opt.init(theta0))
         else:
-            strategy, es_params, unravel = D.es_strategy(theta0, s["population"], s["sigma"], s["learning_rate"])
+            strategy, es_params, unravel = D.es_strategy(
+                theta0, s["population"], s["sigma"], s["learning_rate"]
+            )
             flat0, _ = jax.flatten_util.ravel_pytree(theta0)
             es_state = strategy.init(jax.random.key(s["seed"]), flat0, es_params)
             state0 = es_state
             eval_pop = jax.jit(
-                jax.vmap(lambda th: jnp.mean(D.group_losses(th, keys, scen, prms, H, cfg, D._metric_fn(metric)) / scale))
+                jax.vmap(
+                    lambda th: jnp.mean(
+                        D.group_losses(th, keys, scen, prms, H, cfg, D._metric_fn(metric)) / scale
+                    )
+                )
             )
         leaves0, treedef = jax.tree.flatten(state0)
 
@@ -202,16 +220,23 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
             def compute(bar, state=state, i=i):
                 if s["method"] == "gradient":
                     theta, opt_state = state
-                    loss, grad = D.loss_and_grad(theta, keys, scen, prms, H, cfg, metric, scale, truncate=s["truncate"])
+                    loss, grad = D.loss_and_grad(
+                        theta, keys, scen, prms, H, cfg, metric, scale, truncate=s["truncate"]
+                    )
                     theta, opt_state = D.gradient_step(space, theta, opt_state, opt, grad)
                     new = (theta, opt_state)
                     extra = {"grad": D.flat_values(grad), "step_loss": float(loss)}
                 else:
                     key = jax.random.fold_in(jax.random.key(s["seed"]), i + 1)
                     new, fit = D.es_step(space, strategy, es_params, unravel, state, key, eval_pop)
-                    extra = {"population_loss_mean": float(np.mean(fit)), "population_loss_min": float(np.min(fit))}
+                    extra = {
+                        "population_loss_mean": float(np.mean(fit)),
+                        "population_loss_min": float(np.min(fit)),
+                    }
                 th = theta_of(new)
-                tl = float(np.mean(np.asarray(D.evaluate(th, keys, scen, prms, H, cfg, metric)) / scale))
+                tl = float(
+                    np.mean(np.asarray(D.evaluate(th, keys, scen, prms, H, cfg, metric)) / scale)
+                )
                 meta = {**record(th, tl), **extra}
                 arrays = {f"s{j}": np.asarray(x) for j, x in enumerate(jax.tree.leaves(new))}
                 return Unit(arrays, meta)
@@ -252,7 +277,8 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
         },
         "gradient": "closed-loop gradient through the planner, implicit function theorem at each "
         "decision" + (f"; planner inputs cut every {s['truncate']} steps" if s["truncate"] else "")
-        if s["method"] == "gradient" else "none (evolution strategy, evosax Open_ES)",
+        if s["method"] == "gradient"
+        else "none (evolution strategy, evosax Open_ES)",
         "path": path,
         "selected_iteration": best,
         "selected": chosen,
@@ -292,7 +318,9 @@ def _chaos(theta0, s, scen, prms, cfg) -> list[dict[str, Any]]:
     rows = []
     for K in s["chaos_steps"]:
         c = cfg.replace(steps=K)
-        g = D.per_trial_gradients(theta0, keys, sc, pr, jnp.asarray(s["horizon"]), c, s["metric"], truncate=s["truncate"])
+        g = D.per_trial_gradients(
+            theta0, keys, sc, pr, jnp.asarray(s["horizon"]), c, s["metric"], truncate=s["truncate"]
+        )
         rows.append({"steps": K, "group": s["groups"][0], "spread": D.gradient_spread(g)})
     return rows
 
@@ -316,16 +344,25 @@ def _markdown(r: dict[str, Any]) -> str:
         "|---|---|---|",
     ]
     for g in s["groups"]:
-        a, b = r["heldout"]["initial"][g]["mean_error_m"], r["heldout"]["selected"][g]["mean_error_m"]
+        a, b = (
+            r["heldout"]["initial"][g]["mean_error_m"],
+            r["heldout"]["selected"][g]["mean_error_m"],
+        )
         lines.append(
             f"| {g} | {a['mean']:.4g} ({a['ci95_low']:.4g}, {a['ci95_high']:.4g}) "
             f"| {b['mean']:.4g} ({b['ci95_low']:.4g}, {b['ci95_high']:.4g}) |"
         )
     if r["chaos"]:
-        lines += ["", "| steps | leaf | mean gradient | std across trials | std / |mean| |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| steps | leaf | mean gradient | std across trials | std / |mean| |",
+            "|---|---|---|---|---|",
+        ]
         for row in r["chaos"]:
             for leaf, v in row["spread"].items():
-                lines.append(f"| {row['steps']} | {leaf} | {v['mean']:.3g} | {v['std']:.3g} | {v['rel_std']:.3g} |")
+                lines.append(
+                    f"| {row['steps']} | {leaf} | {v['mean']:.3g} | {v['std']:.3g} | {v['rel_std']:.3g} |"
+                )
     return "\n".join(lines) + "\n"
 
 
@@ -339,8 +376,12 @@ def _figures(r: dict[str, Any], out) -> dict:
     fig = Figure(figsize=(6.0, 3.6), layout="constrained")
     ax = fig.add_subplot()
     for gi, g in enumerate(r["settings"]["groups"]):
-        ax.plot(it, [p["train_metric"][gi] for p in path], "-", color=f"C{gi}", label=f"{g} training")
-        ax.plot(it, [p["heldout_metric"][gi] for p in path], "--", color=f"C{gi}", label=f"{g} held-out")
+        ax.plot(
+            it, [p["train_metric"][gi] for p in path], "-", color=f"C{gi}", label=f"{g} training"
+        )
+        ax.plot(
+            it, [p["heldout_metric"][gi] for p in path], "--", color=f"C{gi}", label=f"{g} held-out"
+        )
     ax.set_xlabel("iteration")
     ax.set_ylabel(f"{r['settings']['metric']} [m]")
     ax.legend(fontsize="small")
@@ -361,20 +402,40 @@ def _figures(r: dict[str, Any], out) -> dict:
 
 def _arguments(p: argparse.ArgumentParser) -> None:
     study_flags(p, horizon=True)
-    p.add_argument("--groups", metavar="G,...", help=h("groups (one: a per-group design; several: one shared set)", "I"))
+    p.add_argument(
+        "--groups",
+        metavar="G,...",
+        help=h("groups (one: a per-group design; several: one shared set)", "I"),
+    )
     p.add_argument("--objective", metavar="NAME", help=h("planning objective", "mix"))
     p.add_argument(
-        "--params", metavar="NAME:LOW:HIGH,...", help=h("Params fields to learn, with their bounds", "none")
+        "--params",
+        metavar="NAME:LOW:HIGH,...",
+        help=h("Params fields to learn, with their bounds", "none"),
     )
     p.add_argument("--no-weights", action="store_true", help="do not learn the mix weights")
-    p.add_argument("--init-weights", metavar="WI,WT,G", help=h("initial mix weights w_info,w_trace,discount", "1,1,1"))
-    p.add_argument("--metric", metavar="NAME", help=h("closed-loop metric (mean_error, final_rmse)", "mean_error"))
+    p.add_argument(
+        "--init-weights",
+        metavar="WI,WT,G",
+        help=h("initial mix weights w_info,w_trace,discount", "1,1,1"),
+    )
+    p.add_argument(
+        "--metric",
+        metavar="NAME",
+        help=h("closed-loop metric (mean_error, final_rmse)", "mean_error"),
+    )
     p.add_argument("--method", metavar="NAME", help=h("gradient or es (evosax)", "gradient"))
     p.add_argument("--iterations", metavar="N", help=h("design iterations", 20))
     p.add_argument("--learning-rate", metavar="X", help=h("optimiser step", 0.05))
     p.add_argument("--heldout-trials", metavar="N", help=h("held-out trials", 32))
-    p.add_argument("--heldout-seed", metavar="S", help=h("seed of the held-out trials (not --seed)", 2))
-    p.add_argument("--truncate", metavar="W", help=h("cut the derivative through the planner's inputs every W steps", "off"))
+    p.add_argument(
+        "--heldout-seed", metavar="S", help=h("seed of the held-out trials (not --seed)", 2)
+    )
+    p.add_argument(
+        "--truncate",
+        metavar="W",
+        help=h("cut the derivative through the planner's inputs every W steps", "off"),
+    )
     p.add_argument("--population", metavar="P", help=h("evolution strategy population (even)", 8))
     p.add_argument("--sigma", metavar="X", help=h("evolution strategy search width", 0.1))
     p.add_argument(
@@ -386,7 +447,11 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-trials", metavar="N", help=h("study: evaluation trials", 200))
     p.add_argument("--eval-steps", metavar="K", help=h("study: evaluation steps", 100))
     p.add_argument("--eval-seed", metavar="S", help=h("study: evaluation seed", 1000))
-    p.add_argument("--chaos-steps", metavar="K,...", help=h("loop lengths of the gradient-spread diagnostic", "none"))
+    p.add_argument(
+        "--chaos-steps",
+        metavar="K,...",
+        help=h("loop lengths of the gradient-spread diagnostic", "none"),
+    )
 
 
 def _float(text, field, default):
@@ -402,7 +467,13 @@ def _params_flag(text: str | None) -> list:
         if len(parts) != 3:
             raise ValidationError("params", f"expected NAME:LOW:HIGH, got {item!r}")
         name = parts[0].strip()
-        out.append([name, inputs.parse_float_text(parts[1], f"bounds.{name}"), inputs.parse_float_text(parts[2], f"bounds.{name}")])
+        out.append(
+            [
+                name,
+                inputs.parse_float_text(parts[1], f"bounds.{name}"),
+                inputs.parse_float_text(parts[2], f"bounds.{name}"),
+            ]
+        )
     return out
 
 
@@ -416,10 +487,14 @@ def cmd_design(args, t_start: float) -> int:
     if args.init_weights is not None:
         init = [inputs.parse_float_text(x, "init_weights") for x in args.init_weights.split(",")]
         if len(init) != 3:
-            raise ValidationError("init_weights", f"expected 3 numbers w_info,w_trace,discount, got {len(init)}")
+            raise ValidationError(
+                "init_weights", f"expected 3 numbers w_info,w_trace,discount, got {len(init)}"
+            )
     chaos = []
     if args.chaos_steps is not None:
-        chaos = [inputs.parse_int_text(x, "chaos_steps", minimum=1) for x in args.chaos_steps.split(",")]
+        chaos = [
+            inputs.parse_int_text(x, "chaos_steps", minimum=1) for x in args.chaos_steps.split(",")
+        ]
     kw = dict(
         groups=groups,
         objective=given(args.objective, "mix"),
@@ -454,8 +529,13 @@ def cmd_design(args, t_start: float) -> int:
         out_dir = prepare_out_dir(args.out)
         kw.pop("groups")
         design_study(
-            out_dir, groups=groups, quiet=args.quiet, resume=args.resume,
-            overwrite=args.overwrite, **study, **kw,
+            out_dir,
+            groups=groups,
+            quiet=args.quiet,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            **study,
+            **kw,
         )
         report(out_dir, "study.md", args.quiet, t_start)
         return 0
@@ -495,7 +575,6 @@ def learned_objective(path, name: str | None = None) -> str:
     sel = doc["selected"]
     w = MixWeights(sel["weights.w_info"], sel["weights.w_trace"], sel["weights.discount"])
     return register_mix(name or "mix-" + "-".join(doc["settings"]["groups"]), w)
-
 
 
 # --------------------------------------------------------------------------- the study
@@ -573,7 +652,12 @@ def design_study(
             res = engine_run(group_scenario(g), group_params(g), cfg, seed=eval_seed, horizon=H)
             errs[obj] = np.asarray(res.trajectory.error).mean(axis=1)
         row = {"group": g}
-        for key, obj in (("ig", "ig"), ("kf", "kf"), ("learned", names[g]), ("shared", names["shared"])):
+        for key, obj in (
+            ("ig", "ig"),
+            ("kf", "kf"),
+            ("learned", names[g]),
+            ("shared", names["shared"]),
+        ):
             row[key] = _ci_dict(errs[obj])
         for key, obj in (("learned", names[g]), ("shared", names["shared"])):
             for ref in ("ig", "kf"):
@@ -582,7 +666,9 @@ def design_study(
             d = row[f"{key}_minus_{best}"]
             row[f"{key}_vs_best"] = {
                 "best": best,
-                "outcome": "win" if d["ci95_high"] < 0 else ("loss" if d["ci95_low"] > 0 else "tie"),
+                "outcome": "win"
+                if d["ci95_high"] < 0
+                else ("loss" if d["ci95_low"] > 0 else "tie"),
             }
         rows.append(row)
     result = {
@@ -591,7 +677,12 @@ def design_study(
         "settings": {
             "design": {k: v for k, v in s.items() if k != "groups"},
             "groups": groups,
-            "evaluation": {"trials": eval_trials, "steps": eval_steps, "seed": eval_seed, "horizon": H},
+            "evaluation": {
+                "trials": eval_trials,
+                "steps": eval_steps,
+                "seed": eval_seed,
+                "horizon": H,
+            },
         },
         "seeds": {
             "training": s["seed"],
