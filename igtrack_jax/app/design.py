@@ -128,7 +128,9 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
 
     Args:
       out_dir: output directory (created if missing).
-      quiet, resume, overwrite: as for the studies.
+      quiet: no progress bar.
+      resume: reuse the saved iterations of an interrupted run with these settings.
+      overwrite: discard the saved iterations of an unfinished run.
       **kw: the settings of :func:`design_settings` (groups, objective, params as
         ``[(field, low, high), ...]``, learn_weights, init_weights ``(w_info,
         w_trace, discount)``, metric, method, iterations, learning_rate, optimizer,
@@ -606,8 +608,12 @@ def design_study(
     Args:
       out_dir: output directory.
       groups: the groups.
-      eval_trials, eval_steps, eval_seed: the final evaluation's size and seed.
-      quiet, resume, overwrite: as for the studies.
+      eval_trials: the final evaluation's trials.
+      eval_steps: its steps.
+      eval_seed: its seed (neither the training nor the held-out seed).
+      quiet: no progress bars.
+      resume: reuse the saved iterations of interrupted designs.
+      overwrite: discard the saved iterations of unfinished designs.
       **kw: the designs' settings (:func:`design_settings`; not ``groups``).
 
     Raises:
