@@ -46,6 +46,7 @@ import numpy as np
 from igtrack_jax.errors import check_distinct
 from igtrack_jax.kalman import FILTERS
 from igtrack_jax.objectives import OBJECTIVES
+from igtrack_jax.objective_family import MixWeights, register_mix, validate_weights
 from igtrack_jax.association import ASSOCIATIONS
 from igtrack_jax.mt_objectives import MULTI_OBJECTIVES
 from igtrack_jax.params import (
@@ -196,8 +197,29 @@ def _check_name(value: Any, field: str, choices, kind: str) -> str:
 
 
 def check_objective(value: Any, field: str = "objective") -> str:
-    """A name in :data:`~igtrack_jax.objectives.OBJECTIVES` (``"ig"``, ``"kf"``)."""
+    """A name in :data:`~igtrack_jax.objectives.OBJECTIVES` (``"ig"``, ``"kf"``), or
+    ``"mix:W_INFO,W_TRACE,DISCOUNT"``: the ``mix`` family with these weights, registered
+    under that name (:func:`check_mix_weights_name`)."""
+    if isinstance(value, str) and value.startswith(MIX_PREFIX):
+        return check_mix_weights_name(value, field)
     return _check_name(value, field, OBJECTIVES, "objective")
+
+
+#: The prefix of an objective name that carries ``mix`` weights (``mix:0,0.96,1``).
+MIX_PREFIX = "mix:"
+
+
+def check_mix_weights_name(value: str, field: str = "objective") -> str:
+    """``"mix:W_INFO,W_TRACE,DISCOUNT"`` (e.g. learned by ``igtrack design``): the
+    weights checked (:func:`igtrack_jax.objective_family.validate_weights`) and the
+    name registered with them (:func:`~igtrack_jax.objective_family.register_mix`)."""
+    parts = value[len(MIX_PREFIX) :].split(",")
+    if len(parts) != 3:
+        raise ConfigError(field, f"expected mix:W_INFO,W_TRACE,DISCOUNT, got {value!r}")
+    w = validate_weights(
+        MixWeights(*(parse_float_text(x, field) for x in parts)), f"{field}.weights"
+    )
+    return register_mix(value, w)
 
 
 def check_run_objective(value: Any, field: str = "objective") -> str:
@@ -205,6 +227,8 @@ def check_run_objective(value: Any, field: str = "objective") -> str:
     (:data:`~igtrack_jax.objectives.OBJECTIVES` or
     :data:`~igtrack_jax.mt_objectives.MULTI_OBJECTIVES`); :func:`resolve_run` checks
     that it exists for the kind of run that was asked for."""
+    if isinstance(value, str) and value.startswith(MIX_PREFIX):
+        return check_mix_weights_name(value, field)
     return _check_name(value, field, set(OBJECTIVES) | set(MULTI_OBJECTIVES), "objective")
 
 
