@@ -217,3 +217,43 @@ def test_resume_reuses_saved_iterations(tmp_path, monkeypatch):
         "design_metric.png",
         "design_path.pdf",
     }
+
+
+# --------------------------------------------------------------------------- learned weights by name
+
+
+def test_mix_weights_name_registers_the_family():
+    """``mix:W_INFO,W_TRACE,DISCOUNT`` (how run, sweep and the objectives study take
+    learned weights) registers the family with those weights: its value is
+    ``exp(L)`` of those weights (rtol 1e-13)."""
+    from igtrack_jax.app import inputs
+    from igtrack_jax.objective_family import mix_loss
+    from igtrack_jax.objectives import OBJECTIVES
+
+    name = "mix:0.25,0.75,0.8"
+    try:
+        assert inputs.check_objective(name) == name
+        assert inputs.check_objective(name) == name  # twice: the same registration
+        A = jnp.zeros((6, 2))
+        m, s, P = jnp.array([40.0, -10.0, 15.0, 0.0]), jnp.array([0.0, 50.0, 30.0, 0.3]), jnp.eye(4)
+        p = group_params("I")
+        J = OBJECTIVES[name].fn(A, m, P, s, jnp.asarray(6), p)
+        L = mix_loss(A, m, P, s, jnp.asarray(6), p, MixWeights(0.25, 0.75, 0.8))
+        assert float(J) == pytest.approx(float(jnp.exp(L)), rel=1e-13)
+    finally:
+        OBJECTIVES.unregister(name)
+
+
+@pytest.mark.parametrize(
+    "objective, field",
+    [
+        ("mix:0,0,1", "objective.weights.w_trace"),
+        ("mix:1,1", "objective"),
+        ("mix:1,x,1", "objective"),
+    ],
+)
+def test_bad_mix_weights_name_exits_2(tmp_path, capsys, objective, field):
+    out = tmp_path / "out"
+    assert cli.main(["run", "--objective", objective, "--out", str(out)]) == 2
+    one_error_line(capsys.readouterr().err, field)
+    assert not out.exists()
