@@ -274,6 +274,23 @@ def training_loss(
 _loss_and_grad_jit = jax.jit(
     jax.value_and_grad(training_loss), static_argnames=("config", "metric", "truncate")
 )
+
+
+def closed_loop_actions(
+    theta, keys, scenario: Scenario, params: Params, horizon, config: Config
+) -> Array:
+    """The applied actions (N, K, 2) of the closed loop at ``theta`` (forward only)."""
+    p, w = apply_theta(theta, params)
+    policy = design_policy(config, w, differentiable=False)
+    return jax.vmap(
+        lambda k: simulate_trial(
+            k, scenario, p, horizon, config, record=lambda r: r.actions, policy=policy
+        )
+    )(keys)
+
+
+closed_loop_actions_jit = jax.jit(closed_loop_actions, static_argnames=("config",))
+
 closed_loop_errors_jit = jax.jit(
     closed_loop_errors, static_argnames=("config", "differentiable", "truncate")
 )
@@ -392,7 +409,8 @@ def per_trial_gradients(theta, keys, scenario, params, horizon, config, metric, 
 
 def gradient_spread(grads) -> dict[str, dict[str, float]]:
     """Per learned leaf: mean, standard deviation and ``std / |mean|`` of per-trial
-    gradients (leading axis N), and the standard error of the mean ``std / sqrt(N)``."""
+    gradients (leading axis N; ``None`` for a zero mean), and the standard error of the
+    mean ``std / sqrt(N)``."""
     out = {}
     for path, g in jax.tree_util.tree_flatten_with_path(grads)[0]:
         name = ".".join(str(getattr(p, "key", getattr(p, "name", p))) for p in path)
@@ -402,7 +420,7 @@ def gradient_spread(grads) -> dict[str, dict[str, float]]:
             "mean": m,
             "std": s,
             "se": s / np.sqrt(g.size),
-            "rel_std": s / abs(m) if m != 0 else float("inf"),
+            "rel_std": s / abs(m) if m != 0 else None,
         }
     return out
 

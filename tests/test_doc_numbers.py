@@ -1345,3 +1345,85 @@ def test_performance_targets_as_the_bench_records_them():
     assert met["speedup_vs_baseline"] and met["default_decisions_per_s"]
     assert not met["compile_time"] and not met["scaling_exponents"]
     assert len(bench("versus_baseline", "ig", "default", "wall_s")) == 5  # "section 0's five runs"
+
+
+# ---------------------------------------------------------------- docs/design.md
+
+DESIGN = "docs/design.md"
+
+
+def design_row(g):
+    return next(r for r in study("design/study.json")["rows"] if r["group"] == g)
+
+
+def _ci3(c):
+    return [c["mean"], c["ci95_low"], c["ci95_high"]]
+
+
+def test_design_weights_table():
+    w = study("design/study.json")["weights"]
+    check_table(
+        DESIGN,
+        "| weights |",
+        [(k,) for k in (*GROUPS, "shared")],
+        lambda key: [w[key[0]][f"weights.{n}"] for n in ("w_info", "w_trace", "discount")],
+        key_columns=1,
+    )
+
+
+def test_design_result_table():
+    cols = ("ig", "kf", "learned", "learned_minus_ig", "learned_minus_kf")
+    cols2 = ("shared", "shared_minus_ig", "shared_minus_kf")
+    check_table(
+        DESIGN,
+        "| group | ig | kf | learned |",
+        [(g,) for g in GROUPS],
+        lambda key: [x for c in (*cols, *cols2) for x in _ci3(design_row(key[0])[c])],
+        key_columns=1,
+    )
+    # the outcome columns name the study's verdicts
+    for cells_ in table_rows(DESIGN, "| group | ig | kf | learned |"):
+        r = design_row(cells_[0])
+        assert cells_[6] == r["learned_vs_best"]["outcome"], cells_[0]
+        assert cells_[10] == r["shared_vs_best"]["outcome"], cells_[0]
+
+
+DESIGN_QUOTES = [
+    (
+        "The whole study took {} s of wall time",
+        lambda: [study("design/study.json")["wall_time_s"]],
+    ),
+    (
+        "In group IV it stopped at a mixture (`w_info = {}`) that was better on the 40-step "
+        "training loops but is {} m worse than `kf` over 100 steps",
+        lambda: [
+            study("design/study.json")["weights"]["IV"]["weights.w_info"],
+            design_row("IV")["learned_minus_kf"]["mean"],
+        ],
+    ),
+    (
+        "against `kf` in groups I (by {} m) and III (by {} m)",
+        lambda: [-design_row(g)["shared_minus_kf"]["mean"] for g in ("I", "III")],
+    ),
+    (
+        "loses** to `ig` in group II by {} m (while beating `kf` there by {} m)",
+        lambda: [
+            design_row("II")["shared_minus_ig"]["mean"],
+            -design_row("II")["shared_minus_kf"]["mean"],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", DESIGN_QUOTES, ids=[" ".join(q[0].split())[:48] for q in DESIGN_QUOTES]
+)
+def test_design_quote_agrees_with_the_data(template, values):
+    check_quote(DESIGN, template, values())
+
+
+def test_design_goal_as_the_study_records_it():
+    """ "not reached by either": each learned set loses somewhere."""
+    rows = study("design/study.json")["rows"]
+    for key in ("learned_vs_best", "shared_vs_best"):
+        assert any(r[key]["outcome"] == "loss" for r in rows), key

@@ -323,8 +323,26 @@ def _chaos(theta0, s, scen, prms, cfg) -> list[dict[str, Any]]:
         g = D.per_trial_gradients(
             theta0, keys, sc, pr, jnp.asarray(s["horizon"]), c, s["metric"], truncate=s["truncate"]
         )
-        rows.append({"steps": K, "group": s["groups"][0], "spread": D.gradient_spread(g)})
+        acts = np.asarray(
+            D.closed_loop_actions_jit(theta0, keys, sc, pr, jnp.asarray(s["horizon"]), c)
+        )
+        p0, _ = D.apply_theta(theta0, pr)
+        bank = float(np.asarray(p0.bank_max))
+        accel = float(np.asarray(p0.accel_max))
+        rows.append(
+            {
+                "steps": K,
+                "group": s["groups"][0],
+                "spread": D.gradient_spread(g),
+                "bank_at_bound": float(np.mean(np.abs(acts[..., 1]) >= bank * (1 - 1e-9))),
+                "accel_at_bound": float(np.mean(np.abs(acts[..., 0]) >= accel * (1 - 1e-9))),
+            }
+        )
     return rows
+
+
+def _g(x) -> str:
+    return "-" if x is None else f"{x:.3g}"
 
 
 def _markdown(r: dict[str, Any]) -> str:
@@ -363,7 +381,7 @@ def _markdown(r: dict[str, Any]) -> str:
         for row in r["chaos"]:
             for leaf, v in row["spread"].items():
                 lines.append(
-                    f"| {row['steps']} | {leaf} | {v['mean']:.3g} | {v['std']:.3g} | {v['rel_std']:.3g} |"
+                    f"| {row['steps']} | {leaf} | {v['mean']:.3g} | {v['std']:.3g} | {_g(v['rel_std'])} |"
                 )
     return "\n".join(lines) + "\n"
 
