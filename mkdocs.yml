@@ -24,6 +24,7 @@ nav:
   - Reliability: reliability.md
   - Sensitivity: sensitivity.md
   - Objective research: objectives.md
+  - Closed-loop design: design.md
   - API reference:
       - Core: api.md
       - Application: api_app.md

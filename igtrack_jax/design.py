@@ -28,6 +28,7 @@ files, progress bar and resume is ``igtrack_jax.app.design``.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
@@ -369,11 +370,28 @@ def es_step(space, strategy, es_params, unravel, state, key, fitness_fn):
     ``fitness_fn(thetas)`` (a batched theta, leading axis = population; each member
     projected into the bounds first), tell. Returns ``(state, fitness (P,))``."""
     k_ask, k_tell = jax.random.split(key)
-    pop, state = strategy.ask(k_ask, state, es_params)
+    with _evosax_settings():
+        pop, state = strategy.ask(k_ask, state, es_params)
     thetas = jax.vmap(lambda z: project(space, unravel(z)))(pop)
     fitness = fitness_fn(thetas)
-    state, _ = strategy.tell(k_tell, pop, fitness, state, es_params)
+    with _evosax_settings():
+        state, _ = strategy.tell(k_tell, pop, fitness, state, es_params)
     return state, fitness
+
+
+def es_init(strategy, es_params, theta, key):
+    """The strategy's initial state, its mean at the flattened ``theta``."""
+    flat, _ = jax.flatten_util.ravel_pytree(theta)
+    with _evosax_settings():
+        return strategy.init(key, flat, es_params)
+
+
+@contextlib.contextmanager
+def _evosax_settings():
+    """evosax broadcasts implicitly (``mean + std * z``) and mixes weak types: its calls
+    run under JAX's standard rank and dtype promotion, whatever the caller set."""
+    with jax.numpy_rank_promotion("allow"), jax.numpy_dtype_promotion("standard"):
+        yield
 
 
 # ----------------------------------------------------------------- chaos diagnostic

@@ -1427,3 +1427,40 @@ def test_design_goal_as_the_study_records_it():
     rows = study("design/study.json")["rows"]
     for key in ("learned_vs_best", "shared_vs_best"):
         assert any(r[key]["outcome"] == "loss" for r in rows), key
+
+
+def chaos_rows(name="design/chaos/design.json"):
+    return study(name)["chaos"]
+
+
+def test_design_chaos_table():
+    rows = {str(r["steps"]): r for r in chaos_rows()}
+    check_table(
+        DESIGN,
+        "| steps | altitude: mean gradient |",
+        [(k,) for k in rows],
+        lambda key: (
+            [rows[key[0]]["spread"]["params.altitude"][k] for k in ("mean", "std", "rel_std")]
+            + [100 * rows[key[0]]["bank_at_bound"], 100 * rows[key[0]]["accel_at_bound"]]
+        ),
+        key_columns=1,
+    )
+
+
+def test_design_chaos_claims():
+    """The weights' gradient is non-zero in one trial of 16 (std / mean = sqrt(16)) at
+    every length; the altitude's mean gradient is within two standard errors of zero."""
+    for r in chaos_rows():
+        n = study("design/chaos/design.json")["settings"]["trials"]
+        assert n == 16
+        for leaf, v in r["spread"].items():
+            if leaf.startswith("weights."):
+                assert v["rel_std"] == pytest.approx(math.sqrt(n), rel=1e-9), (r["steps"], leaf)
+        a = r["spread"]["params.altitude"]
+        assert abs(a["mean"]) < 2 * a["se"], r["steps"]
+    check_quote(
+        DESIGN,
+        "by {}-{} times its mean over 5-20 steps and by about {} times at 40 steps",
+        span([r["spread"]["params.altitude"]["rel_std"] for r in chaos_rows()[:3]])
+        + [round(chaos_rows()[-1]["spread"]["params.altitude"]["rel_std"])],
+    )

@@ -188,9 +188,7 @@ def run_design(out_dir, *, quiet=False, resume=False, overwrite=False, **kw) -> 
             strategy, es_params, unravel = D.es_strategy(
                 theta0, s["population"], s["sigma"], s["learning_rate"]
             )
-            flat0, _ = jax.flatten_util.ravel_pytree(theta0)
-            es_state = strategy.init(jax.random.key(s["seed"]), flat0, es_params)
-            state0 = es_state
+            state0 = D.es_init(strategy, es_params, theta0, jax.random.key(s["seed"]))
             eval_pop = jax.jit(
                 jax.vmap(
                     lambda th: jnp.mean(
