@@ -1464,3 +1464,80 @@ def test_design_chaos_claims():
         span([r["spread"]["params.altitude"]["rel_std"] for r in chaos_rows()[:3]])
         + [round(chaos_rows()[-1]["spread"]["params.altitude"]["rel_std"])],
     )
+
+
+def t100_row(g):
+    return next(r for r in study("design/train100/study.json")["rows"] if r["group"] == g)
+
+
+def test_design_train100_tables():
+    w = study("design/train100/study.json")["weights"]
+    check_table(
+        DESIGN,
+        "| weights (100-step training) |",
+        [(k,) for k in (*GROUPS, "shared")],
+        lambda key: [w[key[0]][f"weights.{n}"] for n in ("w_info", "w_trace", "discount")],
+        key_columns=1,
+    )
+    cols = (
+        "learned",
+        "learned_minus_ig",
+        "learned_minus_kf",
+        "shared",
+        "shared_minus_ig",
+        "shared_minus_kf",
+    )
+    header = "| group (100-step training) |"
+    check_table(
+        DESIGN,
+        header,
+        [(g,) for g in GROUPS],
+        lambda key: [x for c in cols for x in _ci3(t100_row(key[0])[c])],
+        key_columns=1,
+    )
+    for cells_ in table_rows(DESIGN, header):
+        r = t100_row(cells_[0])
+        assert cells_[4] == r["learned_vs_best"]["outcome"], cells_[0]
+        assert cells_[8] == r["shared_vs_best"]["outcome"], cells_[0]
+    # the same evaluation trials: ig and kf as in the 40-step study
+    for g in GROUPS:
+        for ref in ("ig", "kf"):
+            assert t100_row(g)[ref] == design_row(g)[ref]
+
+
+T100_QUOTES = [
+    (
+        "`--steps 100 --out studies/design/train100`, otherwise the same command; {} s of wall time",
+        lambda: [study("design/train100/study.json")["wall_time_s"]],
+    ),
+    (
+        "a mixture, `w_info = {}`, `w_trace = {}`, worse than `ig` by {} m), and the shared set "
+        "ties in every group but III, where it loses to `kf` by {} m",
+        lambda: [
+            study("design/train100/study.json")["weights"]["II"]["weights.w_info"],
+            study("design/train100/study.json")["weights"]["II"]["weights.w_trace"],
+            t100_row("II")["learned_minus_ig"]["mean"],
+            t100_row("III")["shared_minus_kf"]["mean"],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", T100_QUOTES, ids=[" ".join(q[0].split())[:48] for q in T100_QUOTES]
+)
+def test_design_train100_quote_agrees_with_the_data(template, values):
+    check_quote(DESIGN, template, values())
+
+
+def test_design_train100_each_set_loses_once():
+    """ "Each learned set still loses in one group, a different one each time"."""
+    rows = study("design/train100/study.json")["rows"]
+    losses = {
+        key: [r["group"] for r in rows if r[key]["outcome"] == "loss"]
+        for key in ("learned_vs_best", "shared_vs_best")
+    }
+    assert losses == {"learned_vs_best": ["II"], "shared_vs_best": ["III"]}
+    first = study("design/study.json")["rows"]
+    assert [r["group"] for r in first if r["learned_vs_best"]["outcome"] == "loss"] == ["IV"]
+    assert [r["group"] for r in first if r["shared_vs_best"]["outcome"] == "loss"] == ["II"]
