@@ -1541,3 +1541,20 @@ def test_design_train100_each_set_loses_once():
     first = study("design/study.json")["rows"]
     assert [r["group"] for r in first if r["learned_vs_best"]["outcome"] == "loss"] == ["IV"]
     assert [r["group"] for r in first if r["shared_vs_best"]["outcome"] == "loss"] == ["II"]
+
+
+def test_design_truncation_claim():
+    """ "changes the mean altitude gradient by less than 0.04% at every length and the
+    weights' not at all"."""
+    check_quote(
+        DESIGN, "changes the mean altitude gradient by less than {}% at every length", [0.04]
+    )
+    full, cut = chaos_rows(), chaos_rows("design/chaos_truncated/design.json")
+    for a, b in zip(full, cut, strict=True):
+        assert a["steps"] == b["steps"]
+        for leaf, v in a["spread"].items():
+            w = b["spread"][leaf]["mean"]
+            if leaf.startswith("weights."):
+                assert w == v["mean"], (a["steps"], leaf)
+            else:
+                assert abs(w - v["mean"]) < 4e-4 * abs(v["mean"]), (a["steps"], leaf)
