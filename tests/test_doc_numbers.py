@@ -1545,3 +1545,216 @@ def test_grid_study_claims_without_a_number():
     files = {p.name for p in (ROOT / "studies" / "grid").iterdir()}
     stems = ("sweep", "sweep_paired_sigma_r", "sweep_nees_sigma_r", "sweep_final_sigma_r")
     assert {f"{x}.{e}" for x in stems for e in ("png", "pdf")} <= files
+
+
+# ---------------------------------------------------------------- docs/design.md
+
+DESIGN = "docs/design.md"
+
+
+def design_row(g):
+    return next(r for r in study("design/study.json")["rows"] if r["group"] == g)
+
+
+def _ci3(c):
+    return [c["mean"], c["ci95_low"], c["ci95_high"]]
+
+
+def test_design_weights_table():
+    w = study("design/study.json")["weights"]
+    check_table(
+        DESIGN,
+        "| weights |",
+        [(k,) for k in (*GROUPS, "shared")],
+        lambda key: [w[key[0]][f"weights.{n}"] for n in ("w_info", "w_trace", "discount")],
+        key_columns=1,
+    )
+
+
+def test_design_result_table():
+    cols = ("ig", "kf", "learned", "learned_minus_ig", "learned_minus_kf")
+    cols2 = ("shared", "shared_minus_ig", "shared_minus_kf")
+    check_table(
+        DESIGN,
+        "| group | ig | kf | learned |",
+        [(g,) for g in GROUPS],
+        lambda key: [x for c in (*cols, *cols2) for x in _ci3(design_row(key[0])[c])],
+        key_columns=1,
+    )
+    # the outcome columns name the study's verdicts
+    for cells_ in table_rows(DESIGN, "| group | ig | kf | learned |"):
+        r = design_row(cells_[0])
+        assert cells_[6] == r["learned_vs_best"]["outcome"], cells_[0]
+        assert cells_[10] == r["shared_vs_best"]["outcome"], cells_[0]
+
+
+DESIGN_QUOTES = [
+    (
+        "The whole study took {} s of wall time",
+        lambda: [study("design/study.json")["wall_time_s"]],
+    ),
+    (
+        "In group IV it stopped at a mixture (`w_info = {}`) that was better on the 40-step "
+        "training loops but is {} m worse than `kf` over 100 steps",
+        lambda: [
+            study("design/study.json")["weights"]["IV"]["weights.w_info"],
+            design_row("IV")["learned_minus_kf"]["mean"],
+        ],
+    ),
+    (
+        "against `kf` in groups I (by {} m) and III (by {} m)",
+        lambda: [-design_row(g)["shared_minus_kf"]["mean"] for g in ("I", "III")],
+    ),
+    (
+        "loses** to `ig` in group II by {} m (while beating `kf` there by {} m)",
+        lambda: [
+            design_row("II")["shared_minus_ig"]["mean"],
+            -design_row("II")["shared_minus_kf"]["mean"],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", DESIGN_QUOTES, ids=[" ".join(q[0].split())[:48] for q in DESIGN_QUOTES]
+)
+def test_design_quote_agrees_with_the_data(template, values):
+    check_quote(DESIGN, template, values())
+
+
+def test_design_goal_as_the_study_records_it():
+    """ "not reached by either": each learned set loses somewhere."""
+    rows = study("design/study.json")["rows"]
+    for key in ("learned_vs_best", "shared_vs_best"):
+        assert any(r[key]["outcome"] == "loss" for r in rows), key
+
+
+def chaos_rows(name="design/chaos/design.json"):
+    return study(name)["chaos"]
+
+
+def test_design_chaos_table():
+    rows = {str(r["steps"]): r for r in chaos_rows()}
+    check_table(
+        DESIGN,
+        "| steps | altitude: mean gradient |",
+        [(k,) for k in rows],
+        lambda key: (
+            [rows[key[0]]["spread"]["params.altitude"][k] for k in ("mean", "std", "rel_std")]
+            + [100 * rows[key[0]]["bank_at_bound"], 100 * rows[key[0]]["accel_at_bound"]]
+        ),
+        key_columns=1,
+    )
+
+
+def test_design_chaos_claims():
+    """The weights' gradient is non-zero in one trial of 16 (std / mean = sqrt(16)) at
+    every length; the altitude's mean gradient is within two standard errors of zero."""
+    for r in chaos_rows():
+        n = study("design/chaos/design.json")["settings"]["trials"]
+        assert n == 16
+        for leaf, v in r["spread"].items():
+            if leaf.startswith("weights."):
+                assert v["rel_std"] == pytest.approx(math.sqrt(n), rel=1e-9), (r["steps"], leaf)
+        a = r["spread"]["params.altitude"]
+        assert abs(a["mean"]) < 2 * a["se"], r["steps"]
+    check_quote(
+        DESIGN,
+        "by {}-{} times its mean over 5-20 steps and by about {} times at 40 steps",
+        span([r["spread"]["params.altitude"]["rel_std"] for r in chaos_rows()[:3]])
+        + [round(chaos_rows()[-1]["spread"]["params.altitude"]["rel_std"])],
+    )
+
+
+def t100_row(g):
+    return next(r for r in study("design/train100/study.json")["rows"] if r["group"] == g)
+
+
+def test_design_train100_tables():
+    w = study("design/train100/study.json")["weights"]
+    check_table(
+        DESIGN,
+        "| weights (100-step training) |",
+        [(k,) for k in (*GROUPS, "shared")],
+        lambda key: [w[key[0]][f"weights.{n}"] for n in ("w_info", "w_trace", "discount")],
+        key_columns=1,
+    )
+    cols = (
+        "learned",
+        "learned_minus_ig",
+        "learned_minus_kf",
+        "shared",
+        "shared_minus_ig",
+        "shared_minus_kf",
+    )
+    header = "| group (100-step training) |"
+    check_table(
+        DESIGN,
+        header,
+        [(g,) for g in GROUPS],
+        lambda key: [x for c in cols for x in _ci3(t100_row(key[0])[c])],
+        key_columns=1,
+    )
+    for cells_ in table_rows(DESIGN, header):
+        r = t100_row(cells_[0])
+        assert cells_[4] == r["learned_vs_best"]["outcome"], cells_[0]
+        assert cells_[8] == r["shared_vs_best"]["outcome"], cells_[0]
+    # the same evaluation trials: ig and kf as in the 40-step study
+    for g in GROUPS:
+        for ref in ("ig", "kf"):
+            assert t100_row(g)[ref] == design_row(g)[ref]
+
+
+T100_QUOTES = [
+    (
+        "`--steps 100 --out studies/design/train100`, otherwise the same command; {} s of wall time",
+        lambda: [study("design/train100/study.json")["wall_time_s"]],
+    ),
+    (
+        "a mixture, `w_info = {}`, `w_trace = {}`, worse than `ig` by {} m), and the shared set "
+        "ties in every group but III, where it loses to `kf` by {} m",
+        lambda: [
+            study("design/train100/study.json")["weights"]["II"]["weights.w_info"],
+            study("design/train100/study.json")["weights"]["II"]["weights.w_trace"],
+            t100_row("II")["learned_minus_ig"]["mean"],
+            t100_row("III")["shared_minus_kf"]["mean"],
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "template,values", T100_QUOTES, ids=[" ".join(q[0].split())[:48] for q in T100_QUOTES]
+)
+def test_design_train100_quote_agrees_with_the_data(template, values):
+    check_quote(DESIGN, template, values())
+
+
+def test_design_train100_each_set_loses_once():
+    """ "Each learned set still loses in one group, a different one each time"."""
+    rows = study("design/train100/study.json")["rows"]
+    losses = {
+        key: [r["group"] for r in rows if r[key]["outcome"] == "loss"]
+        for key in ("learned_vs_best", "shared_vs_best")
+    }
+    assert losses == {"learned_vs_best": ["II"], "shared_vs_best": ["III"]}
+    first = study("design/study.json")["rows"]
+    assert [r["group"] for r in first if r["learned_vs_best"]["outcome"] == "loss"] == ["IV"]
+    assert [r["group"] for r in first if r["shared_vs_best"]["outcome"] == "loss"] == ["II"]
+
+
+def test_design_truncation_claim():
+    """ "changes the mean altitude gradient by less than 0.04% at every length and the
+    weights' not at all"."""
+    check_quote(
+        DESIGN, "changes the mean altitude gradient by less than {}% at every length", [0.04]
+    )
+    full, cut = chaos_rows(), chaos_rows("design/chaos_truncated/design.json")
+    for a, b in zip(full, cut, strict=True):
+        assert a["steps"] == b["steps"]
+        for leaf, v in a["spread"].items():
+            w = b["spread"][leaf]["mean"]
+            if leaf.startswith("weights."):
+                assert w == v["mean"], (a["steps"], leaf)
+            else:
+                assert abs(w - v["mean"]) < 4e-4 * abs(v["mean"]), (a["steps"], leaf)
