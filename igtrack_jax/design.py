@@ -39,10 +39,6 @@ import optax
 
 from igtrack_jax.errors import ValidationError, check_number
 
-try:  # the gradient-free method's library, an optional extra (igtrack_jax[es])
-    from evosax.algorithms import Open_ES
-except ImportError:  # pragma: no cover - depends on the environment
-    Open_ES = None
 from igtrack_jax.gradients import METRICS
 from igtrack_jax.objective_family import (
     WEIGHT_BOUNDS,
@@ -351,8 +347,13 @@ def es_strategy(theta, population: int, sigma: float, learning_rate: float):
     Raises:
       ValidationError: ``method`` if evosax is not installed (the ``es`` extra).
     """
-    if Open_ES is None:  # pragma: no cover - depends on the environment
-        raise ValidationError("method", "'es' needs evosax: pip install 'igtrack_jax[es]'")
+    try:  # the gradient-free method's library, an optional extra (igtrack_jax[es]),
+        # imported only when asked for (it brings flax and its dependencies)
+        from evosax.algorithms import Open_ES
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ValidationError(
+            "method", "'es' needs evosax: pip install 'igtrack_jax[es]'"
+        ) from None
     flat, unravel = jax.flatten_util.ravel_pytree(theta)
     if population < 2 or population % 2:
         raise ValidationError("population", f"must be an even number >= 2, got {population}")

@@ -189,7 +189,8 @@ TINY = dict(
 def test_resume_reuses_saved_iterations(tmp_path, monkeypatch):
     """An ES design interrupted in its third iteration resumes with one ES step (the two
     saved ones are loaded) and ends with the path of an uninterrupted run; design.json
-    names both seeds, and they differ."""
+    names both seeds, and they differ. Needs the optional ``es`` extra (evosax)."""
+    pytest.importorskip("evosax", reason="the es extra: pip install 'igtrack_jax[es]'")
     full = app_design.run_design(tmp_path / "full", quiet=True, **TINY)
     real = D.es_step
     calls = []

@@ -66,6 +66,10 @@ def _check_settings(s: dict[str, Any]) -> None:
         raise ValidationError("iterations", f"must be >= 0, got {s['iterations']}")
     D.disjoint_seeds([s["seed"]], [s["heldout_seed"]])
     if s["method"] == "es":
+        import importlib.util
+
+        if importlib.util.find_spec("evosax") is None:
+            raise ValidationError("method", "'es' needs evosax: pip install 'igtrack_jax[es]'")
         if s["population"] < 2 or s["population"] % 2:
             raise ValidationError(
                 "population", f"must be an even number >= 2, got {s['population']}"
