@@ -85,7 +85,12 @@ def test_import_linter_contract_names_the_layers():
 
 #: The function-local imports of the core the contract cannot express (the old import
 #: paths kept by module-level ``__getattr__``), by module.
-LOCAL_IMPORTS = {"params.py": {"igtrack_jax.validation"}, "planner.py": {"igtrack_jax"}}
+LOCAL_IMPORTS = {
+    "params.py": {"igtrack_jax.validation"},
+    "planner.py": {"igtrack_jax"},
+    # an optional extra (igtrack_jax[es]), imported only when the evolution strategy runs
+    "design.py": {"evosax.algorithms"},
+}
 
 
 @pytest.mark.parametrize("path", CORE_MODULES, ids=lambda p: p.name)
