@@ -109,7 +109,9 @@ def test_sensor_accepts_its_domain():
     assert isinstance(as_sensor(), Sensor)
 
 
-@pytest.mark.parametrize("rate,cap", [(1.0, 10), (5.0, 20), (50.0, 30), (50.0, 80), (0.1, 0), (3.0, 0)])
+@pytest.mark.parametrize(
+    "rate,cap", [(1.0, 10), (5.0, 20), (50.0, 30), (50.0, 80), (0.1, 0), (3.0, 0)]
+)
 def test_poisson_tail_is_scipys(rate, cap):
     """``P(N > cap)`` against SciPy's survival function (relative 1e-10)."""
     from scipy.stats import poisson

@@ -237,7 +237,9 @@ def test_plot_draws_a_multi_target_run(multi_run, tmp_path, capsys):
         a["truth"][0], a["estimate"][0], a["uav"][0], a["measurements"][0], a["measurement_mask"][0]
     )
     lines = fig.axes[0].get_lines()
-    solid = [ln for ln in lines if ln.get_linestyle() == "-" and ln.get_label().startswith("target")]
+    solid = [
+        ln for ln in lines if ln.get_linestyle() == "-" and ln.get_label().startswith("target")
+    ]
     dashed = [ln for ln in lines if ln.get_linestyle() == "--"]
     assert len(solid) == K and len(dashed) == K
     np.testing.assert_array_equal(solid[1].get_xdata(), a["truth"][0, :, 1, 0])

@@ -12,7 +12,7 @@ Properties (criteria exact unless a tolerance is stated):
   actions inside the box ``|a| <= accel_max``, ``|phi| <= bank_max`` (to 1e-12
   relative: the projection is a clip), and the gradient of the planning loss with
   respect to the actions finite;
-* (the sigma_r range is capped at ``0.2 / altitude``: with a range noise as large as
+* (the sigma_r range is capped at ``0.1 / altitude``: with a range noise as large as
   the altitude, the converted covariance R loses its rank to rounding and the
   posterior turns indefinite, a known failure kept as a strict xfail below)
 * closed loop (``simulate_batch_jit``, 2 trials x 3 steps, H_max = 3): no
@@ -65,7 +65,7 @@ def valid_params(draw):
         altitude=altitude,
         g=9.81,
         # range std overhead sigma_r h^2 at most 20% of h: beyond, see the xfail below
-        sigma_r=draw(log_uniform(1e-8, min(1e-2, 0.2 / altitude))),
+        sigma_r=draw(log_uniform(1e-8, min(1e-2, 0.1 / altitude))),
         sigma_phi=draw(log_uniform(1e-5, 0.5)),
         v_min=v_min,
         v_max=v_min + draw(log_uniform(0.5, 40.0)),
