@@ -42,6 +42,7 @@ from igtrack_jax.app.command import (
     Command,
     check_resume,
     count_flags,
+    filter_names,
     given,
     h,
     prepare_out_dir,
@@ -886,9 +887,22 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         metavar="L,...",
         help=h("mean false alarms per scan", ",".join(f"{x:g}" for x in d["clutter_rate"])),
     )
-    p.add_argument("--objectives", metavar="NAME,...", help=h("multi-target objectives", "ig,kf"))
-    p.add_argument("--associations", metavar="NAME,...", help=h("associations", "gnn,jpda"))
-    p.add_argument("--filter", metavar="NAME", help=h("filter of every track", "cmkf"))
+    from igtrack_jax.association import ASSOCIATIONS
+    from igtrack_jax.mt_objectives import MULTI_OBJECTIVES
+
+    p.add_argument(
+        "--objectives",
+        metavar="NAME,...",
+        help=h(f"multi-target objectives ({', '.join(MULTI_OBJECTIVES.names())})", "ig,kf"),
+    )
+    p.add_argument(
+        "--associations",
+        metavar="NAME,...",
+        help=h(f"associations ({', '.join(ASSOCIATIONS.names())})", "gnn,jpda"),
+    )
+    p.add_argument(
+        "--filter", metavar="NAME", help=h(f"filter of every track ({filter_names()})", "cmkf")
+    )
 
 
 def _float_list(text, field, check) -> list[float]:
