@@ -37,8 +37,8 @@ import numpy as np
 from igtrack_jax.dynamics import uav_step_entries
 from igtrack_jax.errors import ValidationError, check_number
 from igtrack_jax.information import fisher_entries
-from igtrack_jax.kalman import predicted_cov_entries, symmetrize
-from igtrack_jax.objectives import OBJECTIVES, register_objective
+from igtrack_jax.kalman import symmetrize
+from igtrack_jax.objectives import OBJECTIVES, kf_entries_step, register_objective
 from igtrack_jax.params import Params
 
 Array = jnp.ndarray
@@ -131,7 +131,8 @@ def rollout_terms(actions, mean, cov, uav_state, params) -> tuple[Array, Array]:
     """Per-step terms of the nominal rollout: ``det G_i`` and ``tr P_i``, ``i = 1..H_max``.
 
     One scan with the entry forms of :func:`igtrack_jax.objectives.ig_objective`
-    (eqs. 1, 25, 32) and :func:`igtrack_jax.objectives.kf_objective` (eqs. 7-13, 19).
+    (eqs. 1, 25, 32) and of the KF recursion
+    (:func:`igtrack_jax.objectives.kf_entries_step`, eqs. 7-13, 19).
 
     Args:
       actions: (H_max, 2); mean (4,); cov (4, 4); uav_state (4,); params: Params
@@ -149,46 +150,12 @@ def rollout_terms(actions, mean, cov, uav_state, params) -> tuple[Array, Array]:
 
     def step(carry, u):
         x, y, v, th, tx, ty, G00, G01, G11, Pe = carry
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = Pe
         x, y, v, th = uav_step_entries(x, y, v, th, u[0], u[1], params)  # eq. (1)
         tx, ty = tx + T * tvx, ty + T * tvy  # mu_i = A mu_{i-1}
         F00, F01, F11 = fisher_entries(tx - x, ty - y, params)
         G00, G01, G11 = G00 + F00, G01 + F01, G11 + F11  # eq. (25)
         det = G00 * G11 - G01 * G01
-        # predict: A P A^T + Q with A = [[I, T I], [0, I]]
-        p00, p01, p11, p02, p03, p12, p13, p22, p33 = (
-            p00 + 2 * T * p02 + T * T * p22 + q3,
-            p01 + T * (p03 + p12) + T * T * p23,
-            p11 + 2 * T * p13 + T * T * p33 + q3,
-            p02 + T * p22 + q2,
-            p03 + T * p23,
-            p12 + T * p23,
-            p13 + T * p33 + q2,
-            p22 + q1,
-            p33 + q1,
-        )
-        R00, R01, R11 = predicted_cov_entries(tx - x, ty - y, params)
-        s00, s01, s11 = p00 + R00, p01 + R01, p11 + R11
-        sdet = s00 * s11 - s01 * s01
-        i00, i01, i11 = s11 / sdet, -s01 / sdet, s00 / sdet
-        m = ((p00, p01), (p01, p11), (p02, p12), (p03, p13))
-        w = tuple((a * i00 + b * i01, a * i01 + b * i11) for a, b in m)
-
-        def dP(i, j):
-            return w[i][0] * m[j][0] + w[i][1] * m[j][1]
-
-        Pe = (
-            p00 - dP(0, 0),
-            p01 - dP(0, 1),
-            p02 - dP(0, 2),
-            p03 - dP(0, 3),
-            p11 - dP(1, 1),
-            p12 - dP(1, 2),
-            p13 - dP(1, 3),
-            p22 - dP(2, 2),
-            p23 - dP(2, 3),
-            p33 - dP(3, 3),
-        )
+        Pe = kf_entries_step(Pe, tx - x, ty - y, params, T, (q3, q2, q1))
         tr = Pe[0] + Pe[4] + Pe[7] + Pe[9]
         return (x, y, v, th, tx, ty, G00, G01, G11, Pe), (det, tr)
 

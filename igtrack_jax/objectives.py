@@ -112,6 +112,62 @@ def ig_objective_matrix(actions, mean, cov, uav_state, horizon, params: Params) 
     return _masked_sum(dets, horizon)
 
 
+def kf_entries_step(Pe, dx, dy, params: Params, T, q_blocks) -> tuple:
+    """One step of the KF criterion's covariance recursion (eq. 19) on the ten distinct
+    entries ``Pe = (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33)`` of the symmetric
+    ``P``: predict ``A P A^T + Q``, then update with ``R(d)`` at the ground offset
+    ``(dx, dy)`` [m] in the covariance form ``P - M S^-1 M^T``.
+
+    Args:
+      Pe: the entries of ``P_{i-1}``.
+      dx, dy: target minus UAV position at step ``i`` [m].
+      params: model parameters.
+      T: the step time [s].
+      q_blocks: ``(q T^3 / 3, q T^2 / 2, q T)``, the blocks of ``Q(q)``.
+
+    Returns:
+      The entries of ``P_i``, in the same order.
+    """
+    q3, q2, q1 = q_blocks
+    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = Pe
+    # predict: A P A^T + Q with A = [[I, T I], [0, I]]
+    p00, p01, p11, p02, p03, p12, p13, p22, p33 = (
+        p00 + 2 * T * p02 + T * T * p22 + q3,
+        p01 + T * (p03 + p12) + T * T * p23,
+        p11 + 2 * T * p13 + T * T * p33 + q3,
+        p02 + T * p22 + q2,
+        p03 + T * p23,
+        p12 + T * p23,
+        p13 + T * p33 + q2,
+        p22 + q1,
+        p33 + q1,
+    )
+    # update with R(d_i): P - M S^-1 M^T, M = P H^T (rows m_i = (P_i0, P_i1))
+    R00, R01, R11 = predicted_cov_entries(dx, dy, params)
+    s00, s01, s11 = p00 + R00, p01 + R01, p11 + R11
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+    m = ((p00, p01), (p01, p11), (p02, p12), (p03, p13))
+    w = tuple((a * i00 + b * i01, a * i01 + b * i11) for a, b in m)  # M S^-1
+
+    def dP(i, j):
+        return w[i][0] * m[j][0] + w[i][1] * m[j][1]
+
+    Pe = (
+        p00 - dP(0, 0),
+        p01 - dP(0, 1),
+        p02 - dP(0, 2),
+        p03 - dP(0, 3),
+        p11 - dP(1, 1),
+        p12 - dP(1, 2),
+        p13 - dP(1, 3),
+        p22 - dP(2, 2),
+        p23 - dP(2, 3),
+        p33 - dP(3, 3),
+    )
+    return Pe
+
+
 def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Array:
     """KF criterion ``J = sum_{i=1..H} tr(P_i)`` (eq. 19). Minimised.
 
@@ -132,44 +188,9 @@ def kf_objective(actions, mean, cov, uav_state, horizon, params: Params) -> Arra
     def step(carry, inp):
         x, y, v, th, tx, ty, Pe, J = carry
         u, i = inp
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = Pe
         x, y, v, th = uav_step_entries(x, y, v, th, u[0], u[1], params)  # eq. (1)
         tx, ty = tx + T * mean[2], ty + T * mean[3]
-        # predict: A P A^T + Q with A = [[I, T I], [0, I]]
-        p00, p01, p11, p02, p03, p12, p13, p22, p33 = (
-            p00 + 2 * T * p02 + T * T * p22 + q3,
-            p01 + T * (p03 + p12) + T * T * p23,
-            p11 + 2 * T * p13 + T * T * p33 + q3,
-            p02 + T * p22 + q2,
-            p03 + T * p23,
-            p12 + T * p23,
-            p13 + T * p33 + q2,
-            p22 + q1,
-            p33 + q1,
-        )
-        # update with R(d_i): P - M S^-1 M^T, M = P H^T (rows m_i = (P_i0, P_i1))
-        R00, R01, R11 = predicted_cov_entries(tx - x, ty - y, params)
-        s00, s01, s11 = p00 + R00, p01 + R01, p11 + R11
-        det = s00 * s11 - s01 * s01
-        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-        m = ((p00, p01), (p01, p11), (p02, p12), (p03, p13))
-        w = tuple((a * i00 + b * i01, a * i01 + b * i11) for a, b in m)  # M S^-1
-
-        def dP(i, j):
-            return w[i][0] * m[j][0] + w[i][1] * m[j][1]
-
-        Pe = (
-            p00 - dP(0, 0),
-            p01 - dP(0, 1),
-            p02 - dP(0, 2),
-            p03 - dP(0, 3),
-            p11 - dP(1, 1),
-            p12 - dP(1, 2),
-            p13 - dP(1, 3),
-            p22 - dP(2, 2),
-            p23 - dP(2, 3),
-            p33 - dP(3, 3),
-        )
+        Pe = kf_entries_step(Pe, tx - x, ty - y, params, T, (q3, q2, q1))
         tr = Pe[0] + Pe[4] + Pe[7] + Pe[9]
         J = J + jnp.where(i <= horizon, tr, 0.0)
         return (x, y, v, th, tx, ty, Pe, J), None
