@@ -884,6 +884,28 @@ class ChunksRun(NamedTuple):
     compile_time_s: float
 
 
+def _evaluate_pair(
+    grid, o, f, cfg, seed, chunk_size, metrics_only, devices, store, progress, select=None
+):
+    """:func:`_evaluate` of one (objective, filter) program over the whole grid, its
+    chunks tagged and its errors named by the pair (``select``: as :func:`run_chunks`)."""
+    with _named_point(grid, o, f):
+        return _evaluate(
+            grid.scenarios,
+            grid.params,
+            grid.horizons,
+            cfg,
+            seed=seed,
+            chunk_size=chunk_size,
+            metrics_only=metrics_only,
+            devices=devices,
+            store=store,
+            tag={"objective": o, "filter": f},
+            progress=None if progress is None else (lambda d, t: progress(o, f, d, t)),
+            select=select,
+        )
+
+
 def run_chunks(
     grid: Grid,
     select,
@@ -928,23 +950,9 @@ def run_chunks(
     )
     computed, compiled_now, compile_s = 0, False, 0.0
     for o, f, cfg in configs:
-        with _named_point(grid, o, f):
-            r = _evaluate(
-                grid.scenarios,
-                grid.params,
-                grid.horizons,
-                cfg,
-                seed=seed,
-                chunk_size=chunk_size,
-                metrics_only=metrics_only,
-                devices=devices,
-                store=store,
-                tag={"objective": o, "filter": f},
-                progress=None
-                if progress is None
-                else (lambda d, t, o=o, f=f: progress(o, f, d, t)),
-                select=select,
-            )
+        r = _evaluate_pair(
+            grid, o, f, cfg, seed, chunk_size, metrics_only, devices, store, progress, select
+        )
         computed += r["computed_chunks"]
         compiled_now = compiled_now or bool(r["compiled_now"])
         compile_s += float(r["compile_time_s"]) if r["computed_chunks"] else 0.0
@@ -996,22 +1004,9 @@ def run_sweep(
     )
     parts, coords, calls = [], [], []
     for o, f, cfg in configs:
-        with _named_point(grid, o, f):
-            r = _evaluate(
-                grid.scenarios,
-                grid.params,
-                grid.horizons,
-                cfg,
-                seed=seed,
-                chunk_size=chunk_size,
-                metrics_only=metrics_only,
-                devices=devices,
-                store=store,
-                tag={"objective": o, "filter": f},
-                progress=None
-                if progress is None
-                else (lambda d, t, o=o, f=f: progress(o, f, d, t)),
-            )
+        r = _evaluate_pair(
+            grid, o, f, cfg, seed, chunk_size, metrics_only, devices, store, progress
+        )
         parts.append(r)
         coords += [{"objective": o, "filter": f, **c} for c in grid.coords]
         calls.append(

@@ -120,7 +120,8 @@ def kf_entries_step(Pe, dx, dy, params: Params, T, q_blocks) -> tuple:
 
     Args:
       Pe: the entries of ``P_{i-1}``.
-      dx, dy: target minus UAV position at step ``i`` [m].
+      dx: target minus UAV position at step ``i``, x [m].
+      dy: the same, y [m].
       params: model parameters.
       T: the step time [s].
       q_blocks: ``(q T^3 / 3, q T^2 / 2, q T)``, the blocks of ``Q(q)``.

@@ -21,6 +21,8 @@ from matplotlib.figure import Figure
 from igtrack_jax.app.plots import (
     DPI,
     actions_figure,
+    nees_axes,
+    nees_band_patch,
     panel_title,
     plain_log_axis,
     step_axis,
@@ -190,25 +192,11 @@ def target_nees_figure(nees: np.ndarray, *, dt: float, title: str = "") -> Figur
     lo, hi = nees_band(n, 2, CONFIDENCE)
     fig = Figure(figsize=(5.6, 3.4), dpi=DPI, layout="constrained")
     ax = fig.subplots()
-    ax.axhspan(
-        lo,
-        hi,
-        color="tab:green",
-        alpha=0.2,
-        lw=0,
-        label=f"{100 * CONFIDENCE:g}% band, chi-square 2 dof, N = {n}",
-    )
-    ax.axhline(2.0, color="tab:green", lw=0.8, ls="--", label="expected value 2")
+    nees_band_patch(ax, lo, hi, n)
     k = np.arange(nees.shape[1])
     for t in range(nees.shape[2]):
         ax.plot(k, np.asarray(nees[..., t], dtype=float).mean(axis=0), lw=1.0, label=f"target {t}")
-    ax.set_yscale("log")
-    plain_log_axis(ax.yaxis)
-    step_axis(ax, dt)
-    ax.set_ylabel("position NEES (mean over trials)")
-    panel_title(ax, 0, "filter consistency per target")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    nees_axes(ax, dt, "filter consistency per target")
     if title:
         fig.suptitle(title, fontsize=10)
     return fig

@@ -682,6 +682,31 @@ def actions_figure(
     return fig
 
 
+def nees_band_patch(ax, lo: float, hi: float, n: int, confidence: float = CONFIDENCE) -> None:
+    """The chi-square band ``[lo, hi]`` of an ``n``-trial NEES average and the expected
+    value 2, drawn on ``ax`` (the NEES figures share them)."""
+    ax.axhspan(
+        lo,
+        hi,
+        color="tab:green",
+        alpha=0.2,
+        lw=0,
+        label=f"{int(round(100 * confidence))}% band, chi-square 2 dof, N = {n}",
+    )
+    ax.axhline(2.0, color="tab:green", lw=0.8, ls="--", label="expected value 2")
+
+
+def nees_axes(ax, dt: float, panel: str, *, legend_loc: str = "best") -> None:
+    """A NEES panel's log axis, step axis, labels, grid and legend."""
+    ax.set_yscale("log")
+    plain_log_axis(ax.yaxis)
+    step_axis(ax, dt)
+    ax.set_ylabel("position NEES (mean over trials)")
+    panel_title(ax, 0, panel)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc=legend_loc)
+
+
 def nees_figure(
     nees: np.ndarray, *, dt: float, confidence: float = CONFIDENCE, title: str = ""
 ) -> Figure:
@@ -708,15 +733,7 @@ def nees_figure(
     inside = float(np.mean((nees.mean(axis=0) >= lo) & (nees.mean(axis=0) <= hi)))
     fig = Figure(figsize=(4.8, 3.2), dpi=DPI, layout="constrained")
     ax = fig.subplots()
-    ax.axhspan(
-        lo,
-        hi,
-        color="tab:green",
-        alpha=0.2,
-        lw=0,
-        label=f"{int(round(100 * confidence))}% band, chi-square 2 dof, N = {n}",
-    )
-    ax.axhline(2.0, color="tab:green", lw=0.8, ls="--", label="expected value 2")
+    nees_band_patch(ax, lo, hi, n, confidence)
     ax.plot(
         k,
         nees.mean(axis=0),
@@ -724,13 +741,7 @@ def nees_figure(
         lw=1.1,
         label=f"mean over trials ({100 * inside:.0f}% of steps in band)",
     )
-    ax.set_yscale("log")
-    plain_log_axis(ax.yaxis)
-    step_axis(ax, dt)
-    ax.set_ylabel("position NEES (mean over trials)")
-    panel_title(ax, 0, "filter consistency")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    nees_axes(ax, dt, "filter consistency", legend_loc="upper right")
     if title:
         fig.suptitle(title, fontsize=10)
     return fig
