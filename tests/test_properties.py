@@ -19,7 +19,8 @@ Properties (criteria exact unless a tolerance is stated):
   non-finite number in any Trajectory field (``finite.first_nonfinite``), actions
   inside the box, UAV speed inside ``[v_min, v_max]`` (to 1e-9 relative), every
   posterior covariance symmetric (to 1e-12 of its largest entry) and positive
-  definite (a Cholesky factorisation succeeds).
+  semi-definite to rounding (its smallest eigenvalue at least -1e-9 of its largest
+  entry; near-singular posteriors occur when the target starts below the UAV).
 
 Each compiled function is compiled once per objective: the varying values are
 traced arrays of fixed shape (``Config`` fixed, ``Params`` and ``Scenario`` as
@@ -231,7 +232,10 @@ def test_closed_loop_finite_and_consistent(loop):
     P = traj.estimate_cov
     scale = np.max(np.abs(P), axis=(-1, -2), keepdims=True)
     assert np.all(np.abs(P - np.swapaxes(P, -1, -2)) <= 1e-12 * scale)
-    np.linalg.cholesky(P)  # raises LinAlgError unless every covariance is positive definite
+    # positive semi-definite to rounding: no eigenvalue below -1e-9 of the largest entry
+    # (a near-singular posterior, eigenvalues ~1e-11 of ~1 when the target starts below
+    # the UAV with no process noise, passes or fails a Cholesky factorisation by rounding)
+    assert np.all(np.linalg.eigvalsh(P).min(axis=-1) >= -1e-9 * scale[..., 0, 0])
 
 
 @pytest.mark.xfail(
